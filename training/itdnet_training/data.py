@@ -11,35 +11,105 @@ within `pos_m` metres of the query (the closest of those drawn, in descriptor sp
 chosen by the loss), negatives are frames farther than `neg_m`, drawn at random.
 """
 
+import dataclasses
+import hashlib
+import json
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
 import numpy as np
+from tqdm import tqdm
 
 from .datasets import DatasetError, KittiSequence
+from .points import read
 from .projection import Projection
+
+
+class ImageCache:
+    """Range images by scan file, in memory and, given a folder, on disk.
+
+    Projecting a 120k-point scan in numpy takes ~0.1 s, so a training set of a few thousand
+    scans costs minutes per run; the disk cache keeps them across runs (and weathers of a
+    sequence share their clean images). The folder is keyed by the projection, so a change
+    of sensor or size never reads stale images.
+    """
+
+    def __init__(self, projection: Projection, folder: str | Path = "") -> None:
+        self.projection = projection
+        self.memory: dict[Path, np.ndarray] = {}
+        self.folder = None
+        if folder:
+            spec = json.dumps(dataclasses.asdict(projection), sort_keys=True).encode()
+            self.folder = Path(folder) / hashlib.sha256(spec).hexdigest()[:16]
+
+    def _file(self, scan: Path) -> Path:
+        return self.folder / (hashlib.sha256(str(scan.resolve()).encode()).hexdigest()[:24] + ".npy")
+
+    def get(self, scan: Path) -> np.ndarray:
+        if scan not in self.memory:
+            cached = self.folder and self._file(scan)
+            if cached and cached.exists():
+                self.memory[scan] = np.load(cached)
+            else:
+                self.memory[scan] = self.projection.project(read(scan, "kitti"))
+                if cached:
+                    cached.parent.mkdir(parents=True, exist_ok=True)
+                    np.save(cached.with_suffix(".tmp.npy"), self.memory[scan])
+                    cached.with_suffix(".tmp.npy").rename(cached)
+        return self.memory[scan]
+
+    def warm(self, scans: list[Path], workers: int = 2) -> None:
+        """Projects the scans not cached yet in `workers` processes, with a progress bar."""
+        missing = [s for s in dict.fromkeys(scans) if s not in self.memory]
+        if self.folder:
+            for scan in [s for s in missing if self._file(s).exists()]:
+                self.memory[scan] = np.load(self._file(scan))
+            missing = [s for s in missing if s not in self.memory]
+        if not missing:
+            return
+        with ProcessPoolExecutor(workers) as pool:
+            images = pool.map(_project, [self.projection] * len(missing), missing, chunksize=16)
+            for scan, image in tqdm(zip(missing, images, strict=True), total=len(missing), desc="projecting"):
+                self.memory[scan] = image
+                if self.folder:
+                    self._file(scan).parent.mkdir(parents=True, exist_ok=True)
+                    np.save(self._file(scan), image)
+
+
+def _project(projection: Projection, scan: Path) -> np.ndarray:
+    return projection.project(read(scan, "kitti"))
 
 
 class Split:
     """One sequence: `image(i, degraded)` as (2, H, W) float32 and `positions` (N, 3)."""
 
     def __init__(
-        self, clean: KittiSequence, degraded: KittiSequence, projection: Projection, stride: int = 1
+        self,
+        clean: KittiSequence,
+        degraded: KittiSequence,
+        images: ImageCache,
+        stride: int = 1,
     ):
         if not np.array_equal(clean.frames, degraded.frames):
             raise DatasetError(f"{clean.directory} and {degraded.directory} do not hold the same frames")
-        self.clean, self.degraded, self.projection = clean, degraded, projection
+        self.clean, self.degraded, self.images = clean, degraded, images
+        self.projection = images.projection
         self.indices = np.arange(0, len(clean), stride)
         self.frames = clean.frames[self.indices]
         self.positions = clean.positions[self.indices]
-        self._cache: dict[tuple[int, bool], np.ndarray] = {}
 
     def __len__(self) -> int:
         return len(self.indices)
 
+    def scan(self, i: int, degraded: bool) -> Path:
+        return (self.degraded if degraded else self.clean).scans[self.indices[i]]
+
     def image(self, i: int, degraded: bool) -> np.ndarray:
-        key = (i, degraded)
-        if key not in self._cache:
-            source = self.degraded if degraded else self.clean
-            self._cache[key] = self.projection.project(source[self.indices[i]].points)
-        return self._cache[key]
+        return self.images.get(self.scan(i, degraded))
+
+    def scans(self) -> list[Path]:
+        """Every scan the split reads, clean and degraded."""
+        return [self.scan(i, d) for i in range(len(self)) for d in (False, True)]
 
 
 def mine(positions: np.ndarray, pos_m: float, neg_m: float) -> tuple[list[np.ndarray], list[np.ndarray]]:

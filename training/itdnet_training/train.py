@@ -18,7 +18,7 @@ Modes (epochs count from 0):
   scans.
 
 Every epoch ends with a validation on `val_sequence` (R@1, R@5, R@1%, F1max; SSIM and FSS
-when there is an LDR) written to `out/metrics.csv` and `out/history.json`, and a checkpoint
+when there is an LDR) written to `out/metrics.csv`, `out/history.json` and `out/curves.png`, and a checkpoint
 `out/ckpt.pt` (models, optimisers, model configs, counters, best R@1, config, history);
 `--resume=True` continues it, with the architecture it was trained with.
 """
@@ -37,9 +37,10 @@ import numpy as np
 import torch
 from torch import distributed as dist
 from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
 
-from . import losses, metrics
-from .data import Split, Triplets, crop_pair
+from . import losses, metrics, plots
+from .data import ImageCache, Split, Triplets, crop_pair
 from .datasets import open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig
 from .projection import Projection
@@ -50,13 +51,17 @@ class TrainConfig:
     # data
     dataset: str = "kitti"  # adapter (datasets.ADAPTERS)
     clean: str = "data/kitti"  # tree of clean scans: the database, the LDR's targets
-    degraded: str = ""  # tree of weather-degraded scans, same frames: queries, LDR inputs ("" = clean)
+    degraded: str = ""  # weather-degraded trees, comma-separated, same frames as clean ("" = clean)
+    val_degraded: str = ""  # the validation sequence's degraded tree ("" = the first of `degraded`)
     train_sequences: str = "03,04,05,06,08,09,10"  # the paper's Weather-KITTI training split
     val_sequence: str = "07"  # "" skips validation
     sensor: str = "hdl64"  # projection preset
     rows: int = 0  # image rows, 0 = the sensor's (fewer rows and columns train faster)
     columns: int = 0  # image columns, 0 = the sensor's
     stride: int = 1  # every stride-th frame of each sequence
+    val_stride: int = 1  # every val_stride-th frame of the validation sequence
+    cache: str = ""  # folder for projected range images, kept across runs ("" = memory only)
+    workers: int = 0  # processes projecting every image before training (0 = lazily, in the loop)
     pos_m: float = 10.0  # positives within (the authors' KITTI threshold)
     neg_m: float = 50.0  # negatives beyond
     positives: int = 2  # candidates per query; the closest in descriptor space counts
@@ -89,7 +94,6 @@ class TrainConfig:
     seed: int = 0
     out: str = "out/train"
     resume: bool = False
-    log_every: int = 10
 
 
 class ConfigError(ValueError):
@@ -243,15 +247,21 @@ def run(config: TrainConfig) -> list[dict]:
     rng = np.random.default_rng(config.seed + rank)
 
     projection = projection_of(config)
-    degraded_root = config.degraded or config.clean
+    degraded_roots = config.degraded.split(",") if config.degraded else [config.clean]
+    images = ImageCache(projection, config.cache)
 
-    def split(sequence: str) -> Split:
+    def split(sequence: str, degraded_root: str, stride: int) -> Split:
         clean = open_sequence(config.dataset, config.clean, sequence)
-        return Split(clean, open_sequence(config.dataset, degraded_root, sequence), projection, config.stride)
+        degraded = open_sequence(config.dataset, degraded_root, sequence)
+        return Split(clean, degraded, images, stride)
 
-    splits = [split(s) for s in config.train_sequences.split(",")]
-    val = split(config.val_sequence) if config.val_sequence else None
+    sequences = config.train_sequences.split(",")
+    splits = [split(s, root, config.stride) for root in degraded_roots for s in sequences]
+    val_root = config.val_degraded or degraded_roots[0]
+    val = split(config.val_sequence, val_root, config.val_stride) if config.val_sequence else None
     triplets = Triplets(splits, config.pos_m, config.neg_m)
+    if config.workers:
+        images.warm([scan for s in [*splits, *([val] if val else [])] for scan in s.scans()], config.workers)
 
     checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
     if checkpoint:
@@ -297,7 +307,8 @@ def run(config: TrainConfig) -> list[dict]:
             losses.freeze(trained[other])
         weight = losses.task_weight(epoch, config.warmup_epochs, config.warmup_weight, config.task_weight)
         started, total_loss = time.time(), 0.0
-        for step in range(config.steps):
+        bar = tqdm(range(config.steps), desc=f"epoch {epoch} {kind}", disable=not master, mininterval=5)
+        for _ in bar:
             lr = cosine_lr(counters[kind], totals[kind], rates[kind], config.min_lr)
             for group in optimisers[kind].param_groups:
                 group["lr"] = lr
@@ -311,13 +322,7 @@ def run(config: TrainConfig) -> list[dict]:
             optimisers[kind].step()
             counters[kind] += 1
             total_loss += loss.item()
-            if master and (step + 1) % config.log_every == 0:
-                rate = (step + 1) * config.batch / (time.time() - started)
-                print(
-                    f"epoch {epoch} {kind} step {step + 1}/{config.steps} loss {loss.item():.4f} "
-                    f"lr {lr:.2e} {rate:.1f} samples/s",
-                    flush=True,
-                )
+            bar.set_postfix(loss=f"{loss.item():.4f}", lr=f"{lr:.1e}", refresh=False)
         if not master:
             continue
         record = {"epoch": epoch, "trained": kind, "loss": total_loss / config.steps, "lr": lr}
@@ -346,6 +351,7 @@ def run(config: TrainConfig) -> list[dict]:
             out / "ckpt.pt",
         )
         write_history(out, history)
+        plots.training_curves(history, out / "curves.png")
     if ddp:
         dist.destroy_process_group()
     return history

@@ -1,8 +1,11 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
-from itdnet_training.data import Split, Triplets, crop_pair, mine
+from itdnet_training.data import ImageCache, Split, Triplets, crop_pair, mine
 from itdnet_training.datasets import DatasetError, open_sequence
+from itdnet_training.points import read
 from itdnet_training.pose import read_kitti_protocol_positions
 from itdnet_training.projection import Projection
 
@@ -38,7 +41,8 @@ def test_kitti_sequence_refuses_incomplete_folders(tmp_path, tiny_kitti):
 def test_triplets_pair_each_query_with_near_positives_and_far_negatives(tiny_kitti):
     clean, fog = tiny_kitti
     projection = Projection.preset("hdl64")
-    split = Split(open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00"), projection)
+    sequences = open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00")
+    split = Split(*sequences, ImageCache(projection))
     positives, negatives = mine(split.positions, pos_m=10.0, neg_m=50.0)
     assert positives[0].tolist() == [7] and negatives[0].tolist() == [3, 4]
     assert positives[1].tolist() == [6] and negatives[1].tolist() == []
@@ -59,3 +63,18 @@ def test_crops_cut_the_same_window_of_both_images():
         assert a.shape == (2, 2, 3) and np.array_equal(a, b + 100)
     with pytest.raises(ValueError, match="does not fit"):
         crop_pair(clean, clean, 5, 3, rng)
+
+
+def test_image_cache_on_disk_gives_back_the_projection_and_is_keyed_by_it(tmp_path, tiny_kitti):
+    clean, _ = tiny_kitti
+    scans = open_sequence("kitti", clean, "00").scans[:2]
+    projection = Projection.preset("hdl64")
+    ImageCache(projection, tmp_path).warm(scans, workers=2)
+    assert len(list(tmp_path.rglob("*.npy"))) == 2
+    reread = ImageCache(projection, tmp_path)
+    reread.warm(scans, workers=2)  # from disk, no projection
+    expected = projection.project(read(scans[0], "kitti"))
+    assert np.array_equal(reread.get(scans[0]), expected)
+    smaller = dataclasses.replace(projection, width=512)
+    assert ImageCache(smaller, tmp_path).get(scans[0]).shape == (2, 64, 512)
+    assert len(list(tmp_path.rglob("*.npy"))) == 3  # another projection, another folder

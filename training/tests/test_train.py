@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from itdnet_training.data import Split
+from itdnet_training.data import ImageCache, Split
 from itdnet_training.datasets import open_sequence
 from itdnet_training.losses import reconstruction_loss
 from itdnet_training.models import LDR, LPR, PRESETS
@@ -82,7 +82,8 @@ def _fresh_models(config: TrainConfig) -> tuple[LDR, LPR]:
 def _restoration_error(ldr: LDR, tiny_kitti) -> float:
     clean, fog = tiny_kitti
     projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
-    split = Split(open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00"), projection)
+    sequences = open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00")
+    split = Split(*sequences, ImageCache(projection))
     degraded = torch.from_numpy(np.stack([split.image(i, True) for i in range(len(split))]))
     target = torch.from_numpy(np.stack([split.image(i, False) for i in range(len(split))]))
     with torch.no_grad():

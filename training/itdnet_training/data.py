@@ -2,7 +2,7 @@
 LPR, (degraded, clean) crops for the LDR.
 
 A `Split` pairs one sequence of a clean tree with the same sequence of a degraded tree
-(Weather-KITTI keeps one tree per weather; the same frame numbers in each). Images come
+(Weather-KITTI keeps one tree per weather; the same frame numbers in each, or a subset). Images come
 from the project's one projection and are cached in memory (512 KiB a 64 x 1024 image: plan
 the frame stride for long sequences).
 
@@ -90,19 +90,28 @@ class Split:
         images: ImageCache,
         stride: int = 1,
     ):
-        if not np.array_equal(clean.frames, degraded.frames):
-            raise DatasetError(f"{clean.directory} and {degraded.directory} do not hold the same frames")
+        # A weather tree may hold a subset of the clean frames (`weather-twin --every`).
+        in_clean = np.searchsorted(clean.frames, degraded.frames)
+        found = in_clean < len(clean.frames)
+        found[found] = clean.frames[in_clean[found]] == degraded.frames[found]
+        if not found.all():
+            missing = degraded.frames[~found][0]
+            where = f"{degraded.directory}: frame {missing}"
+            raise DatasetError(f"{where} has no clean scan in {clean.directory}")
         self.clean, self.degraded, self.images = clean, degraded, images
         self.projection = images.projection
-        self.indices = np.arange(0, len(clean), stride)
-        self.frames = clean.frames[self.indices]
-        self.positions = clean.positions[self.indices]
+        self.indices = np.arange(0, len(degraded), stride)  # into the degraded frames
+        self.clean_indices = in_clean[self.indices]
+        self.frames = degraded.frames[self.indices]
+        self.positions = clean.positions[self.clean_indices]
 
     def __len__(self) -> int:
         return len(self.indices)
 
     def scan(self, i: int, degraded: bool) -> Path:
-        return (self.degraded if degraded else self.clean).scans[self.indices[i]]
+        if degraded:
+            return self.degraded.scans[self.indices[i]]
+        return self.clean.scans[self.clean_indices[i]]
 
     def image(self, i: int, degraded: bool) -> np.ndarray:
         return self.images.get(self.scan(i, degraded))

@@ -10,11 +10,12 @@ batch of two random scans, descriptor max abs error at most 1e-4 (also through b
 in turn), or no manifest. It then prints ONNX Runtime's latency per graph at batch 1 on the
 CPU provider and, when it registers, the OpenVINO provider (fp32 and bf16).
 
-    python -m itdnet_training.export --checkpoint=out/train/ckpt.pt --out=onnx --threshold=1.0
+    python -m itdnet_training.export --checkpoint=out/train/ckpt.pt --out=onnx
 
-exports a trained pair (its architecture, projection and training config go into the
-manifest); without a checkpoint the weights are a seeded initialisation, which is enough
-for the graphs' structure and latency.
+exports a trained pair (its architecture, projection, training config and last validation
+metrics go into the manifest); its match threshold is the one at which the last validation
+reached F1max unless `--threshold` says otherwise. Without a checkpoint the weights are a
+seeded initialisation, which is enough for the graphs' structure and latency.
 """
 
 import argparse
@@ -150,9 +151,11 @@ def export(
     threshold: float,
     preset_name: str,
     training: dict | None = None,
+    validation: dict | None = None,
 ) -> dict:
     """Writes both graphs and the manifest to `out` and returns the manifest; its "parity"
-    holds ONNX Runtime's max abs errors against PyTorch, "training" the training config."""
+    holds ONNX Runtime's max abs errors against PyTorch, "training" the training config,
+    "validation" the metrics of the last validation."""
     ldr, lpr = ldr.eval(), lpr.eval()
     h, w = projection.height, projection.width
     out.mkdir(parents=True, exist_ok=True)
@@ -183,6 +186,7 @@ def export(
         "match_threshold": threshold,
         "config": {"ldr": dataclasses.asdict(ldr.config), "lpr": dataclasses.asdict(lpr.config)},
         "training": training,
+        "validation": validation,
         "parity": check_parity(ldr, lpr, paths, images),
     }
     text = json.dumps(manifest, indent=2) + "\n"
@@ -205,6 +209,15 @@ def benchmark(ldr: LDR, lpr: LPR, out: Path, projection: Projection, runs: int =
     return report
 
 
+def last_validation(checkpoint: Path) -> dict:
+    """The scalar metrics of a checkpoint's last validated epoch ({} without one)."""
+    history = torch.load(checkpoint, map_location="cpu")["history"]
+    validated = [r for r in history if "recall@1" in r]
+    if not validated:
+        return {}
+    return {k: v for k, v in validated[-1].items() if isinstance(v, int | float)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -219,7 +232,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the weights, without checkpoint")
     parser.add_argument("--out", type=Path, default=Path("onnx"), help="folder for the graphs and manifest")
     parser.add_argument(
-        "--threshold", type=float, required=True, help="match threshold on the descriptor distance"
+        "--threshold",
+        type=float,
+        help="match threshold on the descriptor distance (default: the checkpoint's F1max threshold)",
     )
     parser.add_argument("--runs", type=int, default=50, help="timed runs per graph and provider")
     args = parser.parse_args()
@@ -228,12 +243,21 @@ def main() -> None:
         if ldr is None:
             raise SystemExit(f"{args.checkpoint}: a direct-mode checkpoint has no LDR to export")
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
+        validation = last_validation(args.checkpoint)
+        threshold = args.threshold if args.threshold is not None else validation.get("threshold")
+        if threshold is None or not np.isfinite(threshold):
+            raise SystemExit(
+                f"{args.checkpoint}: no validation F1max threshold to calibrate from: give --threshold"
+            )
     else:
+        if args.threshold is None:
+            raise SystemExit("--threshold is needed without a checkpoint (nothing to calibrate it on)")
+        threshold, validation = args.threshold, None
         projection, name, training = Projection.preset(args.sensor), args.preset, None
         torch.manual_seed(args.seed)
         chosen = PRESETS[args.preset]
         ldr, lpr = LDR(chosen.ldr), LPR(dataclasses.replace(chosen.lpr, height=projection.height))
-    manifest = export(ldr, lpr, args.out, projection, args.threshold, name, training)
+    manifest = export(ldr, lpr, args.out, projection, threshold, name, training, validation)
     latency_report = benchmark(ldr, lpr, args.out, projection, args.runs)
     print(json.dumps({"parity": manifest["parity"], "latency": latency_report}, indent=2))
 

@@ -1,4 +1,5 @@
 import dataclasses
+import shutil
 
 import numpy as np
 import pytest
@@ -78,3 +79,19 @@ def test_image_cache_on_disk_gives_back_the_projection_and_is_keyed_by_it(tmp_pa
     smaller = dataclasses.replace(projection, width=512)
     assert ImageCache(smaller, tmp_path).get(scans[0]).shape == (2, 64, 512)
     assert len(list(tmp_path.rglob("*.npy"))) == 3  # another projection, another folder
+
+
+def test_a_weather_tree_may_hold_a_subset_of_the_clean_frames_but_no_others(tmp_path, tiny_kitti):
+    clean, fog = tiny_kitti
+    subset = tmp_path / "subset"
+    shutil.copytree(fog, subset)
+    for frame in (1, 2, 5):
+        (subset / "sequences" / "00" / "velodyne" / f"{frame:06d}.bin").unlink()
+    cache = ImageCache(Projection.preset("hdl64"))
+    split = Split(open_sequence("kitti", clean, "00"), open_sequence("kitti", subset, "00"), cache)
+    assert split.frames.tolist() == [0, 3, 4, 6, 7]
+    assert split.scan(1, degraded=False).name == split.scan(1, degraded=True).name == "000003.bin"
+    expected = open_sequence("kitti", clean, "00").positions[[0, 3, 4, 6, 7]]
+    assert np.array_equal(split.positions, expected)
+    with pytest.raises(DatasetError, match="frame 1 has no clean scan"):
+        Split(open_sequence("kitti", subset, "00"), open_sequence("kitti", fog, "00"), cache)

@@ -98,20 +98,25 @@ def run(sess: ort.InferenceSession, x: np.ndarray) -> np.ndarray:
     return sess.run(None, {INPUT: x})[0]
 
 
-def check_parity(ldr: nn.Module, lpr: nn.Module, paths: dict[str, Path], images: torch.Tensor) -> dict:
+def check_parity(ldr: nn.Module | None, lpr: nn.Module, paths: dict[str, Path], images: torch.Tensor) -> dict:
     """Max abs errors of ONNX Runtime (CPU provider) against PyTorch, per graph and through
     both; raises ExportError if a descriptor is off by more than DESCRIPTOR_TOLERANCE."""
-    with torch.no_grad():
-        restored = ldr(images)
-        descriptor = lpr(restored)
-    ldr_sess, lpr_sess = session(paths["ldr"]), session(paths["lpr"])
-    ort_restored = run(ldr_sess, images.numpy())
-    errors = {
-        "restored": float(np.abs(ort_restored - restored.numpy()).max()),
-        "descriptor": float(np.abs(run(lpr_sess, restored.numpy()) - descriptor.numpy()).max()),
-        "descriptor_through_both": float(np.abs(run(lpr_sess, ort_restored) - descriptor.numpy()).max()),
-    }
-    worst = max(errors["descriptor"], errors["descriptor_through_both"])
+    lpr_sess = session(paths["lpr"])
+    if ldr is None:
+        with torch.no_grad():
+            descriptor = lpr(images)
+        errors = {"descriptor": float(np.abs(run(lpr_sess, images.numpy()) - descriptor.numpy()).max())}
+    else:
+        with torch.no_grad():
+            restored = ldr(images)
+            descriptor = lpr(restored)
+        ort_restored = run(session(paths["ldr"]), images.numpy())
+        errors = {
+            "restored": float(np.abs(ort_restored - restored.numpy()).max()),
+            "descriptor": float(np.abs(run(lpr_sess, restored.numpy()) - descriptor.numpy()).max()),
+            "descriptor_through_both": float(np.abs(run(lpr_sess, ort_restored) - descriptor.numpy()).max()),
+        }
+    worst = max(v for k, v in errors.items() if k.startswith("descriptor"))
     if worst > DESCRIPTOR_TOLERANCE:
         raise ExportError(
             f"ONNX Runtime's descriptors differ from PyTorch's by {worst:.2e} > {DESCRIPTOR_TOLERANCE}"
@@ -144,8 +149,8 @@ def sha256(path: Path) -> str:
 
 
 def export(
-    ldr: LDR,
-    lpr: LPR,
+    ldr: LDR | None,
+    lpr: nn.Module,
     out: Path,
     projection: Projection,
     threshold: float,
@@ -153,18 +158,22 @@ def export(
     training: dict | None = None,
     validation: dict | None = None,
 ) -> dict:
-    """Writes both graphs and the manifest to `out` and returns the manifest; its "parity"
+    """Writes the graphs and the manifest to `out` and returns the manifest; its "parity"
     holds ONNX Runtime's max abs errors against PyTorch, "training" the training config,
-    "validation" the metrics of the last validation."""
-    ldr, lpr = ldr.eval(), lpr.eval()
+    "validation" the metrics of the last validation. Without an LDR (a direct-mode run) only
+    the LPR graph is written, and the manifest names no "ldr" graph."""
+    models = {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
+    for model in models.values():
+        model.eval()
     h, w = projection.height, projection.width
     out.mkdir(parents=True, exist_ok=True)
     # No manifest unless these graphs pass the parity check.
     (out / "manifest.json").unlink(missing_ok=True)
     # Batch 2 in the examples: a batch of 1 would let the exporter specialise on it.
     images = torch.rand(2, 2, h, w, generator=torch.Generator().manual_seed(0))
-    paths = {name: out / f"{name}.onnx" for name in OUTPUTS}
-    for name, model in (("ldr", ldr), ("lpr", lpr)):
+    paths = {name: out / f"{name}.onnx" for name in models}
+    (out / "ldr.onnx").unlink(missing_ok=True)  # no stale LDR beside an LPR-only export
+    for name, model in models.items():
         export_graph(model, images, paths[name], OUTPUTS[name])
     size = lpr.config.descriptor_size
     shapes = {"ldr": ["batch", 2, h, w], "lpr": ["batch", size]}
@@ -179,12 +188,12 @@ def export(
                 "input": {"name": INPUT, "shape": ["batch", 2, h, w], "dtype": "float32"},
                 "output": {"name": OUTPUTS[name], "shape": shapes[name], "dtype": "float32"},
             }
-            for name in OUTPUTS
+            for name in models
         },
         "descriptor_size": size,
         "distance": "euclidean",
         "match_threshold": threshold,
-        "config": {"ldr": dataclasses.asdict(ldr.config), "lpr": dataclasses.asdict(lpr.config)},
+        "config": {name: dataclasses.asdict(model.config) for name, model in models.items()},
         "training": training,
         "validation": validation,
         "parity": check_parity(ldr, lpr, paths, images),
@@ -194,14 +203,15 @@ def export(
     return json.loads(text)  # what the service reads: lists where the configs hold tuples
 
 
-def benchmark(ldr: LDR, lpr: LPR, out: Path, projection: Projection, runs: int = 50) -> dict:
+def benchmark(ldr: LDR | None, lpr: nn.Module, out: Path, projection: Projection, runs: int = 50) -> dict:
     """ONNX Runtime latency of each exported graph in `out` at batch 1, on every provider of
     `PROVIDERS`, with each one's max abs error against PyTorch."""
     image = torch.rand(1, 2, projection.height, projection.width, generator=torch.Generator().manual_seed(1))
+    models = {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
     with torch.no_grad():
-        reference = {"ldr": ldr.eval()(image).numpy(), "lpr": lpr.eval()(image).numpy()}
+        reference = {name: model.eval()(image).numpy() for name, model in models.items()}
     report = {}
-    for name in OUTPUTS:
+    for name in models:
         for provider in PROVIDERS:
             measured = latency(out / f"{name}.onnx", image.numpy(), provider, runs)
             measured["max_abs_error"] = float(np.abs(measured.pop("output") - reference[name]).max())
@@ -240,8 +250,6 @@ def main() -> None:
     args = parser.parse_args()
     if args.checkpoint:
         ldr, lpr, config = load_checkpoint(args.checkpoint)
-        if ldr is None:
-            raise SystemExit(f"{args.checkpoint}: a direct-mode checkpoint has no LDR to export")
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
         validation = last_validation(args.checkpoint)
         threshold = args.threshold if args.threshold is not None else validation.get("threshold")

@@ -36,13 +36,14 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import distributed as dist
+from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from . import losses, metrics, plots
 from .data import ImageCache, Split, Triplets, crop_pair
 from .datasets import open_sequence
-from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig
+from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
 from .projection import Projection
 
 
@@ -72,6 +73,7 @@ class TrainConfig:
     exclude_recent: int = 50  # frames a query may not match
     # model
     preset: str = "small"
+    lpr_model: str = "itdnet"  # itdnet (the preset's LPR) | ot (the OverlapTransformer baseline)
     # optimisation
     mode: str = "union"  # direct | separate | union
     epochs: int = 20
@@ -218,11 +220,30 @@ def projection_of(config: TrainConfig) -> Projection:
     )
 
 
-def load_checkpoint(path: str | Path) -> tuple[LDR | None, LPR, TrainConfig]:
+# The place-recognition networks a run can train: (module, its config).
+LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
+
+
+def lpr_config_of(config: TrainConfig, height: int):
+    """The configuration of a new run's LPR: the preset's, or the baseline's, for `height` rows."""
+    if config.lpr_model == "itdnet":
+        return dataclasses.replace(PRESETS[config.preset].lpr, height=height)
+    if config.lpr_model == "ot":
+        return OTConfig(height=height)
+    raise ConfigError(f"unknown lpr_model '{config.lpr_model}': known are {', '.join(LPR_MODELS)}")
+
+
+def build_lpr(config: TrainConfig, args: dict) -> nn.Module:
+    """The LPR of `config.lpr_model` from its saved configuration."""
+    model, model_config = LPR_MODELS[config.lpr_model]
+    return model(model_config(**args))
+
+
+def load_checkpoint(path: str | Path) -> tuple[LDR | None, nn.Module, TrainConfig]:
     """The trained models of a checkpoint (no LDR from a direct run) and its config."""
     checkpoint = torch.load(path, map_location="cpu")
     config = TrainConfig(**checkpoint["config"])
-    lpr = LPR(LPRConfig(**checkpoint["model_args"]["lpr"]))
+    lpr = build_lpr(config, checkpoint["model_args"]["lpr"])
     lpr.load_state_dict(checkpoint["lpr"])
     ldr = None
     if checkpoint["ldr"] is not None:
@@ -267,13 +288,14 @@ def run(config: TrainConfig) -> list[dict]:
     if checkpoint:
         # The architecture is the checkpoint's, whatever the preset says now.
         ldr_config = LDRConfig(**checkpoint["model_args"]["ldr"])
-        lpr_config = LPRConfig(**checkpoint["model_args"]["lpr"])
+        lpr = build_lpr(config, checkpoint["model_args"]["lpr"])
     else:
-        chosen = PRESETS[config.preset]
-        ldr_config, lpr_config = chosen.ldr, dataclasses.replace(chosen.lpr, height=projection.height)
+        ldr_config = PRESETS[config.preset].ldr
+        lpr = build_lpr(config, dataclasses.asdict(lpr_config_of(config, projection.height)))
+    lpr_config = lpr.config
     uses_ldr = config.mode != "direct"
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None
-    lpr = LPR(lpr_config).to(config.device)
+    lpr = lpr.to(config.device)
     ldr_optimiser = (
         torch.optim.AdamW(ldr.parameters(), config.lr_ldr, weight_decay=config.weight_decay) if ldr else None
     )

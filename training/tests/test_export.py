@@ -48,3 +48,12 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(tmp_path, tiny_l
 
     timing = latency(tmp_path / "lpr.onnx", images[:1].numpy(), "cpu", runs=3)
     assert timing["provider"] == "CPUExecutionProvider" and 0 < timing["min_ms"] <= timing["median_ms"]
+
+
+def test_a_direct_run_exports_its_lpr_alone_and_no_stale_ldr_stays(tmp_path, tiny_ldr, tiny_lpr):
+    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
+    export(tiny_ldr, tiny_lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
+    manifest = export(None, tiny_lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
+    assert list(manifest["graphs"]) == ["lpr"] and list(manifest["config"]) == ["lpr"]
+    assert list(manifest["parity"]) == ["descriptor"] and manifest["parity"]["descriptor"] <= 1e-4
+    assert not (tmp_path / "ldr.onnx").exists()

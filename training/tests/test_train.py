@@ -13,7 +13,7 @@ import torch
 from itdnet_training.data import ImageCache, Split
 from itdnet_training.datasets import open_sequence
 from itdnet_training.losses import reconstruction_loss
-from itdnet_training.models import LDR, LPR, PRESETS
+from itdnet_training.models import LDR, LPR, PRESETS, OverlapTransformer
 from itdnet_training.projection import Projection
 from itdnet_training.train import (
     ConfigError,
@@ -153,3 +153,16 @@ def test_training_runs_under_torchrun_with_two_processes(tmp_path, tiny_kitti):
     assert [r["trained"] for r in history] == ["ldr", "lpr"]
     # Only rank 0 logs: one record line per epoch.
     assert sum(line.startswith('{"epoch"') for line in result.stdout.splitlines()) == 2
+
+
+def test_overlaptransformer_baseline_trains_and_reloads_from_its_checkpoint(tmp_path, tiny_kitti):
+    # OverlapTransformer's stem collapses 64 rows: full-height images of 64 columns.
+    config = tiny_config(tiny_kitti, tmp_path, mode="direct", lpr_model="ot", rows=64, epochs=1, steps=2)
+    history = run(config)
+    assert [r["trained"] for r in history] == ["lpr"] and "recall@1" in history[0]
+    ldr, lpr, loaded = load_checkpoint(tmp_path / "ckpt.pt")
+    assert ldr is None and isinstance(lpr, OverlapTransformer) and loaded.lpr_model == "ot"
+    saved = torch.load(tmp_path / "ckpt.pt")["lpr"]
+    assert all(torch.equal(v, saved[k]) for k, v in lpr.state_dict().items())
+    with pytest.raises(ConfigError, match="unknown lpr_model 'vgg'"):
+        run(dataclasses.replace(config, lpr_model="vgg"))

@@ -120,6 +120,9 @@ def place_recognition(
     }
 
 
+SSIM_CHUNK = 16  # channel images per convolution
+
+
 def ssim(restored: np.ndarray, clean: np.ndarray, data_range: float = 2.0) -> float:
     """Mean SSIM (Wang et al. 2004: 11 x 11 Gaussian window, sigma 1.5, K1 0.01, K2 0.03,
     valid positions only) over images (B, C, H, W) or (C, H, W), each channel alone.
@@ -136,11 +139,19 @@ def ssim(restored: np.ndarray, clean: np.ndarray, data_range: float = 2.0) -> fl
     def blur(t: torch.Tensor) -> torch.Tensor:
         return F.conv2d(t, window)
 
-    mx, my = blur(x), blur(y)
-    vx, vy, cov = blur(x * x) - mx * mx, blur(y * y) - my * my, blur(x * y) - mx * my
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    s = ((2 * mx * my + c1) * (2 * cov + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
-    return float(s.mean())
+    # A few images at a time: a float64 convolution unfolds its input 121-fold (a 551-scan
+    # test set at 64 x 256 would take 15 GB at once). Every image has as many positions,
+    # so the mean is the mean of the chunks' sums.
+    total = 0.0
+    for k in range(0, len(x), SSIM_CHUNK):
+        a, b = x[k : k + SSIM_CHUNK], y[k : k + SSIM_CHUNK]
+        mx, my = blur(a), blur(b)
+        vx, vy, cov = blur(a * a) - mx * mx, blur(b * b) - my * my, blur(a * b) - mx * my
+        s = ((2 * mx * my + c1) * (2 * cov + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+        total += float(s.sum())
+    positions = (x.shape[-2] - 10) * (x.shape[-1] - 10)
+    return total / (len(x) * positions)
 
 
 def fss(restored: np.ndarray, clean: np.ndarray) -> float:

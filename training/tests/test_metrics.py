@@ -89,6 +89,14 @@ def test_ssim_of_an_image_with_itself_is_one_and_of_constants_follows_the_formul
         ssim(image, image[:1])
 
 
+def test_ssim_of_many_images_is_the_mean_of_each_images_ssim():
+    # More channel images than one convolution takes (SSIM_CHUNK): the chunks must add up.
+    rng = np.random.default_rng(1)
+    restored, clean = rng.uniform(-1, 1, size=(2, 20, 2, 16, 32))
+    each = [ssim(restored[i, c], clean[i, c]) for i in range(20) for c in range(2)]
+    assert ssim(restored, clean) == pytest.approx(np.mean(each), abs=1e-12)
+
+
 def test_fss_is_the_mean_cosine_between_restored_and_clean_descriptors():
     restored = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
     clean = np.array([[2.0, 0.0], [1.0, 0.0], [1.0, 0.0]])

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .datasets import DatasetError, KittiSequence
+from .datasets import DatasetError
 from .points import read
 from .projection import Projection
 
@@ -45,39 +45,41 @@ class ImageCache:
     def _file(self, scan: Path) -> Path:
         return self.folder / (hashlib.sha256(str(scan.resolve()).encode()).hexdigest()[:24] + ".npy")
 
-    def get(self, scan: Path) -> np.ndarray:
+    def get(self, scan: Path, fmt: str = "kitti") -> np.ndarray:
+        """The range image of a scan file in point format `fmt`."""
         if scan not in self.memory:
             cached = self.folder and self._file(scan)
             if cached and cached.exists():
                 self.memory[scan] = np.load(cached)
             else:
-                self.memory[scan] = self.projection.project(read(scan, "kitti"))
+                self.memory[scan] = self.projection.project(read(scan, fmt))
                 if cached:
                     cached.parent.mkdir(parents=True, exist_ok=True)
                     np.save(cached.with_suffix(".tmp.npy"), self.memory[scan])
                     cached.with_suffix(".tmp.npy").rename(cached)
         return self.memory[scan]
 
-    def warm(self, scans: list[Path], workers: int = 2) -> None:
-        """Projects the scans not cached yet in `workers` processes, with a progress bar."""
-        missing = [s for s in dict.fromkeys(scans) if s not in self.memory]
+    def warm(self, scans: list[tuple[Path, str]], workers: int = 2) -> None:
+        """Projects the (scan, format) not cached yet in `workers` processes, with a progress bar."""
+        missing = [(s, f) for s, f in dict.fromkeys(scans) if s not in self.memory]
         if self.folder:
-            for scan in [s for s in missing if self._file(s).exists()]:
+            for scan, _ in [(s, f) for s, f in missing if self._file(s).exists()]:
                 self.memory[scan] = np.load(self._file(scan))
-            missing = [s for s in missing if s not in self.memory]
+            missing = [(s, f) for s, f in missing if s not in self.memory]
         if not missing:
             return
         with ProcessPoolExecutor(workers) as pool:
-            images = pool.map(_project, [self.projection] * len(missing), missing, chunksize=16)
-            for scan, image in tqdm(zip(missing, images, strict=True), total=len(missing), desc="projecting"):
+            paths, formats = zip(*missing, strict=True)
+            images = pool.map(_project, [self.projection] * len(missing), paths, formats, chunksize=16)
+            for scan, image in tqdm(zip(paths, images, strict=True), total=len(missing), desc="projecting"):
                 self.memory[scan] = image
                 if self.folder:
                     self._file(scan).parent.mkdir(parents=True, exist_ok=True)
                     np.save(self._file(scan), image)
 
 
-def _project(projection: Projection, scan: Path) -> np.ndarray:
-    return projection.project(read(scan, "kitti"))
+def _project(projection: Projection, scan: Path, fmt: str) -> np.ndarray:
+    return projection.project(read(scan, fmt))
 
 
 class Split:
@@ -85,8 +87,8 @@ class Split:
 
     def __init__(
         self,
-        clean: KittiSequence,
-        degraded: KittiSequence,
+        clean,
+        degraded,
         images: ImageCache,
         stride: int = 1,
     ):
@@ -114,11 +116,12 @@ class Split:
         return self.clean.scans[self.clean_indices[i]]
 
     def image(self, i: int, degraded: bool) -> np.ndarray:
-        return self.images.get(self.scan(i, degraded))
+        return self.images.get(self.scan(i, degraded), (self.degraded if degraded else self.clean).format)
 
-    def scans(self) -> list[Path]:
-        """Every scan the split reads, clean and degraded."""
-        return [self.scan(i, d) for i in range(len(self)) for d in (False, True)]
+    def scans(self) -> list[tuple[Path, str]]:
+        """Every scan the split reads, clean and degraded, with its point format."""
+        sources = {False: self.clean, True: self.degraded}
+        return [(self.scan(i, d), sources[d].format) for i in range(len(self)) for d in sources]
 
 
 def mine(positions: np.ndarray, pos_m: float, neg_m: float) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -70,10 +70,10 @@ def test_image_cache_on_disk_gives_back_the_projection_and_is_keyed_by_it(tmp_pa
     clean, _ = tiny_kitti
     scans = open_sequence("kitti", clean, "00").scans[:2]
     projection = Projection.preset("hdl64")
-    ImageCache(projection, tmp_path).warm(scans, workers=2)
+    ImageCache(projection, tmp_path).warm([(s, "kitti") for s in scans], workers=2)
     assert len(list(tmp_path.rglob("*.npy"))) == 2
     reread = ImageCache(projection, tmp_path)
-    reread.warm(scans, workers=2)  # from disk, no projection
+    reread.warm([(s, "kitti") for s in scans], workers=2)  # from disk, no projection
     expected = projection.project(read(scans[0], "kitti"))
     assert np.array_equal(reread.get(scans[0]), expected)
     smaller = dataclasses.replace(projection, width=512)

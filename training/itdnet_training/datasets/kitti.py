@@ -34,6 +34,8 @@ class KittiSequence:
     """One sequence: `len`, `[i]` -> `Scan`, `frames` (frame numbers) and `positions`
     (the protocol's positions: the left camera's, as the published revisit counts use)."""
 
+    format = "kitti"
+
     def __init__(self, root: str | Path, sequence: str) -> None:
         self.directory = Path(root) / "sequences" / sequence
         for name in ("velodyne", "poses.txt", "calib.txt", "times.txt"):
@@ -57,4 +59,4 @@ class KittiSequence:
         return len(self.scans)
 
     def __getitem__(self, i: int) -> Scan:
-        return Scan(points.read(self.scans[i], "kitti"), float(self.times[i]), self.poses[i])
+        return Scan(points.read(self.scans[i], self.format), float(self.times[i]), self.poses[i])

@@ -22,8 +22,8 @@ test: lint
 lint: system venv
 	cargo fmt --check
 	cargo clippy --all-targets -- -D warnings
-	$(VENV)/bin/ruff check training
-	$(VENV)/bin/ruff format --check training
+	$(VENV)/bin/ruff check training scripts
+	$(VENV)/bin/ruff format --check training scripts
 
 # Installs only what is missing; apt-get update runs only then.
 system:

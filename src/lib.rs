@@ -6,7 +6,7 @@
 //! scans with fog, rain, snow, wet ground and sensor corruptions; [`descriptor`] turns scans into vectors (Scan Context, and the
 //! ITDNet engine through the same seam); [`map`] keeps described scans with their poses in
 //! a persistent faiss index + SQLite store; [`place`] builds maps from datasets and
-//! answers "where am I?"; [`figure`] and [`npy`] write what people and the Python half read.
+//! answers "where am I?"; [`eval`] runs the paper's benchmarks through the real graphs; [`figure`] and [`npy`] write what people and the Python half read.
 //!
 //! ```no_run
 //! use itdnet::lidar::{points, projection::Projection};
@@ -22,6 +22,7 @@
 #![deny(missing_docs)]
 
 pub mod descriptor;
+pub mod eval;
 pub mod figure;
 pub mod lidar;
 pub mod map;

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use cli::{map, project, simulate, weather};
+use cli::{eval, map, project, simulate, weather};
 
 /// LiDAR place recognition that keeps working in snow, fog and rain.
 #[derive(Parser)]
@@ -26,6 +26,8 @@ enum Command {
     Map(map::MapCommand),
     /// Find where a scan was taken: the nearest places of a map, as JSON on stdout.
     Query(map::QueryArgs),
+    /// Evaluate place recognition under weather with the paper's protocols: table + figures.
+    Eval(eval::EvalArgs),
     /// Render a synthetic twin dataset in the KITTI odometry layout (docs/simulator.md).
     Simulate(simulate::SimulateArgs),
     /// Compare twin scans with the real KITTI scans: a markdown report and a PNG.
@@ -41,7 +43,8 @@ enum Command {
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,ort=warn".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
             map::map_build(args).context("itdnet map build")
         }
         Command::Query(args) => map::run_query(args).context("itdnet query"),
+        Command::Eval(args) => eval::eval(args).context("itdnet eval"),
         Command::Simulate(args) => simulate::simulate(args).context("itdnet simulate"),
         Command::Realism(args) => simulate::realism(args).context("itdnet realism"),
         Command::Weather(args) => weather::weather(args).context("itdnet weather"),

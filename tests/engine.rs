@@ -1,14 +1,18 @@
 //! The engine loads a fresh export of the `small` preset (graphs + manifest written by
-//! `training/itdnet_training/export.py`), checks it, and describes real scans.
+//! `training/itdnet_training/export.py`), checks it, and describes real scans; the ITDNet
+//! descriptor wraps it; the OpenVINO bf16 provider agrees with the CPU provider's fp32.
 
 mod common;
 
 use std::path::Path;
+use std::sync::OnceLock;
 
-use itdnet::lidar::points::{self, Format, Limits};
+use itdnet::descriptor::itdnet::Itdnet;
+use itdnet::descriptor::{self, Describe, DescriptorOptions};
+use itdnet::lidar::points::{self, Format, Limits, PointCloud};
 use itdnet::model::engine::{Engine, EngineError};
 use itdnet::model::manifest::ManifestError;
-use itdnet::model::runtime::SessionConfig;
+use itdnet::model::runtime::{Provider, SessionConfig};
 
 fn export(out: &Path) {
     let status = std::process::Command::new(common::python())
@@ -29,19 +33,48 @@ fn export(out: &Path) {
     assert!(status.success(), "the export failed");
 }
 
+/// One export for every test of this file (an export takes tens of seconds).
+fn exported() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        export(dir.path());
+        dir
+    })
+    .path()
+}
+
+fn real_clouds(n: usize) -> Vec<PointCloud> {
+    common::real_scans()
+        .iter()
+        .take(n)
+        .map(|(_, _, path)| points::read(path, Format::KittiBin, Limits::default()).unwrap())
+        .collect()
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| f64::from(x) * f64::from(y))
+        .sum();
+    let n = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+    dot / (n(a) * n(b))
+}
+
 #[test]
 fn exported_graphs_load_and_describe_real_scans_batch_independently() {
     let dir = tempfile::tempdir().unwrap();
-    export(dir.path());
-    let mut engine = Engine::load(dir.path(), &SessionConfig::default()).unwrap();
+    for name in ["manifest.json", "ldr.onnx", "lpr.onnx"] {
+        std::fs::copy(exported().join(name), dir.path().join(name)).unwrap();
+    }
+    let cpu = SessionConfig::with_provider(Provider::Cpu);
+    let mut engine = Engine::load(dir.path(), &cpu).unwrap();
+    assert_eq!(engine.providers(), (Provider::Cpu, Provider::Cpu));
     let size = engine.manifest().descriptor_size;
-    let images: Vec<_> = common::real_scans()
+    let images: Vec<_> = real_clouds(2)
         .iter()
-        .take(2)
-        .map(|(_, _, path)| {
-            let cloud = points::read(path, Format::KittiBin, Limits::default()).unwrap();
-            engine.projection().project(&cloud)
-        })
+        .map(|cloud| engine.projection().project(cloud))
         .collect();
 
     let restored = engine.restore(&images).unwrap();
@@ -71,11 +104,89 @@ fn exported_graphs_load_and_describe_real_scans_batch_independently() {
     let mut bytes = std::fs::read(&lpr).unwrap();
     bytes.push(0);
     std::fs::write(&lpr, bytes).unwrap();
-    let err = Engine::load(dir.path(), &SessionConfig::default())
-        .err()
-        .unwrap();
+    let err = Engine::load(dir.path(), &cpu).err().unwrap();
     assert!(
         matches!(err, EngineError::Manifest(ManifestError::Mismatch { .. })),
         "{err}"
     );
+}
+
+#[test]
+fn openvino_bf16_descriptors_match_cpu_fp32() {
+    let mut cpu = Engine::load(exported(), &SessionConfig::with_provider(Provider::Cpu)).unwrap();
+    let mut openvino = Engine::load(
+        exported(),
+        &SessionConfig::with_provider(Provider::OpenVino),
+    )
+    .unwrap();
+    // The project's environment has the onnxruntime-openvino wheel (DESIGN.md): a fallback
+    // here would make this test compare the CPU provider with itself.
+    assert_eq!(
+        openvino.providers(),
+        (Provider::OpenVino, Provider::OpenVino),
+        "the OpenVINO provider did not register"
+    );
+    let images: Vec<_> = real_clouds(4)
+        .iter()
+        .map(|cloud| cpu.projection().project(cloud))
+        .collect();
+    let direct = (
+        cpu.describe(&images).unwrap(),
+        openvino.describe(&images).unwrap(),
+    );
+    let (cpu_restored, openvino_restored) = (
+        cpu.restore(&images).unwrap(),
+        openvino.restore(&images).unwrap(),
+    );
+    let restored = (
+        cpu.describe(&cpu_restored).unwrap(),
+        openvino.describe(&openvino_restored).unwrap(),
+    );
+    for (fp32, bf16) in [direct, restored] {
+        for (a, b) in fp32.iter().zip(&bf16) {
+            let c = cosine(a, b);
+            assert!(c >= 0.999, "OpenVINO bf16 vs CPU fp32 cosine {c}");
+        }
+    }
+}
+
+#[test]
+fn itdnet_descriptor_batches_equal_single_scans_and_take_the_manifest() {
+    let options = DescriptorOptions {
+        models: Some(exported().to_owned()),
+        session: SessionConfig::with_provider(Provider::Cpu),
+        restore: true,
+    };
+    let mut net = descriptor::by_name("itdnet", &options).unwrap();
+    let manifest = Engine::load(exported(), &options.session)
+        .unwrap()
+        .manifest()
+        .clone();
+    assert_eq!(net.name(), "itdnet");
+    assert_eq!(net.dim(), manifest.descriptor_size);
+    assert_eq!(net.threshold(), manifest.match_threshold);
+    let clouds = real_clouds(3);
+    let batch = net.describe_batch(&clouds).unwrap();
+    assert_eq!(batch.len(), 3);
+    for (cloud, batched) in clouds.iter().zip(&batch) {
+        let single = net.describe(cloud).unwrap();
+        let worst = single
+            .iter()
+            .zip(batched)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(
+            worst < 1e-5,
+            "batched and single descriptors differ by {worst}"
+        );
+    }
+    // Restoring changes what the LPR sees: the LPR alone gives other descriptors.
+    let mut plain = Itdnet::load(exported(), &options.session, false).unwrap();
+    let unrestored = plain.describe_batch(&clouds).unwrap();
+    assert_ne!(unrestored[0], batch[0]);
+
+    let missing = descriptor::by_name("itdnet", &DescriptorOptions::default())
+        .err()
+        .unwrap();
+    assert!(missing.to_string().contains("--models"), "{missing}");
 }

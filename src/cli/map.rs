@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 use clap::Subcommand;
+
+use super::models::ModelArgs;
 use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
@@ -41,6 +43,12 @@ pub struct BuildArgs {
     /// faiss search parameters, e.g. nprobe=64 or efSearch=128.
     #[arg(long, default_value = "")]
     search_params: String,
+    /// With --descriptor itdnet: restore each scan (LDR) before describing it; a map is
+    /// normally built from clean scans, described by the LPR alone.
+    #[arg(long)]
+    restore: bool,
+    #[command(flatten)]
+    model: ModelArgs,
 }
 
 #[derive(clap::Args)]
@@ -56,9 +64,16 @@ pub struct QueryArgs {
     /// Places to return.
     #[arg(long, default_value_t = 5)]
     k: usize,
-    /// Match threshold on the top distance; by default the descriptor's (Scan Context 0.13).
+    /// Match threshold on the top distance; by default the descriptor's (Scan Context 0.13,
+    /// ITDNet the manifest's).
     #[arg(long)]
     threshold: Option<f32>,
+    /// With an "itdnet" map: describe the scan by the LPR alone, without restoring it
+    /// (LDR) first; restoring is the default, as a query may come in any weather.
+    #[arg(long)]
+    no_restore: bool,
+    #[command(flatten)]
+    model: ModelArgs,
 }
 
 pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
@@ -73,6 +88,7 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
         &args.dataset,
         &args.seq,
         &args.descriptor,
+        &args.model.descriptor_options(args.restore),
         &options,
     )?;
     println!("{}", serde_json::to_string(&report)?);
@@ -86,6 +102,7 @@ pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
         &args.scan,
         args.k,
         args.threshold,
+        &args.model.descriptor_options(!args.no_restore),
     )?;
     println!("{}", serde_json::to_string_pretty(&answer)?);
     Ok(())

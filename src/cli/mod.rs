@@ -1,6 +1,8 @@
 //! One file per command: its arguments (clap) and the glue that calls the library.
 
+pub mod eval;
 pub mod map;
+pub mod models;
 pub mod project;
 pub mod simulate;
 pub mod weather;

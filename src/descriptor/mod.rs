@@ -2,14 +2,23 @@
 //!
 //! [`Describe`] is the seam between a descriptor and the rest: Scan Context
 //! ([`scancontext`]) is one implementation; the ITDNet engine (LDR + LPR through ONNX
-//! Runtime) plugs in as another. A map records the name of the descriptor it was built
+//! Runtime, [`itdnet`]) is another. A map records the name of the descriptor it was built
 //! with, and [`by_name`] gives it back for querying.
 
+pub mod itdnet;
 pub mod scancontext;
 
+use std::path::PathBuf;
+
+use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::lidar::points::PointCloud;
+use crate::model::engine::EngineError;
+use crate::model::runtime::SessionConfig;
+
+/// The descriptors [`by_name`] knows.
+pub const KNOWN: &str = "scancontext, itdnet";
 
 /// Why a scan could not be described.
 #[derive(Debug, Error)]
@@ -22,6 +31,15 @@ pub enum DescribeError {
         /// The names known.
         known: &'static str,
     },
+    /// A learned descriptor was asked for without the folder of its graphs.
+    #[error("the descriptor '{name}' needs its graphs: give the export's folder with --models")]
+    ModelsRequired {
+        /// The descriptor.
+        name: String,
+    },
+    /// The ITDNet engine could not load or run.
+    #[error(transparent)]
+    Engine(#[from] EngineError),
     /// The scan holds nothing the descriptor can see.
     #[error("no point within the descriptor's range ({reason})")]
     NothingInRange {
@@ -59,6 +77,12 @@ pub trait Describe {
     /// Top-1 distances at or below this are a match.
     fn threshold(&self) -> f32;
 
+    /// The descriptors of many scans, in order. One at a time by default; a descriptor
+    /// that gains from batches (a graph call per batch, not per scan) overrides it.
+    fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
+        clouds.iter().map(|c| self.describe(c)).collect()
+    }
+
     /// Length of [`Describe::key`].
     fn key_dim(&self) -> usize {
         self.dim()
@@ -77,13 +101,50 @@ pub trait Describe {
     }
 }
 
-/// The descriptor a map built with `name` is queried with.
-pub fn by_name(name: &str) -> Result<Box<dyn Describe>, DescribeError> {
+/// What a descriptor needs beyond its name: the learned one needs its graphs.
+#[derive(Clone, Debug, Default)]
+pub struct DescriptorOptions {
+    /// The export folder (`manifest.json`, `ldr.onnx`, `lpr.onnx`) for "itdnet".
+    pub models: Option<PathBuf>,
+    /// How its sessions run (provider, threads).
+    pub session: SessionConfig,
+    /// Whether it restores scans (LDR) before describing them (weather queries).
+    pub restore: bool,
+}
+
+/// The descriptor of this name (a map's recorded one, or the user's choice).
+pub fn by_name(
+    name: &str,
+    options: &DescriptorOptions,
+) -> Result<Box<dyn Describe + Send>, DescribeError> {
     match name {
         scancontext::NAME => Ok(Box::new(scancontext::ScanContext::default())),
+        itdnet::NAME => {
+            let models =
+                options
+                    .models
+                    .as_deref()
+                    .ok_or_else(|| DescribeError::ModelsRequired {
+                        name: name.to_owned(),
+                    })?;
+            Ok(Box::new(itdnet::Itdnet::load(
+                models,
+                &options.session,
+                options.restore,
+            )?))
+        }
         _ => Err(DescribeError::Unknown {
             name: name.to_owned(),
-            known: scancontext::NAME,
+            known: KNOWN,
         }),
     }
+}
+
+/// Describes clouds in parallel with a descriptor that needs no mutable state per scan;
+/// Scan Context's batch path.
+pub(crate) fn par_describe<F>(clouds: &[PointCloud], f: F) -> Result<Vec<Vec<f32>>, DescribeError>
+where
+    F: Fn(&PointCloud) -> Result<Vec<f32>, DescribeError> + Sync + Send,
+{
+    clouds.par_iter().map(f).collect()
 }

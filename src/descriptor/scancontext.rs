@@ -185,16 +185,13 @@ impl Describe for ScanContext {
 
     /// The rings x sectors matrix; refused when no bin holds a point above the ground.
     fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
-        let matrix = self.matrix(cloud);
-        if matrix.iter().all(|&v| v == 0.0) {
-            return Err(DescribeError::NothingInRange {
-                reason: format!(
-                    "Scan Context bins points within {} m and above {} m below the sensor",
-                    self.max_range, self.sensor_height
-                ),
-            });
-        }
-        Ok(matrix)
+        self.checked_matrix(cloud)
+    }
+
+    /// Scans in parallel: one matrix needs no state but the geometry.
+    fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
+        let this = &*self;
+        super::par_describe(clouds, |c| this.checked_matrix(c))
     }
 
     fn threshold(&self) -> f32 {
@@ -211,6 +208,22 @@ impl Describe for ScanContext {
 
     fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
         Some(self.distance(query, candidate))
+    }
+}
+
+impl ScanContext {
+    /// [`ScanContext::matrix`], refused when no bin holds a point above the ground.
+    fn checked_matrix(&self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
+        let matrix = self.matrix(cloud);
+        if matrix.iter().all(|&v| v == 0.0) {
+            return Err(DescribeError::NothingInRange {
+                reason: format!(
+                    "Scan Context bins points within {} m and above {} m below the sensor",
+                    self.max_range, self.sensor_height
+                ),
+            });
+        }
+        Ok(matrix)
     }
 }
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use super::manifest::{GraphSpec, Manifest, ManifestError};
-use super::runtime::{Graph, RuntimeError, SessionConfig};
+use super::runtime::{Graph, Provider, RuntimeError, SessionConfig};
 use crate::lidar::projection::{Projection, RangeImage};
 
 /// Why the engine could not load or run.
@@ -132,6 +132,11 @@ impl Engine {
     /// The manifest the graphs came with.
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
+    }
+
+    /// The providers that actually run the LDR and the LPR (after any fallback).
+    pub fn providers(&self) -> (Provider, Provider) {
+        (self.ldr.provider(), self.lpr.provider())
     }
 
     /// The projection scans must go through before they reach the graphs.

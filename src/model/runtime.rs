@@ -8,9 +8,11 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use ort::environment::Environment;
+use ort::ep::ArbitrarilyConfigurableExecutionProvider;
 use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::value::{TensorElementType, TensorRef};
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// The environment variable naming the ONNX Runtime shared library.
@@ -114,13 +116,57 @@ pub fn environment() -> Result<&'static Environment, RuntimeError> {
     })
 }
 
+/// Which ONNX Runtime execution provider runs a graph.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Provider {
+    /// ONNX Runtime's own CPU kernels, in fp32: exact, and available in every build.
+    Cpu,
+    /// The OpenVINO provider on the CPU with the bf16 inference precision hint: ~4x faster
+    /// on these AMX-BF16 cores (DESIGN.md, 8.8 vs 34.4 ms for LDR + LPR at 64 x 1024),
+    /// descriptors within cosine 0.999 of fp32. Falls back to [`Provider::Cpu`], with a
+    /// warning, where the library has no OpenVINO provider.
+    #[default]
+    OpenVino,
+}
+
+impl Provider {
+    /// The name the command line and logs use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Provider::Cpu => "cpu",
+            Provider::OpenVino => "openvino",
+        }
+    }
+}
+
+impl std::fmt::Display for Provider {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Provider {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "cpu" => Ok(Provider::Cpu),
+            "openvino" => Ok(Provider::OpenVino),
+            _ => Err(format!("unknown provider '{s}' (known: cpu, openvino)")),
+        }
+    }
+}
+
 /// How sessions run.
 #[derive(Clone, Debug)]
 pub struct SessionConfig {
-    /// Threads for one operator; the machine has 2 cores.
+    /// Threads for one operator (and OpenVINO's inference threads); the machine has 2 cores.
     pub intra_threads: usize,
     /// Graph optimisation level 0 (none) to 3 (all).
     pub optimization_level: u8,
+    /// The execution provider asked for; [`Graph::provider`] says which one runs.
+    pub provider: Provider,
 }
 
 impl Default for SessionConfig {
@@ -128,13 +174,41 @@ impl Default for SessionConfig {
         Self {
             intra_threads: 2,
             optimization_level: 3,
+            provider: Provider::default(),
         }
     }
+}
+
+impl SessionConfig {
+    /// The default configuration on `provider`.
+    pub fn with_provider(provider: Provider) -> Self {
+        Self {
+            provider,
+            ..Self::default()
+        }
+    }
+}
+
+/// The OpenVINO provider as DESIGN.md verified it: device CPU, bf16 precision hint,
+/// `threads` inference threads. An unknown key here makes registration fail (caught).
+fn openvino(threads: usize) -> ort::ep::ExecutionProviderDispatch {
+    let load_config = serde_json::json!({
+        "CPU": {
+            "INFERENCE_PRECISION_HINT": "bf16",
+            "INFERENCE_NUM_THREADS": threads.to_string(),
+        }
+    });
+    ort::ep::OpenVINO::default()
+        .with_device_type("CPU")
+        .with_arbitrary_config("load_config", load_config.to_string())
+        .build()
+        .error_on_failure()
 }
 
 /// A graph with one f32 input and one f32 output.
 pub struct Graph {
     session: Session,
+    provider: Provider,
     name: String,
     input: String,
     output: String,
@@ -153,6 +227,10 @@ fn f32_shape(outlet: &ort::value::Outlet) -> Result<Vec<i64>, String> {
 
 impl Graph {
     /// Loads a graph file, checking that it has one input and at least one output.
+    ///
+    /// With [`Provider::OpenVino`] asked for, a provider that does not register, or a
+    /// session it cannot build, is logged and the graph loads on the CPU provider instead:
+    /// a slower engine is better than none, and the log line says which one runs.
     pub fn load(path: &Path, config: &SessionConfig) -> Result<Self, RuntimeError> {
         let env = environment()?;
         let fail = |reason: String| RuntimeError::GraphLoad {
@@ -165,11 +243,45 @@ impl Graph {
             2 => GraphOptimizationLevel::Level2,
             _ => GraphOptimizationLevel::Level3,
         };
-        let session = Session::builder(env)
-            .and_then(|b| Ok(b.with_optimization_level(level)?))
-            .and_then(|b| Ok(b.with_intra_threads(config.intra_threads)?))
-            .and_then(|mut b| b.commit_from_file(path))
-            .map_err(|e| fail(e.to_string()))?;
+        let builder = || -> Result<SessionBuilder, RuntimeError> {
+            Session::builder(env)
+                .and_then(|b| Ok(b.with_optimization_level(level)?))
+                .and_then(|b| Ok(b.with_intra_threads(config.intra_threads)?))
+                .map_err(|e| fail(e.to_string()))
+        };
+        let file = path.display();
+        let mut openvino_session = None;
+        if config.provider == Provider::OpenVino {
+            match builder()?.with_execution_providers([openvino(config.intra_threads)]) {
+                Err(e) => tracing::warn!(
+                    graph = %file,
+                    "the OpenVINO provider did not register ({e}); running on the CPU provider"
+                ),
+                Ok(mut b) => match b.commit_from_file(path) {
+                    Ok(session) => openvino_session = Some(session),
+                    Err(e) => tracing::warn!(
+                        graph = %file,
+                        "no OpenVINO session ({e}); running on the CPU provider"
+                    ),
+                },
+            }
+        }
+        let (session, provider) = match openvino_session {
+            Some(session) => (session, Provider::OpenVino),
+            None => (
+                builder()?
+                    .commit_from_file(path)
+                    .map_err(|e| fail(e.to_string()))?,
+                Provider::Cpu,
+            ),
+        };
+        tracing::info!(
+            graph = %file,
+            provider = provider.name(),
+            precision = if provider == Provider::OpenVino { "bf16" } else { "fp32" },
+            threads = config.intra_threads,
+            "graph loaded"
+        );
         let [input] = session.inputs() else {
             return Err(fail(format!(
                 "{} inputs where one is expected",
@@ -189,7 +301,13 @@ impl Graph {
             input_shape: f32_shape(input).map_err(fail)?,
             output_shape: f32_shape(output).map_err(fail)?,
             session,
+            provider,
         })
+    }
+
+    /// The provider that actually runs this graph (after any fallback).
+    pub fn provider(&self) -> Provider {
+        self.provider
     }
 
     /// The input tensor's name.

@@ -1,12 +1,18 @@
 //! Building a map from a KITTI-layout sequence: every `stride`-th scan, described, with
 //! its pose and time, under the frame id `SEQ/FRAME` (so a second build adds nothing).
+//!
+//! Scans go in chunks of [`CHUNK`]: decoded in parallel (rayon), then described with
+//! [`Describe::describe_batch`], so that a learned descriptor runs its graphs on batches.
 
 use std::path::Path;
+use std::time::Instant;
 
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::PlaceError;
-use crate::descriptor::{self, Describe};
+use crate::descriptor::{self, Describe, DescriptorOptions};
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Limits;
 use crate::map::{IndexSpec, MapSpec, Maps, Place, Scan};
@@ -39,6 +45,24 @@ pub struct BuildReport {
     pub present: usize,
     /// Scans the map holds now.
     pub total: usize,
+    /// Wall time of decoding and describing, seconds (adding and snapshotting excluded).
+    pub describe_seconds: f64,
+    /// Scans described per second of that time.
+    pub scans_per_second: f64,
+}
+
+/// Scans decoded and described together: a few graph batches, a few MB of clouds.
+pub const CHUNK: usize = 64;
+
+/// A progress bar on stderr for `len` scans (hidden when stderr is not a terminal).
+pub fn progress(len: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) = ProgressStyle::with_template(&format!(
+        "{{bar:40}} {{pos}}/{{len}} {what}, {{per_sec}}, eta {{eta}}"
+    )) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 /// Describes a sequence's scans into a map of `maps` (created if missing) and snapshots
@@ -64,31 +88,50 @@ pub fn build_from_kitti(
         .step_by(options.stride.max(1))
         .collect();
     let mut scans = Vec::with_capacity(frames.len());
-    for (i, frame) in frames.iter().enumerate() {
-        let cloud = sequence.read(frame, options.limits)?;
-        let descriptor = describer
-            .describe(&cloud)
-            .map_err(|cause| PlaceError::Describe {
-                scan: frame.path.display().to_string(),
-                cause,
-            })?;
-        let key = describer.key(&descriptor);
-        let place = Place {
-            frame_id: format!("{seq}/{:06}", frame.index),
-            sequence: seq.to_owned(),
-            frame: frame.index,
-            timestamp: frame.timestamp,
-            pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
-        };
-        scans.push(Scan {
-            place,
-            descriptor: (key != descriptor).then_some(descriptor),
-            key,
-        });
-        if (i + 1) % 500 == 0 {
-            tracing::info!(described = i + 1, of = frames.len(), "describing");
+    let bar = progress(frames.len(), "scans described");
+    let started = Instant::now();
+    for chunk in frames.chunks(CHUNK) {
+        let clouds = chunk
+            .par_iter()
+            .map(|frame| sequence.read(frame, options.limits))
+            .collect::<Result<Vec<_>, _>>()?;
+        let descriptors =
+            describer
+                .describe_batch(&clouds)
+                .map_err(|cause| PlaceError::Describe {
+                    scan: format!(
+                        "{} (frames {} to {})",
+                        sequence.name,
+                        chunk[0].index,
+                        chunk[chunk.len() - 1].index
+                    ),
+                    cause,
+                })?;
+        for (frame, descriptor) in chunk.iter().zip(descriptors) {
+            let key = describer.key(&descriptor);
+            let place = Place {
+                frame_id: format!("{seq}/{:06}", frame.index),
+                sequence: seq.to_owned(),
+                frame: frame.index,
+                timestamp: frame.timestamp,
+                pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
+            };
+            scans.push(Scan {
+                place,
+                descriptor: (key != descriptor).then_some(descriptor),
+                key,
+            });
         }
+        bar.inc(chunk.len() as u64);
     }
+    bar.finish_and_clear();
+    let describe_seconds = started.elapsed().as_secs_f64();
+    tracing::info!(
+        scans = scans.len(),
+        seconds = describe_seconds,
+        per_second = scans.len() as f64 / describe_seconds.max(1e-9),
+        "described"
+    );
     let report = maps.add(&options.name, &scans)?;
     maps.snapshot(&options.name)?;
     Ok(BuildReport {
@@ -98,19 +141,23 @@ pub fn build_from_kitti(
         added: report.added,
         present: report.present,
         total: maps.len(&options.name)?,
+        describe_seconds,
+        scans_per_second: scans.len() as f64 / describe_seconds.max(1e-9),
     })
 }
 
 /// [`build_from_kitti`] into the map directory `out` (created if missing) with the
-/// descriptor of this name; closes the directory, snapshotting it.
+/// descriptor of this name (its graphs, for "itdnet", from `models`); closes the
+/// directory, snapshotting it.
 pub fn build_dir(
     out: &Path,
     dataset: &Path,
     seq: &str,
     descriptor: &str,
+    models: &DescriptorOptions,
     options: &BuildOptions,
 ) -> Result<BuildReport, PlaceError> {
-    let mut describer = descriptor::by_name(descriptor)?;
+    let mut describer = descriptor::by_name(descriptor, models)?;
     let mut maps = Maps::create_or_open(out)?;
     let report = build_from_kitti(&mut maps, dataset, seq, describer.as_mut(), options)?;
     maps.close()?;

@@ -11,7 +11,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::PlaceError;
-use crate::descriptor::{self, Describe};
+use crate::descriptor::{self, Describe, DescriptorOptions};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::map::{Maps, Place};
 
@@ -102,13 +102,14 @@ pub fn query(
 
 /// [`query`] from files: opens the map directory, picks the map (`name`, or the only
 /// one), reads the scan (PCD by extension, else KITTI `.bin`) and describes it with the
-/// map's descriptor.
+/// map's descriptor (its graphs, for "itdnet", from `models`).
 pub fn query_dir(
     dir: &Path,
     name: Option<&str>,
     scan: &Path,
     k: usize,
     threshold: Option<f32>,
+    models: &DescriptorOptions,
 ) -> Result<Answer, PlaceError> {
     let mut maps = Maps::open(dir)?;
     let map = match (name, maps.names().as_slice()) {
@@ -121,7 +122,7 @@ pub fn query_dir(
             });
         }
     };
-    let mut describer = descriptor::by_name(&maps.spec(&map)?.descriptor)?;
+    let mut describer = descriptor::by_name(&maps.spec(&map)?.descriptor, models)?;
     let cloud = points::read(scan, Format::from_path(scan), Limits::default())?;
     query(&mut maps, &map, describer.as_mut(), &cloud, k, threshold)
 }

@@ -1,0 +1,40 @@
+//! The flags of every command that loads the ITDNet graphs: where they are and which
+//! ONNX Runtime provider runs them.
+
+use std::path::PathBuf;
+
+use itdnet::descriptor::DescriptorOptions;
+use itdnet::model::runtime::{Provider, SessionConfig};
+
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelArgs {
+    /// The export folder (manifest.json, ldr.onnx, lpr.onnx) of the "itdnet" descriptor.
+    #[arg(long, default_value = "onnx")]
+    pub models: PathBuf,
+    /// ONNX Runtime execution provider: openvino (bf16, falls back to cpu with a warning
+    /// when it does not register) or cpu (fp32).
+    #[arg(long, default_value = "openvino")]
+    pub provider: Provider,
+    /// ONNX Runtime threads per graph.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+}
+
+impl ModelArgs {
+    /// The session configuration these flags ask for.
+    pub fn session(&self) -> SessionConfig {
+        SessionConfig {
+            intra_threads: self.threads.max(1),
+            ..SessionConfig::with_provider(self.provider)
+        }
+    }
+
+    /// What `descriptor::by_name` needs, restoring scans or not.
+    pub fn descriptor_options(&self, restore: bool) -> DescriptorOptions {
+        DescriptorOptions {
+            models: Some(self.models.clone()),
+            session: self.session(),
+            restore,
+        }
+    }
+}

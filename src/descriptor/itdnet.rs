@@ -1,0 +1,130 @@
+//! ITDNet as a descriptor: the exported LPR graph (and, when asked, the LDR before it) run
+//! through ONNX Runtime, behind the same [`Describe`] seam as Scan Context, so that maps,
+//! queries and the evaluator treat both alike.
+//!
+//! Scans are projected with the manifest's projection (never a hard-coded resolution), in
+//! parallel with rayon, and the graphs run on batches of [`BATCH`] images: one image at a
+//! time leaves most of ONNX Runtime's per-call cost and both cores' vector units idle.
+
+use std::path::Path;
+
+use rayon::prelude::*;
+
+use super::{Describe, DescribeError};
+use crate::lidar::points::PointCloud;
+use crate::lidar::projection::RangeImage;
+use crate::model::engine::{Engine, EngineError};
+use crate::model::runtime::SessionConfig;
+
+/// The name maps record.
+pub const NAME: &str = "itdnet";
+
+/// Images per graph call: large enough to amortise a call, small enough that a batch of
+/// 64 x 1024 images (0.5 MB each, and the graphs' activations) stays in tens of MB.
+pub const BATCH: usize = 16;
+
+/// The ITDNet engine as a descriptor.
+pub struct Itdnet {
+    engine: Engine,
+    restore: bool,
+}
+
+impl Itdnet {
+    /// Loads the export in `models` (`manifest.json`, `ldr.onnx`, `lpr.onnx`). With
+    /// `restore`, [`Describe`] passes each image through the LDR before the LPR (weather
+    /// queries); without, the LPR alone describes it (the clean map, and the Direct mode).
+    pub fn load(models: &Path, config: &SessionConfig, restore: bool) -> Result<Self, EngineError> {
+        Ok(Self {
+            engine: Engine::load(models, config)?,
+            restore,
+        })
+    }
+
+    /// Wraps an engine already loaded.
+    pub fn from_engine(engine: Engine, restore: bool) -> Self {
+        Self { engine, restore }
+    }
+
+    /// Whether [`Describe`] restores images before describing them.
+    pub fn restores(&self) -> bool {
+        self.restore
+    }
+
+    /// Sets whether [`Describe`] restores images before describing them.
+    pub fn set_restore(&mut self, restore: bool) {
+        self.restore = restore;
+    }
+
+    /// The engine, for callers that need the restored images themselves (the evaluator's
+    /// SSIM).
+    pub fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
+    /// The engine.
+    pub fn engine(&self) -> &Engine {
+        &self.engine
+    }
+
+    /// Projects scans with the manifest's projection, in parallel.
+    pub fn project_all(&self, clouds: &[PointCloud]) -> Vec<RangeImage> {
+        let projection = self.engine.projection();
+        clouds.par_iter().map(|c| projection.project(c)).collect()
+    }
+
+    /// Restores images (LDR) in batches of [`BATCH`].
+    pub fn restore_images(
+        &mut self,
+        images: &[RangeImage],
+    ) -> Result<Vec<RangeImage>, EngineError> {
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(BATCH) {
+            out.extend(self.engine.restore(chunk)?);
+        }
+        Ok(out)
+    }
+
+    /// Describes images (LPR) in batches of [`BATCH`], restoring each batch first when
+    /// `restore` is set.
+    pub fn describe_images(
+        &mut self,
+        images: &[RangeImage],
+        restore: bool,
+    ) -> Result<Vec<Vec<f32>>, EngineError> {
+        let mut out = Vec::with_capacity(images.len());
+        for chunk in images.chunks(BATCH) {
+            if restore {
+                let restored = self.engine.restore(chunk)?;
+                out.extend(self.engine.describe(&restored)?);
+            } else {
+                out.extend(self.engine.describe(chunk)?);
+            }
+        }
+        Ok(out)
+    }
+}
+
+impl Describe for Itdnet {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+
+    fn dim(&self) -> usize {
+        self.engine.manifest().descriptor_size
+    }
+
+    fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
+        let mut all = self.describe_batch(std::slice::from_ref(cloud))?;
+        Ok(all.pop().unwrap_or_default())
+    }
+
+    fn threshold(&self) -> f32 {
+        self.engine.manifest().match_threshold
+    }
+
+    /// Projects in parallel, then runs the graphs on batches of [`BATCH`].
+    fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
+        let images = self.project_all(clouds);
+        Ok(self.describe_images(&images, self.restore)?)
+    }
+}

@@ -1,0 +1,236 @@
+//! The engine and the search behind a query, stage by stage; plain timing loops that
+//! print Markdown tables (BENCHMARKS.md, "Engine and evaluator").
+//!
+//!     cargo bench --bench engine -- search        # exact search over 100k: Flat, SQfp16, SQ8, 128-d
+//!     cargo bench --bench engine -- hnsw          # HNSW32 efSearch sweep (ITDNET_BENCH_N, default 1M)
+//!     ITDNET_BENCH_MODELS=onnx cargo bench --bench engine -- query   # end to end, per stage
+//!
+//! Search times are the benchmark thread's CPU time (a search runs on the calling thread
+//! alone) and wall time; end-to-end stages are wall time (ONNX Runtime runs its own
+//! threads), p50 and p99 over the queries. Queries are revisits, as in `benches/map.rs`.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use itdnet::lidar::points::{self, Format, Limits};
+use itdnet::map::index::{IndexSpec, VectorIndex};
+use itdnet::model::engine::Engine;
+use itdnet::model::runtime::{Provider, SessionConfig};
+
+const QUERIES: usize = 200;
+
+fn thread_cpu() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec it is given and nothing else.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+fn percentile(values: &[f64], p: f64) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// `QUERIES` revisits of `db` (`dim`-long rows): a row plus half a random direction.
+fn revisits(db: &[f32], dim: usize) -> Vec<Vec<f32>> {
+    let n = db.len() / dim;
+    let noise = common::unit_vectors(QUERIES, dim, 7);
+    (0..QUERIES)
+        .map(|q| {
+            let s = (q * 7919) % n;
+            let mut v: Vec<f32> = db[s * dim..(s + 1) * dim]
+                .iter()
+                .zip(&noise[q * dim..(q + 1) * dim])
+                .map(|(x, e)| x + 0.5 * e)
+                .collect();
+            let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.iter_mut().for_each(|x| *x /= norm);
+            v
+        })
+        .collect()
+}
+
+/// Median CPU and wall ms per search, and recall@1 against `truth` (exact top-1 ids).
+fn time_searches(index: &mut VectorIndex, queries: &[Vec<f32>], truth: &[i64]) -> (f64, f64, f64) {
+    let (mut cpu, mut wall, mut hits) = (Vec::new(), Vec::new(), 0usize);
+    for round in 0..3 {
+        for (q, t) in queries.iter().zip(truth) {
+            let (c0, w0) = (thread_cpu(), Instant::now());
+            let found = index.search(q, 10).unwrap();
+            cpu.push(1e3 * (thread_cpu() - c0));
+            wall.push(1e3 * w0.elapsed().as_secs_f64());
+            if round == 0 {
+                hits += usize::from(found.first().map(|f| f.0) == Some(*t));
+            }
+        }
+    }
+    (
+        percentile(&cpu, 0.5),
+        percentile(&wall, 0.5),
+        hits as f64 / queries.len() as f64,
+    )
+}
+
+fn search() {
+    let n = 100_000;
+    println!(
+        "| index over {n} (k = 10) | dim | CPU ms (median) | wall ms (median) | recall@1 vs exact |"
+    );
+    println!("|---|---|---|---|---|");
+    for dim in [256, 128] {
+        let db = common::unit_vectors(n, dim, 1);
+        let queries = revisits(&db, dim);
+        let ids: Vec<i64> = (1..=n as i64).collect();
+        let mut exact = VectorIndex::build(&IndexSpec::exact(), dim, &ids, &db).unwrap();
+        let truth: Vec<i64> = queries
+            .iter()
+            .map(|q| exact.search(q, 1).unwrap()[0].0)
+            .collect();
+        for factory in ["Flat", "SQfp16", "SQ8"] {
+            let spec = IndexSpec::new(factory, "").unwrap();
+            let mut index = VectorIndex::build(&spec, dim, &ids, &db).unwrap();
+            let (cpu, wall, r1) = time_searches(&mut index, &queries, &truth);
+            println!(
+                "| {} | {dim} | {cpu:.2} | {wall:.2} | {r1:.3} |",
+                spec.factory()
+            );
+        }
+    }
+}
+
+fn hnsw() {
+    let n: usize = std::env::var("ITDNET_BENCH_N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let factory = std::env::var("ITDNET_BENCH_INDEX").unwrap_or_else(|_| "HNSW32".into());
+    let dim = 256;
+    let db = common::unit_vectors(n, dim, 1);
+    let queries = revisits(&db, dim);
+    let ids: Vec<i64> = (1..=n as i64).collect();
+    let start = Instant::now();
+    let mut exact = VectorIndex::build(&IndexSpec::exact(), dim, &ids, &db).unwrap();
+    let truth: Vec<i64> = queries
+        .iter()
+        .map(|q| exact.search(q, 1).unwrap()[0].0)
+        .collect();
+    drop(exact);
+    eprintln!("exact ground truth over {n}: {:.1?}", start.elapsed());
+    let start = Instant::now();
+    let mut index =
+        VectorIndex::build(&IndexSpec::new(&factory, "").unwrap(), dim, &ids, &db).unwrap();
+    eprintln!("built {factory} over {n}: {:.1?}", start.elapsed());
+    println!(
+        "| {factory} over {n} (k = 10) | CPU ms (median) | wall ms (median) | recall@1 vs exact |"
+    );
+    println!("|---|---|---|---|");
+    let parameter = if factory.contains("HNSW") {
+        "efSearch"
+    } else {
+        "nprobe"
+    };
+    for value in [16, 32, 64, 128] {
+        let spec = IndexSpec::new(&factory, &format!("{parameter}={value}")).unwrap();
+        index.set_search_parameters(&spec).unwrap();
+        let (cpu, wall, r1) = time_searches(&mut index, &queries, &truth);
+        println!("| {parameter}={value} | {cpu:.2} | {wall:.2} | {r1:.3} |");
+    }
+}
+
+fn query() {
+    let models =
+        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let runs: usize = std::env::var("ITDNET_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100);
+    let scans: Vec<Vec<u8>> = common::real_scans()
+        .iter()
+        .map(|(_, _, p)| std::fs::read(p).unwrap())
+        .collect();
+    println!("| provider | stage | p50 ms | p99 ms |");
+    println!("|---|---|---|---|");
+    for provider in [Provider::OpenVino, Provider::Cpu] {
+        let mut engine = Engine::load(&models, &SessionConfig::with_provider(provider)).unwrap();
+        let dim = engine.manifest().descriptor_size;
+        let n = 100_000;
+        let db = common::unit_vectors(n, dim, 1);
+        let ids: Vec<i64> = (1..=n as i64).collect();
+        let mut index =
+            VectorIndex::build(&IndexSpec::new("SQfp16", "").unwrap(), dim, &ids, &db).unwrap();
+        let mut stages: [Vec<f64>; 6] = Default::default();
+        for i in 0..runs {
+            let t0 = Instant::now();
+            let cloud =
+                points::decode(&scans[i % scans.len()], Format::KittiBin, Limits::default())
+                    .unwrap();
+            let t1 = Instant::now();
+            let image = engine.projection().project(&cloud);
+            let t2 = Instant::now();
+            let restored = engine.restore(std::slice::from_ref(&image)).unwrap();
+            let t3 = Instant::now();
+            let descriptor = engine.describe(&restored).unwrap();
+            let t4 = Instant::now();
+            let found = index.search(&descriptor[0], 10).unwrap();
+            let t5 = Instant::now();
+            assert_eq!(found.len(), 10);
+            let ms = |a: Instant, b: Instant| 1e3 * (b - a).as_secs_f64();
+            for (k, v) in [
+                ms(t0, t1),
+                ms(t1, t2),
+                ms(t2, t3),
+                ms(t3, t4),
+                ms(t4, t5),
+                ms(t0, t5),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                stages[k].push(v);
+            }
+        }
+        let (ldr, lpr) = engine.providers();
+        let names = [
+            "decode",
+            "project",
+            "LDR",
+            "LPR",
+            "search (SQfp16, 100k)",
+            "total",
+        ];
+        for (name, values) in names.iter().zip(&stages) {
+            println!(
+                "| {} ({}/{}) | {name} | {:.2} | {:.2} |",
+                provider.name(),
+                ldr.name(),
+                lpr.name(),
+                percentile(values, 0.5),
+                percentile(values, 0.99)
+            );
+        }
+    }
+}
+
+fn main() {
+    let which: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let wants = |name: &str| which.is_empty() || which.iter().any(|w| w == name);
+    if wants("search") {
+        search();
+    }
+    if wants("query") {
+        query();
+    }
+    if which.iter().any(|w| w == "hnsw") {
+        hnsw();
+    }
+}

@@ -22,14 +22,24 @@ use itdnet::model::runtime::{Provider, SessionConfig};
 
 const QUERIES: usize = 200;
 
-fn thread_cpu() -> f64 {
+/// CPU seconds of a clock: the calling thread's or the whole process's (every thread,
+/// ONNX Runtime's and OpenVINO's too: what a stage cost, whatever the neighbours did).
+fn cpu_seconds(clock: libc::clockid_t) -> f64 {
     let mut t = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: clock_gettime writes into the timespec it is given and nothing else.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    unsafe { libc::clock_gettime(clock, &mut t) };
     t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+fn thread_cpu() -> f64 {
+    cpu_seconds(libc::CLOCK_THREAD_CPUTIME_ID)
+}
+
+fn process_cpu() -> f64 {
+    cpu_seconds(libc::CLOCK_PROCESS_CPUTIME_ID)
 }
 
 fn percentile(values: &[f64], p: f64) -> f64 {
@@ -155,46 +165,43 @@ fn query() {
         .iter()
         .map(|(_, _, p)| std::fs::read(p).unwrap())
         .collect();
-    println!("| provider | stage | p50 ms | p99 ms |");
-    println!("|---|---|---|---|");
+    println!("| provider | stage | wall p50 ms | wall p99 ms | CPU ms, all threads (median) |");
+    println!("|---|---|---|---|---|");
     for provider in [Provider::OpenVino, Provider::Cpu] {
         let mut engine = Engine::load(&models, &SessionConfig::with_provider(provider)).unwrap();
         let dim = engine.manifest().descriptor_size;
         let n = 100_000;
         let db = common::unit_vectors(n, dim, 1);
         let ids: Vec<i64> = (1..=n as i64).collect();
-        let mut index =
-            VectorIndex::build(&IndexSpec::new("SQfp16", "").unwrap(), dim, &ids, &db).unwrap();
+        let mut index = VectorIndex::build(&IndexSpec::exact(), dim, &ids, &db).unwrap();
         let mut stages: [Vec<f64>; 6] = Default::default();
+        let mut cpu: [Vec<f64>; 6] = Default::default();
         for i in 0..runs {
-            let t0 = Instant::now();
+            let mut wall = vec![Instant::now()];
+            let mut clock = vec![process_cpu()];
+            let mark = |w: &mut Vec<Instant>, c: &mut Vec<f64>| {
+                w.push(Instant::now());
+                c.push(process_cpu());
+            };
             let cloud =
                 points::decode(&scans[i % scans.len()], Format::KittiBin, Limits::default())
                     .unwrap();
-            let t1 = Instant::now();
+            mark(&mut wall, &mut clock);
             let image = engine.projection().project(&cloud);
-            let t2 = Instant::now();
+            mark(&mut wall, &mut clock);
             let restored = engine.restore(std::slice::from_ref(&image)).unwrap();
-            let t3 = Instant::now();
+            mark(&mut wall, &mut clock);
             let descriptor = engine.describe(&restored).unwrap();
-            let t4 = Instant::now();
+            mark(&mut wall, &mut clock);
             let found = index.search(&descriptor[0], 10).unwrap();
-            let t5 = Instant::now();
+            mark(&mut wall, &mut clock);
             assert_eq!(found.len(), 10);
-            let ms = |a: Instant, b: Instant| 1e3 * (b - a).as_secs_f64();
-            for (k, v) in [
-                ms(t0, t1),
-                ms(t1, t2),
-                ms(t2, t3),
-                ms(t3, t4),
-                ms(t4, t5),
-                ms(t0, t5),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                stages[k].push(v);
+            for k in 0..5 {
+                stages[k].push(1e3 * (wall[k + 1] - wall[k]).as_secs_f64());
+                cpu[k].push(1e3 * (clock[k + 1] - clock[k]));
             }
+            stages[5].push(1e3 * (wall[5] - wall[0]).as_secs_f64());
+            cpu[5].push(1e3 * (clock[5] - clock[0]));
         }
         let (ldr, lpr) = engine.providers();
         let names = [
@@ -202,17 +209,18 @@ fn query() {
             "project",
             "LDR",
             "LPR",
-            "search (SQfp16, 100k)",
+            "search (Flat, 100k)",
             "total",
         ];
-        for (name, values) in names.iter().zip(&stages) {
+        for ((name, values), cpu) in names.iter().zip(&stages).zip(&cpu) {
             println!(
-                "| {} ({}/{}) | {name} | {:.2} | {:.2} |",
+                "| {} ({}/{}) | {name} | {:.2} | {:.2} | {:.2} |",
                 provider.name(),
                 ldr.name(),
                 lpr.name(),
                 percentile(values, 0.5),
-                percentile(values, 0.99)
+                percentile(values, 0.99),
+                percentile(cpu, 0.5),
             );
         }
     }

@@ -286,6 +286,14 @@ pub struct PlanOptions<'a> {
 /// The database and queries of an evaluation.
 pub fn plan(options: &PlanOptions) -> Result<Plan, EvalError> {
     let protocol = options.protocol;
+    if protocol == ProtocolKind::Kitti && options.query_seqs != [options.seq.to_owned()] {
+        // The recent-frame exclusion compares frame numbers of one sequence.
+        return Err(EvalError::Options(format!(
+            "the kitti protocol queries the database sequence itself ({}), not {}",
+            options.seq,
+            options.query_seqs.join(", ")
+        )));
+    }
     let radius = options.radius.unwrap_or_else(|| protocol.radius());
     let mut database = frames(options.clean, options.seq, options.stride)?;
     let mut queries = Vec::new();
@@ -340,4 +348,63 @@ pub fn plan(options: &PlanOptions) -> Result<Plan, EvalError> {
         radius,
         exclude_recent,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weather_tree_finds_the_twin_run_of_the_kind_or_says_where_it_looked() {
+        let root = tempfile::tempdir().unwrap();
+        let run = root.path().join("test/snow_mixed");
+        std::fs::create_dir_all(run.join("sequences")).unwrap();
+        assert_eq!(weather_tree(root.path(), QueryWeather::Snow).unwrap(), run);
+        // A run folder given directly is taken as it is.
+        assert_eq!(weather_tree(&run, QueryWeather::Fog).unwrap(), run);
+        let err = weather_tree(root.path(), QueryWeather::Fog).unwrap_err();
+        assert!(
+            err.to_string().contains("test/fog_mixed/sequences"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn protocols_have_the_papers_radius_exclusion_and_queries() {
+        assert_eq!(ProtocolKind::Kitti.radius(), 5.0);
+        assert_eq!(ProtocolKind::Kitti.exclude_recent(), Some(50));
+        assert_eq!(ProtocolKind::Boreas.radius(), 15.0);
+        assert_eq!(
+            ProtocolKind::Boreas.default_queries("00", BoreasSplit::Hard),
+            ["01", "02"]
+        );
+        assert_eq!(
+            ProtocolKind::Apollo.default_queries("00", BoreasSplit::Easy),
+            ["01"]
+        );
+        assert_eq!("boreas".parse::<ProtocolKind>(), Ok(ProtocolKind::Boreas));
+        assert!(
+            "nuscenes"
+                .parse::<ProtocolKind>()
+                .unwrap_err()
+                .contains("kitti, apollo, boreas")
+        );
+    }
+
+    #[test]
+    fn kitti_refuses_queries_from_another_sequence() {
+        let root = tempfile::tempdir().unwrap();
+        let err = plan(&PlanOptions {
+            protocol: ProtocolKind::Kitti,
+            clean: root.path(),
+            weather: None,
+            seq: "00",
+            query_seqs: &["07".to_owned()],
+            stride: 1,
+            radius: None,
+            exclude_recent: None,
+        })
+        .unwrap_err();
+        assert!(matches!(err, EvalError::Options(_)), "{err}");
+    }
 }

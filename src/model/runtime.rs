@@ -167,6 +167,10 @@ pub struct SessionConfig {
     pub optimization_level: u8,
     /// The execution provider asked for; [`Graph::provider`] says which one runs.
     pub provider: Provider,
+    /// Whether ONNX Runtime's idle intra-op threads spin before they block. Off by
+    /// default: on two shared cores a spinning thread takes the core from the decoding,
+    /// projection and search that follow a graph call, and from the other session.
+    pub spinning: bool,
 }
 
 impl Default for SessionConfig {
@@ -175,6 +179,7 @@ impl Default for SessionConfig {
             intra_threads: 2,
             optimization_level: 3,
             provider: Provider::default(),
+            spinning: false,
         }
     }
 }
@@ -247,6 +252,7 @@ impl Graph {
             Session::builder(env)
                 .and_then(|b| Ok(b.with_optimization_level(level)?))
                 .and_then(|b| Ok(b.with_intra_threads(config.intra_threads)?))
+                .and_then(|b| Ok(b.with_intra_op_spinning(config.spinning)?))
                 .map_err(|e| fail(e.to_string()))
         };
         let file = path.display();

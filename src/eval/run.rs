@@ -318,7 +318,10 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
             let (ldr, lpr) = net.engine().providers();
             (
                 Some(net.engine().manifest().preset.clone()),
-                Some([ldr.name().to_owned(), lpr.name().to_owned()]),
+                Some([
+                    ldr.map_or("none (no LDR)", |p| p.name()).to_owned(),
+                    lpr.name().to_owned(),
+                ]),
             )
         }
         Describer::ScanContext(_) => (None, None),

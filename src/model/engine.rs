@@ -26,6 +26,9 @@ pub enum EngineError {
         /// What disagrees.
         reason: String,
     },
+    /// Restoration was asked of an export without an LDR (a direct-mode run).
+    #[error("these graphs have no LDR (a direct-mode export): restoration is not available")]
+    NoLdr,
     /// An input image does not have the manifest's size.
     #[error("range image is {got}, the graphs take {expected}")]
     ImageSize {
@@ -40,7 +43,7 @@ pub enum EngineError {
 pub struct Engine {
     manifest: Manifest,
     projection: Projection,
-    ldr: Graph,
+    ldr: Option<Graph>,
     lpr: Graph,
 }
 
@@ -98,13 +101,17 @@ fn load_graph(
 }
 
 impl Engine {
-    /// Loads `manifest.json`, `ldr.onnx` and `lpr.onnx` from `dir`, checks them against one
-    /// another, and warms both graphs up with one empty image.
+    /// Loads `manifest.json`, `ldr.onnx` (unless the manifest has none: a direct-mode
+    /// export) and `lpr.onnx` from `dir`, checks them against one another, and warms the
+    /// graphs up with one empty image.
     pub fn load(dir: &Path, config: &SessionConfig) -> Result<Self, EngineError> {
         let manifest = Manifest::read(&dir.join("manifest.json"))?;
         let projection = manifest.projection();
         let (h, w) = (projection.height, projection.width);
-        let ldr = load_graph(dir, &manifest.graphs.ldr, &[2, h, w], config, h, w)?;
+        let ldr = match &manifest.graphs.ldr {
+            Some(spec) => Some(load_graph(dir, spec, &[2, h, w], config, h, w)?),
+            None => None,
+        };
         let lpr = load_graph(
             dir,
             &manifest.graphs.lpr,
@@ -124,8 +131,10 @@ impl Engine {
             width: w,
             data: vec![crate::lidar::projection::EMPTY; 2 * h * w],
         };
-        let restored = engine.restore(std::slice::from_ref(&empty))?;
-        engine.describe(&restored)?;
+        if engine.has_ldr() {
+            engine.restore(std::slice::from_ref(&empty))?;
+        }
+        engine.describe(std::slice::from_ref(&empty))?;
         Ok(engine)
     }
 
@@ -134,9 +143,14 @@ impl Engine {
         &self.manifest
     }
 
-    /// The providers that actually run the LDR and the LPR (after any fallback).
-    pub fn providers(&self) -> (Provider, Provider) {
-        (self.ldr.provider(), self.lpr.provider())
+    /// The providers that actually run the LDR (if any) and the LPR (after any fallback).
+    pub fn providers(&self) -> (Option<Provider>, Provider) {
+        (self.ldr.as_ref().map(Graph::provider), self.lpr.provider())
+    }
+
+    /// Whether the export has a restoration network.
+    pub fn has_ldr(&self) -> bool {
+        self.ldr.is_some()
     }
 
     /// The projection scans must go through before they reach the graphs.
@@ -166,7 +180,8 @@ impl Engine {
             return Ok(Vec::new());
         }
         let (shape, data) = self.batch(images)?;
-        let (_, restored) = self.ldr.run(&shape, &data)?;
+        let ldr = self.ldr.as_mut().ok_or(EngineError::NoLdr)?;
+        let (_, restored) = ldr.run(&shape, &data)?;
         let (h, w) = (self.projection.height, self.projection.width);
         Ok(restored
             .chunks_exact(2 * h * w)

@@ -49,11 +49,13 @@ pub struct GraphSpec {
     pub output: TensorSpec,
 }
 
-/// The two graphs of an export.
+/// The graphs of an export.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Graphs {
-    /// The restoration network: [batch, 2, H, W] in and out.
-    pub ldr: GraphSpec,
+    /// The restoration network: [batch, 2, H, W] in and out; absent from the export of a
+    /// direct-mode run, which trains the LPR alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ldr: Option<GraphSpec>,
     /// The recognition network: [batch, 2, H, W] in, [batch, D] L2-normalised out.
     pub lpr: GraphSpec,
 }
@@ -152,16 +154,14 @@ impl Manifest {
         }
         let (h, w) = (manifest.projection.height, manifest.projection.width);
         let image = [Dim::Fixed(2), Dim::Fixed(h), Dim::Fixed(w)];
-        let expected = [
-            ("ldr input", &manifest.graphs.ldr.input, &image[..]),
-            ("ldr output", &manifest.graphs.ldr.output, &image[..]),
-            ("lpr input", &manifest.graphs.lpr.input, &image[..]),
-            (
-                "lpr output",
-                &manifest.graphs.lpr.output,
-                &[Dim::Fixed(manifest.descriptor_size)][..],
-            ),
-        ];
+        let descriptor = [Dim::Fixed(manifest.descriptor_size)];
+        let mut expected = Vec::new();
+        if let Some(ldr) = &manifest.graphs.ldr {
+            expected.push(("ldr input", &ldr.input, &image[..]));
+            expected.push(("ldr output", &ldr.output, &image[..]));
+        }
+        expected.push(("lpr input", &manifest.graphs.lpr.input, &image[..]));
+        expected.push(("lpr output", &manifest.graphs.lpr.output, &descriptor[..]));
         for (what, tensor, dims) in expected {
             let shape_ok = tensor.shape.len() == dims.len() + 1 && tensor.shape[1..] == *dims;
             if !shape_ok || tensor.dtype != "float32" {
@@ -235,6 +235,16 @@ mod tests {
         let path = dir.path().join("manifest.json");
         std::fs::write(&path, text).unwrap();
         (dir, path)
+    }
+
+    #[test]
+    fn a_direct_export_without_an_ldr_is_a_valid_manifest() {
+        let mut json: serde_json::Value = serde_json::from_str(&manifest_json(1, 64)).unwrap();
+        json["graphs"].as_object_mut().unwrap().remove("ldr");
+        let (_dir, path) = write(&json.to_string());
+        let manifest = Manifest::read(&path).unwrap();
+        assert!(manifest.graphs.ldr.is_none());
+        assert_eq!(manifest.graphs.lpr.output.name, "descriptor");
     }
 
     #[test]

@@ -216,7 +216,7 @@ fn query() {
             println!(
                 "| {} ({}/{}) | {name} | {:.2} | {:.2} | {:.2} |",
                 provider.name(),
-                ldr.name(),
+                ldr.map_or("none", |p| p.name()),
                 lpr.name(),
                 percentile(values, 0.5),
                 percentile(values, 0.99),

@@ -70,7 +70,7 @@ fn exported_graphs_load_and_describe_real_scans_batch_independently() {
     }
     let cpu = SessionConfig::with_provider(Provider::Cpu);
     let mut engine = Engine::load(dir.path(), &cpu).unwrap();
-    assert_eq!(engine.providers(), (Provider::Cpu, Provider::Cpu));
+    assert_eq!(engine.providers(), (Some(Provider::Cpu), Provider::Cpu));
     let size = engine.manifest().descriptor_size;
     let images: Vec<_> = real_clouds(2)
         .iter()
@@ -123,7 +123,7 @@ fn openvino_bf16_descriptors_match_cpu_fp32() {
     // here would make this test compare the CPU provider with itself.
     assert_eq!(
         openvino.providers(),
-        (Provider::OpenVino, Provider::OpenVino),
+        (Some(Provider::OpenVino), Provider::OpenVino),
         "the OpenVINO provider did not register"
     );
     let images: Vec<_> = real_clouds(4)

@@ -6,7 +6,8 @@
 //! scans with fog, rain, snow, wet ground and sensor corruptions; [`descriptor`] turns scans into vectors (Scan Context, and the
 //! ITDNet engine through the same seam); [`map`] keeps described scans with their poses in
 //! a persistent faiss index + SQLite store; [`place`] builds maps from datasets and
-//! answers "where am I?"; [`figure`] and [`npy`] write what people and the Python half read.
+//! answers "where am I?"; [`server`] serves that over HTTP; [`figure`] and [`npy`] write
+//! what people and the Python half read.
 //!
 //! ```no_run
 //! use itdnet::lidar::{points, projection::Projection};
@@ -23,10 +24,12 @@
 
 pub mod descriptor;
 pub mod figure;
+pub mod fsutil;
 pub mod lidar;
 pub mod map;
 pub mod model;
 pub mod npy;
 pub mod place;
+pub mod server;
 pub mod sim;
 pub mod weather;

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use cli::{map, project, simulate, weather};
+use cli::{map, project, serve, simulate, weather};
 
 /// LiDAR place recognition that keeps working in snow, fog and rain.
 #[derive(Parser)]
@@ -36,16 +36,27 @@ enum Command {
     WeatherTwin(weather::TwinArgs),
     /// Draw clean / light / heavy range images of a scan for every weather kind.
     WeatherFigures(weather::FiguresArgs),
+    /// Serve place recognition over HTTP (api/openapi.yaml, docs/service.md).
+    Serve(serve::ServeArgs),
+    /// Manage the service's API keys.
+    #[command(subcommand)]
+    Keys(serve::KeysCommand),
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Serve(_)) {
+        // The service logs JSON lines, one per request, for log collectors.
+        itdnet::server::logging::init_json();
+    } else {
+        tracing_subscriber::fmt()
+            .with_env_filter(
+                tracing_subscriber::EnvFilter::try_from_default_env()
+                    .unwrap_or_else(|_| "info".into()),
+            )
+            .with_writer(std::io::stderr)
+            .init();
+    }
     let result = match &cli.command {
         Command::Project(args) => project::project(args).context("itdnet project"),
         Command::Map(map::MapCommand::Build(args)) => {
@@ -59,6 +70,8 @@ fn main() -> ExitCode {
         Command::WeatherFigures(args) => {
             weather::weather_figures(args).context("itdnet weather-figures")
         }
+        Command::Serve(args) => serve::serve(args).context("itdnet serve"),
+        Command::Keys(command) => serve::keys(command).context("itdnet keys"),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,5 +2,6 @@
 
 pub mod map;
 pub mod project;
+pub mod serve;
 pub mod simulate;
 pub mod weather;

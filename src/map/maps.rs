@@ -1,6 +1,6 @@
 //! [`Maps`]: the maps of one directory, their store and their indexes kept in agreement.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, TryLockError};
 use std::path::Path;
 
@@ -177,37 +177,85 @@ impl Maps {
     /// untrained index (IVF) is trained on all the map's keys at the first add, which
     /// must bring enough of them.
     pub fn add(&mut self, name: &str, scans: &[Scan]) -> Result<AddReport, MapError> {
+        let mut reports = self.add_batches(name, &[scans])?;
+        reports.pop().unwrap_or(Ok(AddReport::default()))
+    }
+
+    /// Adds several independent batches to a map in one transaction (one fsync for all:
+    /// a server commits concurrent uploads together this way). Each batch is judged as
+    /// [`Maps::add`] judges one: a batch with a conflict or a bad key is refused alone,
+    /// with its own error, and the others are added. The outer error is for a failure of
+    /// the whole transaction, which then changes nothing.
+    ///
+    /// "The same contents" allows a difference of 1e-5 (relative) in the key and the
+    /// descriptor: a learned descriptor computed in another batch of the inference engine
+    /// differs in its last bits, and a client re-sending the same scan must not get a
+    /// conflict for that.
+    pub fn add_batches(
+        &mut self,
+        name: &str,
+        batches: &[&[Scan]],
+    ) -> Result<Vec<Result<AddReport, MapError>>, MapError> {
         let Self { store, maps, .. } = self;
         let map = map_mut(maps, name)?;
         let index = map
             .index
             .as_mut()
             .map_err(|reason| unavailable(name, reason))?;
-        let scans = scans
-            .iter()
-            .map(|scan| checked(name, &map.row.spec, scan))
-            .collect::<Result<Vec<_>, _>>()?;
-        let mut report = AddReport::default();
+        let mut reports = Vec::with_capacity(batches.len());
         let (mut ids, mut keys) = (Vec::new(), Vec::new());
         let tx = store.begin()?;
-        for scan in &scans {
-            match store.find(&map.row, &scan.place.frame_id)? {
-                Some(held) if held == *scan => report.present += 1,
-                Some(_) => {
-                    return Err(MapError::Conflict {
-                        map: name.to_owned(),
-                        frame_id: scan.place.frame_id.clone(),
-                    });
+        for batch in batches {
+            let scans = match batch
+                .iter()
+                .map(|scan| checked(name, &map.row.spec, scan))
+                .collect::<Result<Vec<_>, _>>()
+            {
+                Ok(scans) => scans,
+                Err(e) => {
+                    reports.push(Err(e));
+                    continue;
                 }
-                None => {
-                    ids.push(store.insert(&map.row, scan)?);
-                    keys.extend_from_slice(&scan.key);
+            };
+            // Judge the whole batch before inserting any of it, so that a refused batch
+            // leaves nothing behind in the shared transaction.
+            let mut report = AddReport::default();
+            let mut new: Vec<&Scan> = Vec::new();
+            let mut in_batch: HashMap<&str, &Scan> = HashMap::new();
+            let mut conflict = None;
+            for scan in &scans {
+                let held = match in_batch.get(scan.place.frame_id.as_str()) {
+                    Some(s) => Some((*s).clone()),
+                    None => store.find(&map.row, &scan.place.frame_id)?,
+                };
+                match held {
+                    Some(held) if same_contents(&held, scan) => report.present += 1,
+                    Some(_) => {
+                        conflict = Some(scan.place.frame_id.clone());
+                        break;
+                    }
+                    None => {
+                        in_batch.insert(&scan.place.frame_id, scan);
+                        new.push(scan);
+                    }
                 }
             }
+            if let Some(frame_id) = conflict {
+                reports.push(Err(MapError::Conflict {
+                    map: name.to_owned(),
+                    frame_id,
+                }));
+                continue;
+            }
+            for scan in new {
+                ids.push(store.insert(&map.row, scan)?);
+                keys.extend_from_slice(&scan.key);
+                report.added += 1;
+            }
+            reports.push(Ok(report));
         }
-        report.added = ids.len();
         if ids.is_empty() {
-            return Ok(report);
+            return Ok(reports);
         }
         let version = store.bump_version(map.row.id)?;
         let changed = if index.is_trained() {
@@ -216,7 +264,7 @@ impl Maps {
             rebuild(store, &map.row).map(|fresh| *index = fresh)
         };
         commit(store, map, tx, version, changed)?;
-        Ok(report)
+        Ok(reports)
     }
 
     /// Removes the scans with these frame ids (unknown ones are ignored) in one
@@ -414,6 +462,24 @@ fn checked(name: &str, spec: &MapSpec, scan: &Scan) -> Result<Scan, MapError> {
         key,
         ..scan.clone()
     })
+}
+
+/// Whether a held scan and a new one are the same: the same place, and keys and
+/// descriptors equal up to a relative 1e-5 (see [`Maps::add_batches`]).
+fn same_contents(held: &Scan, new: &Scan) -> bool {
+    let close = |a: &[f32], b: &[f32]| {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|(x, y)| (x - y).abs() <= 1e-5 * x.abs().max(y.abs()).max(1.0))
+    };
+    held.place == new.place
+        && close(&held.key, &new.key)
+        && match (&held.descriptor, &new.descriptor) {
+            (None, None) => true,
+            (Some(a), Some(b)) => close(a, b),
+            _ => false,
+        }
 }
 
 /// `v / |v|`, refusing a wrong length, non-finite values and the zero vector.

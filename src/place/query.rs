@@ -72,14 +72,29 @@ pub fn query(
             scan: "the query scan".into(),
             cause,
         })?;
-    let candidates = maps.search(map, &describer.key(&descriptor), k.max(CANDIDATES))?;
+    answer(maps, map, describer, &descriptor, k, threshold)
+}
+
+/// The `k` nearest places to a scan already described by `describer` (the map's
+/// descriptor, checked by the caller): the index's candidates, re-ranked by the
+/// descriptor's exact comparison where it has one. Apart from [`query`] so that a
+/// server can describe outside the lock it holds on the maps.
+pub fn answer(
+    maps: &mut Maps,
+    map: &str,
+    describer: &dyn Describe,
+    descriptor: &[f32],
+    k: usize,
+    threshold: Option<f32>,
+) -> Result<Answer, PlaceError> {
+    let candidates = maps.search(map, &describer.key(descriptor), k.max(CANDIDATES))?;
     let mut places: Vec<Found> = candidates
         .into_iter()
         .map(|hit| {
             let exact = hit
                 .descriptor
                 .as_deref()
-                .and_then(|d| describer.compare(&descriptor, d));
+                .and_then(|d| describer.compare(descriptor, d));
             Found {
                 place: hit.place,
                 distance: exact.map_or(hit.distance, |c| c.distance),

@@ -7,6 +7,12 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
+use crate::map::MapError;
+
+/// The code of an error response, for the access log and the rejection counter.
+#[derive(Clone, Copy, Debug)]
+pub struct ErrorCode(pub &'static str);
+
 /// An error answered to a client.
 #[derive(Debug)]
 pub struct ApiError {
@@ -111,6 +117,32 @@ impl ApiError {
         )
     }
 
+    /// Tells the client when to try again.
+    pub fn with_retry_after(mut self, seconds: u64) -> Self {
+        self.retry_after_s = Some(seconds);
+        self
+    }
+
+    /// 405: the path exists, the method does not.
+    pub fn method_not_allowed() -> Self {
+        Self::new(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "method_not_allowed",
+            "this path does not take this method (see /openapi.yaml)",
+        )
+    }
+
+    /// The same error about a field inside `outer` (`manifest` + `[0].pose`).
+    pub fn in_field(mut self, outer: &str) -> Self {
+        self.field = Some(match self.field.take() {
+            Some(f) if f == "body" => outer.to_owned(),
+            Some(f) if f.starts_with('[') => format!("{outer}{f}"),
+            Some(f) => format!("{outer}.{f}"),
+            None => outer.to_owned(),
+        });
+        self
+    }
+
     /// Names the request field the error is about.
     pub fn with_field(mut self, field: impl Into<String>) -> Self {
         self.field = Some(field.into());
@@ -120,6 +152,52 @@ impl ApiError {
     /// The HTTP status.
     pub fn status(&self) -> StatusCode {
         self.status
+    }
+
+    /// The error code (`bad_request`, `overloaded`, ...), for logs and metrics.
+    pub fn code(&self) -> &'static str {
+        self.code
+    }
+}
+
+impl std::fmt::Display for ApiError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} {}: {}",
+            self.status.as_u16(),
+            self.code,
+            self.message
+        )
+    }
+}
+
+impl From<MapError> for ApiError {
+    /// A map's refusal as the client's mistake where it is one; faults of the store or
+    /// the index are 500s whose cause is logged.
+    fn from(e: MapError) -> Self {
+        match &e {
+            MapError::NoSuchMap { name, .. } => Self::not_found(format!("no map '{name}'")),
+            MapError::SpecMismatch { .. } => Self::conflict(e.to_string()),
+            MapError::BadSpec { .. } => Self::unprocessable(e.to_string()),
+            MapError::BadVector { .. } => Self::unprocessable(e.to_string()).with_field("body"),
+            MapError::Conflict { .. } => Self::conflict(e.to_string()).with_field("frame_id"),
+            MapError::Unavailable { .. } | MapError::Locked { .. } => {
+                Self::unavailable(e.to_string())
+            }
+            // Training an IVF index on too few scans: the upload must bring more.
+            MapError::Index {
+                operation: "build", ..
+            } => Self::unprocessable(format!(
+                "{e} (an IVF index is trained at the map's first upload, which must bring at \
+                 least as many scans as the index has lists)"
+            ))
+            .with_field("body"),
+            MapError::Index { .. }
+            | MapError::Store { .. }
+            | MapError::StoreUnusable { .. }
+            | MapError::Io { .. } => Self::internal(e),
+        }
     }
 }
 
@@ -131,6 +209,7 @@ impl IntoResponse for ApiError {
             field: self.field.as_deref(),
         };
         let mut response = (self.status, Json(body)).into_response();
+        response.extensions_mut().insert(ErrorCode(self.code));
         if let Some(seconds) = self.retry_after_s {
             response
                 .headers_mut()

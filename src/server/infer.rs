@@ -1,72 +1,118 @@
-//! Inference off the async runtime: one thread owns the engine (ONNX Runtime sessions are
-//! not shared between threads here) and takes jobs from a bounded queue. Jobs waiting
-//! together run as one batch, which raises throughput under concurrent load; a full queue
-//! is refused at once, so memory stays bounded and clients get a 503 to retry.
+//! Inference off the async runtime: one thread owns the engine (an ONNX Runtime session
+//! runs mutably, and two sessions on 2 cores would only fight) and takes jobs from a
+//! bounded queue. Jobs waiting together run as one batch; a full queue is refused at
+//! once, so memory stays bounded and clients get a 503 to retry.
+//!
+//! Whether batching pays is measured, not assumed (BENCHMARKS.md, "Service"):
+//! `--max-batch 1` turns it off.
 
+use std::panic::AssertUnwindSafe;
+use std::sync::Arc;
 use std::time::Instant;
 
 use tokio::sync::{mpsc, oneshot};
 
-use crate::lidar::projection::RangeImage;
+use super::error::ApiError;
+use super::metrics::{Metrics, Stage};
+use crate::lidar::projection::{Projection, RangeImage};
 use crate::model::engine::{Engine, EngineError};
+use crate::model::manifest::Manifest;
 
-/// One image to describe, optionally restored first.
-pub struct Job {
-    /// The projected scan.
-    pub image: RangeImage,
-    /// Run the LDR before the LPR.
-    pub restore: bool,
-    /// Where the answer goes.
-    pub reply: oneshot::Sender<Result<Described, String>>,
+/// What to do with a job's images.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Work {
+    /// Descriptors (LPR), after restoration (LDR) when `restore`.
+    Describe {
+        /// Run the LDR first.
+        restore: bool,
+    },
+    /// Restored images only (for a Scan Context query with `restore=always`).
+    Restore,
+}
+
+struct Job {
+    images: Vec<RangeImage>,
+    work: Work,
+    reply: oneshot::Sender<Result<Output, String>>,
 }
 
 /// The engine's answer for one job.
-#[derive(Clone, Debug)]
-pub struct Described {
-    /// The L2-normalised descriptor.
-    pub descriptor: Vec<f32>,
+#[derive(Clone, Debug, Default)]
+pub struct Output {
+    /// One L2-normalised descriptor per image ([`Work::Describe`]).
+    pub descriptors: Vec<Vec<f32>>,
+    /// One restored image per image ([`Work::Restore`]).
+    pub restored: Vec<RangeImage>,
     /// LDR time of the batch the job ran in, milliseconds (0 without restoration).
     pub ldr_ms: f64,
-    /// LPR time of the batch, milliseconds.
+    /// LPR time of that batch, milliseconds (0 without description).
     pub lpr_ms: f64,
-    /// Jobs in that batch.
+    /// Images in that batch.
     pub batch: usize,
 }
 
-/// Why a job could not be queued.
-#[derive(Debug, PartialEq, Eq)]
-pub enum Refused {
-    /// The queue is full.
-    Full,
-    /// The worker has stopped.
-    Stopped,
-}
-
-/// The sending side of the engine's queue.
+/// The sending side of the engine's queue, and what the engine was loaded with.
 #[derive(Clone)]
 pub struct InferenceQueue {
     sender: mpsc::Sender<Job>,
     capacity: usize,
+    manifest: Arc<Manifest>,
+    projection: Arc<Projection>,
 }
 
 impl InferenceQueue {
-    /// Starts the worker thread that owns `engine`; `capacity` jobs may wait, and at
-    /// most `max_batch` run together.
-    pub fn start(engine: Engine, capacity: usize, max_batch: usize) -> Self {
-        let (sender, receiver) = mpsc::channel(capacity);
+    /// Starts the worker thread that owns `engine`; `capacity` jobs may wait, and jobs
+    /// of up to `max_batch` images in all run together.
+    pub fn start(
+        engine: Engine,
+        capacity: usize,
+        max_batch: usize,
+        metrics: Arc<Metrics>,
+    ) -> std::io::Result<Self> {
+        let (sender, receiver) = mpsc::channel(capacity.max(1));
+        let manifest = Arc::new(engine.manifest().clone());
+        let projection = Arc::new(engine.projection().clone());
         std::thread::Builder::new()
             .name("itdnet-inference".into())
-            .spawn(move || run_worker(engine, receiver, max_batch.max(1)))
-            .expect("spawn the inference thread");
-        Self { sender, capacity }
+            .spawn(move || run_worker(engine, receiver, max_batch.max(1), &metrics))?;
+        Ok(Self {
+            sender,
+            capacity: capacity.max(1),
+            manifest,
+            projection,
+        })
     }
 
-    /// Queues a job, or refuses at once when the queue is full.
-    pub fn submit(&self, job: Job) -> Result<(), Refused> {
-        self.sender.try_send(job).map_err(|e| match e {
-            mpsc::error::TrySendError::Full(_) => Refused::Full,
-            mpsc::error::TrySendError::Closed(_) => Refused::Stopped,
-        })
+    /// The graphs' manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The projection the graphs take their images from.
+    pub fn projection(&self) -> &Projection {
+        &self.projection
+    }
+
+    /// Runs `work` on `images`: 503 at once when the queue is full.
+    pub async fn run(&self, images: Vec<RangeImage>, work: Work) -> Result<Output, ApiError> {
+        let (reply, answer) = oneshot::channel();
+        self.sender
+            .try_send(Job {
+                images,
+                work,
+                reply,
+            })
+            .map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => ApiError::overloaded(1),
+                mpsc::error::TrySendError::Closed(_) => {
+                    ApiError::unavailable("the inference thread has stopped")
+                }
+            })?;
+        match answer.await {
+            Ok(Ok(output)) => Ok(output),
+            Ok(Err(message)) => Err(ApiError::internal(message)),
+            Err(_) => Err(ApiError::internal("the inference thread dropped a job")),
+        }
     }
 
     /// Jobs waiting now.
@@ -75,24 +121,44 @@ impl InferenceQueue {
     }
 }
 
-fn run_worker(mut engine: Engine, mut receiver: mpsc::Receiver<Job>, max_batch: usize) {
+fn run_worker(
+    mut engine: Engine,
+    mut receiver: mpsc::Receiver<Job>,
+    max_batch: usize,
+    metrics: &Metrics,
+) {
     while let Some(first) = receiver.blocking_recv() {
+        let mut images = first.images.len();
         let mut jobs = vec![first];
-        while jobs.len() < max_batch {
+        while images < max_batch {
             match receiver.try_recv() {
-                Ok(job) => jobs.push(job),
+                Ok(job) => {
+                    images += job.images.len();
+                    jobs.push(job);
+                }
                 Err(_) => break,
             }
         }
-        match run_batch(&mut engine, &jobs) {
-            Ok(answers) => {
-                for (job, answer) in jobs.into_iter().zip(answers) {
+        metrics.batch(images);
+        // A panic inside ONNX Runtime's bindings must not take the thread down with it:
+        // the jobs of that batch fail, the next batch runs.
+        let result = std::panic::catch_unwind(AssertUnwindSafe(|| run_batch(&mut engine, &jobs)))
+            .unwrap_or_else(|_| Err("the inference engine panicked".to_owned()));
+        match result {
+            Ok(outputs) => {
+                for (job, output) in jobs.into_iter().zip(outputs) {
+                    if output.ldr_ms > 0.0 {
+                        metrics.stage(Stage::Ldr, output.ldr_ms / 1e3);
+                    }
+                    if output.lpr_ms > 0.0 {
+                        metrics.stage(Stage::Lpr, output.lpr_ms / 1e3);
+                    }
                     // The client may have gone (timeout, disconnect): nothing to do then.
-                    let _ = job.reply.send(Ok(answer));
+                    let _ = job.reply.send(Ok(output));
                 }
             }
-            Err(e) => {
-                let message = e.to_string();
+            Err(message) => {
+                tracing::error!(error = %message, "inference failed");
                 for job in jobs {
                     let _ = job.reply.send(Err(message.clone()));
                 }
@@ -101,32 +167,61 @@ fn run_worker(mut engine: Engine, mut receiver: mpsc::Receiver<Job>, max_batch: 
     }
 }
 
-fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Described>, EngineError> {
+fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {
+    let fail = |e: EngineError| e.to_string();
+    let restores = |j: &Job| matches!(j.work, Work::Restore | Work::Describe { restore: true });
     let started = Instant::now();
     let to_restore: Vec<RangeImage> = jobs
         .iter()
-        .filter(|j| j.restore)
-        .map(|j| j.image.clone())
+        .filter(|j| restores(j))
+        .flat_map(|j| j.images.iter().cloned())
         .collect();
-    let mut restored = engine.restore(&to_restore)?.into_iter();
+    let ran_ldr = !to_restore.is_empty();
+    let mut restored = engine.restore(&to_restore).map_err(fail)?.into_iter();
     let ldr_ms = ms_since(started);
-    let images: Vec<RangeImage> = jobs
+
+    // Each job's images as the LPR (or the client) takes them: restored or as sent.
+    let mut per_job: Vec<Vec<RangeImage>> = Vec::with_capacity(jobs.len());
+    for job in jobs {
+        per_job.push(match restores(job) {
+            true => restored.by_ref().take(job.images.len()).collect(),
+            false => job.images.clone(),
+        });
+    }
+    let to_describe: Vec<RangeImage> = jobs
         .iter()
-        .map(|j| match j.restore {
-            true => restored.next().expect("one restored image per restored job"),
-            false => j.image.clone(),
-        })
+        .zip(&per_job)
+        .filter(|(j, _)| matches!(j.work, Work::Describe { .. }))
+        .flat_map(|(_, images)| images.iter().cloned())
         .collect();
     let started = Instant::now();
-    let descriptors = engine.describe(&images)?;
+    let ran_lpr = !to_describe.is_empty();
+    let mut descriptors = engine.describe(&to_describe).map_err(fail)?.into_iter();
     let lpr_ms = ms_since(started);
-    Ok(descriptors
-        .into_iter()
-        .map(|descriptor| Described {
-            descriptor,
-            ldr_ms,
-            lpr_ms,
-            batch: jobs.len(),
+    let batch = to_restore.len().max(to_describe.len());
+
+    Ok(jobs
+        .iter()
+        .zip(per_job)
+        .map(|(job, images)| {
+            let mut output = Output {
+                ldr_ms: if restores(job) && ran_ldr {
+                    ldr_ms
+                } else {
+                    0.0
+                },
+                lpr_ms: 0.0,
+                batch,
+                ..Output::default()
+            };
+            match job.work {
+                Work::Restore => output.restored = images,
+                Work::Describe { .. } => {
+                    output.descriptors = descriptors.by_ref().take(images.len()).collect();
+                    output.lpr_ms = if ran_lpr { lpr_ms } else { 0.0 };
+                }
+            }
+            output
         })
         .collect())
 }

@@ -71,11 +71,10 @@ impl KeyStore {
                 });
             }
         };
-        let keys: Vec<KeyRecord> =
-            serde_json::from_str(&text).map_err(|e| KeyError::Invalid {
-                path: path.to_owned(),
-                reason: e.to_string(),
-            })?;
+        let keys: Vec<KeyRecord> = serde_json::from_str(&text).map_err(|e| KeyError::Invalid {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })?;
         Ok(Self { keys })
     }
 
@@ -142,7 +141,10 @@ mod tests {
         assert!(!text.contains(&key), "the key itself is never stored");
         let store = KeyStore::read(&path).unwrap();
         let record = store.find(&key).unwrap();
-        assert_eq!((record.name.as_str(), record.scopes.as_slice()), ("fleet", &[Scope::Read][..]));
+        assert_eq!(
+            (record.name.as_str(), record.scopes.as_slice()),
+            ("fleet", &[Scope::Read][..])
+        );
         assert!(store.find("itd_not-a-key").is_none());
     }
 
@@ -160,6 +162,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
         std::fs::write(&path, "{not json").unwrap();
-        assert!(KeyStore::read(&path).unwrap_err().to_string().contains("keys.json"));
+        assert!(
+            KeyStore::read(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("keys.json")
+        );
     }
 }

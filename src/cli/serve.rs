@@ -1,0 +1,153 @@
+//! `itdnet serve` and `itdnet keys create`: the HTTP service and its keys.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Subcommand, ValueEnum};
+use itdnet::model::runtime::SessionConfig;
+use itdnet::server::keys::{KeyStore, Scope};
+use itdnet::server::limits::Limits;
+use itdnet::server::{self, Config, Seed};
+
+#[derive(clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0: any free port, printed on stdout).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: SocketAddr,
+    /// Data folder: keys.json and maps/ (created if missing).
+    #[arg(long)]
+    data: PathBuf,
+    /// Folder of the ITDNet graphs (manifest.json, ldr.onnx, lpr.onnx).
+    #[arg(long, default_value = "onnx")]
+    models: PathBuf,
+    /// Serve Scan Context maps only, without graphs.
+    #[arg(long, conflicts_with = "models")]
+    no_models: bool,
+    /// On first start, build a map from this KITTI-layout dataset (with --seed-seq).
+    #[arg(long, requires = "seed_seq")]
+    seed_dataset: Option<PathBuf>,
+    /// The sequence of --seed-dataset; the map is named kitti-SEQ.
+    #[arg(long, requires = "seed_dataset")]
+    seed_seq: Option<String>,
+    /// Largest query body, MiB.
+    #[arg(long, default_value_t = 32)]
+    max_body_mib: usize,
+    /// Largest upload body (a whole batch), MiB.
+    #[arg(long, default_value_t = 256)]
+    max_upload_mib: usize,
+    /// Most scans in one batch upload.
+    #[arg(long, default_value_t = 1000)]
+    max_batch_scans: usize,
+    /// Most points in one scan.
+    #[arg(long, default_value_t = 1_000_000)]
+    max_points: usize,
+    /// Deadline of a request, seconds.
+    #[arg(long, default_value_t = 30.0)]
+    timeout_s: f64,
+    /// Uploads and queries worked on at once.
+    #[arg(long, default_value_t = 16)]
+    concurrency: usize,
+    /// Requests that may wait for a slot before the server answers 503.
+    #[arg(long, default_value_t = 64)]
+    queue: usize,
+    /// Jobs that may wait for the inference thread before it answers 503.
+    #[arg(long, default_value_t = 64)]
+    inference_queue: usize,
+    /// Most images per inference batch (1: no batching).
+    #[arg(long, default_value_t = 8)]
+    max_batch: usize,
+    /// ONNX Runtime threads per operator.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Tokio worker threads.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+}
+
+#[derive(Subcommand)]
+pub enum KeysCommand {
+    /// Make a key; it is printed once, on stdout, and stored only as its sha256.
+    Create(KeyArgs),
+}
+
+#[derive(clap::Args)]
+pub struct KeyArgs {
+    /// The server's data folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// A name for the key (logs name keys by it).
+    #[arg(long)]
+    name: String,
+    /// read: list and query maps; write: also create, upload and delete.
+    #[arg(long, value_enum)]
+    scope: ScopeArg,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ScopeArg {
+    Read,
+    Write,
+}
+
+pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
+    let config = Config {
+        data: args.data.clone(),
+        models: (!args.no_models).then(|| args.models.clone()),
+        session: SessionConfig {
+            intra_threads: args.threads,
+            ..SessionConfig::default()
+        },
+        limits: Limits {
+            max_body_bytes: args.max_body_mib << 20,
+            max_upload_bytes: args.max_upload_mib << 20,
+            max_batch_scans: args.max_batch_scans,
+            max_points: args.max_points,
+            timeout: Duration::try_from_secs_f64(args.timeout_s)
+                .context("--timeout-s is not a duration")?,
+            concurrency: args.concurrency,
+            queue: args.queue,
+            inference_queue: args.inference_queue,
+            max_batch: args.max_batch,
+        },
+        seed: match (&args.seed_dataset, &args.seed_seq) {
+            (Some(dataset), Some(seq)) => Some(Seed {
+                dataset: dataset.clone(),
+                seq: seq.clone(),
+                map: format!("kitti-{seq}"),
+            }),
+            _ => None,
+        },
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(args.workers.max(1))
+        .thread_name("itdnet-http")
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind(args.addr)
+            .await
+            .with_context(|| format!("binding {}", args.addr))?;
+        let addr = listener.local_addr().context("the bound address")?;
+        // The one line on stdout: scripts and tests read the port from it.
+        println!("listening on http://{addr}");
+        tracing::info!(%addr, data = %args.data.display(), "listening");
+        server::serve(listener, config, server::shutdown_signal()).await?;
+        anyhow::Ok(())
+    })
+}
+
+pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
+    let KeysCommand::Create(args) = command;
+    std::fs::create_dir_all(&args.data)
+        .with_context(|| format!("creating {}", args.data.display()))?;
+    let scope = match args.scope {
+        ScopeArg::Read => Scope::Read,
+        ScopeArg::Write => Scope::Write,
+    };
+    let key = KeyStore::create(&args.data.join("keys.json"), &args.name, &[scope])?;
+    println!("{key}");
+    Ok(())
+}

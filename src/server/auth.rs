@@ -1,0 +1,188 @@
+//! Who may do what: the bearer key of a request checked against the key file.
+//!
+//! The key file is read again when it changes (its size or modification time), so a key
+//! made with `itdnet keys create` while the server runs works at once. Without any key,
+//! reads are open and writes refused: a fresh server is never writable by anyone; once
+//! a key exists, reads need one too. The write scope includes reading.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, RwLock};
+use std::time::SystemTime;
+
+use axum::http::{HeaderMap, header};
+
+use super::error::ApiError;
+use super::keys::{KeyError, KeyStore, Scope};
+
+/// The accepted keys, kept in step with the key file.
+pub struct Keys {
+    path: PathBuf,
+    current: RwLock<(Option<Stamp>, Arc<KeyStore>)>,
+}
+
+/// What tells a changed key file apart.
+type Stamp = (u64, SystemTime);
+
+fn stamp(path: &Path) -> Option<Stamp> {
+    let meta = std::fs::metadata(path).ok()?;
+    Some((meta.len(), meta.modified().ok()?))
+}
+
+/// Who made a request, for the log (by the key's name, never the key).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Caller {
+    /// No key was presented, and none was needed.
+    Anonymous,
+    /// A key of this name.
+    Key(String),
+}
+
+impl Keys {
+    /// Reads the key file (a missing one is no keys); a malformed one is refused.
+    pub fn open(path: &Path) -> Result<Self, KeyError> {
+        let stamp = stamp(path);
+        let store = KeyStore::read(path)?;
+        Ok(Self {
+            path: path.to_owned(),
+            current: RwLock::new((stamp, Arc::new(store))),
+        })
+    }
+
+    /// The keys as the file holds them now. A file that became unreadable or malformed
+    /// keeps the last good keys (and says so in the log) rather than opening the server.
+    fn store(&self) -> Arc<KeyStore> {
+        let now = stamp(&self.path);
+        {
+            let current = self.current.read().unwrap_or_else(|e| e.into_inner());
+            if current.0 == now {
+                return current.1.clone();
+            }
+        }
+        let mut current = self.current.write().unwrap_or_else(|e| e.into_inner());
+        match KeyStore::read(&self.path) {
+            Ok(store) => {
+                tracing::info!(path = %self.path.display(), "key file reloaded");
+                *current = (now, Arc::new(store));
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "key file unusable; keeping the keys read before");
+                current.0 = now;
+            }
+        }
+        current.1.clone()
+    }
+
+    /// Checks a request's `Authorization: Bearer <key>` for `need`: 401 without a valid
+    /// key where one is needed, 403 for a key without the scope.
+    pub fn authorize(&self, headers: &HeaderMap, need: Scope) -> Result<Caller, ApiError> {
+        let store = self.store();
+        let presented = match headers.get(header::AUTHORIZATION) {
+            None => None,
+            Some(value) => {
+                let key = value
+                    .to_str()
+                    .ok()
+                    .and_then(|v| v.strip_prefix("Bearer "))
+                    .map(str::trim)
+                    .filter(|k| !k.is_empty());
+                match key {
+                    Some(key) => Some(key),
+                    None => {
+                        return Err(ApiError::unauthorized(
+                            "the Authorization header is not 'Bearer <key>'",
+                        )
+                        .with_field("authorization"));
+                    }
+                }
+            }
+        };
+        let Some(key) = presented else {
+            return match need {
+                Scope::Read if store.is_empty() => Ok(Caller::Anonymous),
+                Scope::Read => Err(ApiError::unauthorized(
+                    "this endpoint needs a key with the read scope (Authorization: Bearer <key>)",
+                )
+                .with_field("authorization")),
+                Scope::Write => Err(ApiError::unauthorized(
+                    "this endpoint needs a key with the write scope (Authorization: Bearer <key>)",
+                )
+                .with_field("authorization")),
+            };
+        };
+        let Some(record) = store.find(key) else {
+            return Err(ApiError::unauthorized("unknown key").with_field("authorization"));
+        };
+        let allowed = record.scopes.contains(&need)
+            || (need == Scope::Read && record.scopes.contains(&Scope::Write));
+        if !allowed {
+            return Err(ApiError::forbidden(format!(
+                "the key '{}' lacks the {} scope",
+                record.name,
+                match need {
+                    Scope::Read => "read",
+                    Scope::Write => "write",
+                }
+            ))
+            .with_field("authorization"));
+        }
+        tracing::Span::current().record("key", record.name.as_str());
+        Ok(Caller::Key(record.name.clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::http::HeaderValue;
+
+    fn bearer(key: &str) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        h.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_str(&format!("Bearer {key}")).unwrap(),
+        );
+        h
+    }
+
+    #[test]
+    fn scopes_and_reloads() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        let keys = Keys::open(&path).unwrap();
+        let none = HeaderMap::new();
+        assert_eq!(
+            keys.authorize(&none, Scope::Read).unwrap(),
+            Caller::Anonymous
+        );
+        assert_eq!(
+            keys.authorize(&none, Scope::Write).unwrap_err().status(),
+            401
+        );
+
+        let reader = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
+        let writer = KeyStore::create(&path, "mapper", &[Scope::Write]).unwrap();
+        // The file changed: the new keys count without a restart.
+        assert_eq!(
+            keys.authorize(&none, Scope::Read).unwrap_err().status(),
+            401
+        );
+        assert_eq!(
+            keys.authorize(&bearer(&reader), Scope::Read).unwrap(),
+            Caller::Key("fleet".into())
+        );
+        assert_eq!(
+            keys.authorize(&bearer(&reader), Scope::Write)
+                .unwrap_err()
+                .status(),
+            403
+        );
+        assert!(keys.authorize(&bearer(&writer), Scope::Read).is_ok());
+        assert!(keys.authorize(&bearer(&writer), Scope::Write).is_ok());
+        assert_eq!(
+            keys.authorize(&bearer("itd_nope"), Scope::Read)
+                .unwrap_err()
+                .status(),
+            401
+        );
+    }
+}

@@ -1,0 +1,204 @@
+//! The server's maps: one [`Maps`] directory behind a mutex, and a writer thread that
+//! commits concurrent uploads together.
+//!
+//! Every commit of the store is an fsync (synchronous FULL: what is acknowledged
+//! survives kill -9), about 17 ms on this machine's disk: one transaction per upload
+//! would cap uploads near 60/s. The writer takes every upload waiting when it wakes and
+//! commits them as one transaction ([`Maps::add_batches`]), each upload still judged on
+//! its own; an upload is answered only after that commit. Idle, the writer snapshots
+//! the indexes that changed, so that a restart is quick; a crash loses no scan either
+//! way (the store is the truth, see [`crate::map`]).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tokio::sync::oneshot;
+
+use super::error::ApiError;
+use super::metrics::{Metrics, Stage};
+use crate::map::{AddReport, MapError, Maps, Scan};
+
+/// Uploads committed in one transaction, at most.
+const GROUP: usize = 64;
+
+/// Idle time after which changed maps are snapshotted.
+const SNAPSHOT_IDLE: Duration = Duration::from_secs(5);
+
+struct Write {
+    map: String,
+    scans: Vec<Scan>,
+    reply: oneshot::Sender<Result<AddReport, MapError>>,
+}
+
+/// The maps of the server's data folder.
+pub struct MapService {
+    maps: Arc<Mutex<Maps>>,
+    writer: Mutex<Option<(mpsc::Sender<Write>, JoinHandle<()>)>>,
+}
+
+fn lock(maps: &Mutex<Maps>) -> MutexGuard<'_, Maps> {
+    // The store is transactional and the index is repaired on a failed change
+    // (crate::map): a panic elsewhere while the lock was held leaves nothing to undo.
+    maps.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl MapService {
+    /// Opens (or creates) the map directory and starts the writer.
+    pub fn open(dir: &Path, metrics: Arc<Metrics>) -> Result<Self, MapError> {
+        let maps = Arc::new(Mutex::new(Maps::create_or_open(dir)?));
+        let (sender, receiver) = mpsc::channel();
+        let writer = {
+            let maps = maps.clone();
+            std::thread::Builder::new()
+                .name("itdnet-map-writer".into())
+                .spawn(move || run_writer(&maps, &receiver, &metrics))
+                .map_err(|cause| MapError::Io {
+                    path: dir.to_owned(),
+                    cause,
+                })?
+        };
+        Ok(Self {
+            maps,
+            writer: Mutex::new(Some((sender, writer))),
+        })
+    }
+
+    /// Runs `f` on the maps on a blocking thread (the lock may wait behind a commit).
+    pub async fn with<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Maps) -> R + Send + 'static,
+    ) -> Result<R, ApiError> {
+        let maps = self.maps.clone();
+        tokio::task::spawn_blocking(move || f(&mut lock(&maps)))
+            .await
+            .map_err(ApiError::internal)
+    }
+
+    /// Adds scans to a map, durable when this returns; committed together with the
+    /// uploads that wait beside it.
+    pub async fn add(&self, map: &str, scans: Vec<Scan>) -> Result<AddReport, ApiError> {
+        let (reply, answer) = oneshot::channel();
+        let sender = self
+            .writer
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            .map(|(sender, _)| sender.clone())
+            .ok_or_else(|| ApiError::unavailable("the server is shutting down"))?;
+        sender
+            .send(Write {
+                map: map.to_owned(),
+                scans,
+                reply,
+            })
+            .map_err(|_| ApiError::unavailable("the map writer has stopped"))?;
+        match answer.await {
+            Ok(result) => result.map_err(ApiError::from),
+            Err(_) => Err(ApiError::internal("the map writer dropped an upload")),
+        }
+    }
+
+    /// Scans per map, for `/metrics` (a map whose index is unavailable counts 0).
+    pub fn sizes(&self) -> Vec<(String, usize)> {
+        let maps = lock(&self.maps);
+        maps.names()
+            .into_iter()
+            .map(|name| (name.to_owned(), maps.len(name).unwrap_or(0)))
+            .collect()
+    }
+
+    /// Stops the writer after the uploads it holds, and snapshots every changed map.
+    pub fn close(&self) -> Result<(), MapError> {
+        let writer = self.writer.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some((sender, handle)) = writer {
+            drop(sender);
+            if handle.join().is_err() {
+                tracing::error!("the map writer panicked");
+            }
+        }
+        let mut maps = lock(&self.maps);
+        let names: Vec<String> = maps.names().iter().map(|s| (*s).to_owned()).collect();
+        for name in names {
+            maps.snapshot(&name)?;
+        }
+        Ok(())
+    }
+}
+
+fn run_writer(maps: &Mutex<Maps>, receiver: &mpsc::Receiver<Write>, metrics: &Metrics) {
+    let mut changed = false;
+    loop {
+        let first = match receiver.recv_timeout(SNAPSHOT_IDLE) {
+            Ok(write) => write,
+            Err(RecvTimeoutError::Timeout) => {
+                if changed {
+                    snapshot_all(&mut lock(maps));
+                    changed = false;
+                }
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => return,
+        };
+        let mut writes = vec![first];
+        while writes.len() < GROUP {
+            match receiver.try_recv() {
+                Ok(write) => writes.push(write),
+                Err(_) => break,
+            }
+        }
+        let mut by_map: BTreeMap<String, Vec<Write>> = BTreeMap::new();
+        for write in writes {
+            by_map.entry(write.map.clone()).or_default().push(write);
+        }
+        let mut maps = lock(maps);
+        for (map, writes) in by_map {
+            let started = Instant::now();
+            let batches: Vec<&[Scan]> = writes.iter().map(|w| w.scans.as_slice()).collect();
+            match maps.add_batches(&map, &batches) {
+                Ok(reports) => {
+                    for (write, report) in writes.into_iter().zip(reports) {
+                        let _ = write.reply.send(report);
+                    }
+                }
+                Err(e) => {
+                    // The whole transaction failed and changed nothing: every upload in it
+                    // gets the error.
+                    tracing::warn!(map = %map, error = %e, "group commit failed");
+                    for write in writes {
+                        let _ = write.reply.send(Err(same_error(&map, &e)));
+                    }
+                }
+            }
+            metrics.stage(Stage::Store, started.elapsed().as_secs_f64());
+            changed = true;
+        }
+    }
+}
+
+/// The error of a failed group for each of its uploads ([`MapError`] is not `Clone`):
+/// the same kind where it matters to the client (no such map), else unavailable.
+fn same_error(map: &str, e: &MapError) -> MapError {
+    match e {
+        MapError::NoSuchMap { name, known } => MapError::NoSuchMap {
+            name: name.clone(),
+            known: known.clone(),
+        },
+        other => MapError::Unavailable {
+            map: map.to_owned(),
+            reason: other.to_string(),
+        },
+    }
+}
+
+fn snapshot_all(maps: &mut Maps) {
+    let names: Vec<String> = maps.names().iter().map(|s| (*s).to_owned()).collect();
+    for name in names {
+        if let Err(e) = maps.snapshot(&name) {
+            tracing::warn!(map = %name, error = %e, "snapshot failed");
+        }
+    }
+}

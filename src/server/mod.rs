@@ -1,0 +1,252 @@
+//! The place-recognition service over HTTP (`api/openapi.yaml`): axum on tokio, with
+//! the work kept off the async runtime (decoding and Scan Context on the blocking pool,
+//! the graphs on their own thread, the store's commits on the map writer's).
+//!
+//! One module per job: [`routes`] (the endpoints), [`request`] (reading input),
+//! [`pipeline`] (scan to key), [`auth`] and [`keys`] (who may do what), [`limits`]
+//! (bounds and the concurrency gate), [`metrics`], [`logging`], [`maps`] (the store
+//! behind its lock and writer), [`infer`] (the inference thread), [`state`].
+//!
+//! A data folder holds `keys.json` (hashed keys) and `maps/` (a [`crate::map::Maps`]
+//! directory). The listener is bound first and answers `/healthz` at once; the maps
+//! and graphs load behind it, and `/readyz` says when they have.
+
+pub mod auth;
+pub mod error;
+pub mod infer;
+pub mod keys;
+pub mod limits;
+pub mod logging;
+pub mod maps;
+pub mod metrics;
+pub mod pipeline;
+pub mod request;
+pub mod routes;
+mod seed;
+pub mod state;
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::middleware::from_fn_with_state;
+use axum::routing::{get, post};
+use thiserror::Error;
+use tokio::net::TcpListener;
+
+pub use seed::Seed;
+
+use crate::map::MapError;
+use crate::model::engine::{Engine, EngineError};
+use crate::model::runtime::SessionConfig;
+use infer::InferenceQueue;
+use keys::KeyError;
+use limits::Limits;
+use maps::MapService;
+use metrics::Metrics;
+use state::{AppState, Core};
+
+/// Largest `POST /v1/maps` body: a map's spec is a few dozen bytes.
+const MAX_SPEC_BYTES: usize = 64 << 10;
+
+/// How to serve.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// The data folder (`keys.json`, `maps/`), created if missing.
+    pub data: PathBuf,
+    /// The graphs' folder (`manifest.json`, `ldr.onnx`, `lpr.onnx`); `None` serves
+    /// Scan Context maps only.
+    pub models: Option<PathBuf>,
+    /// ONNX Runtime sessions.
+    pub session: SessionConfig,
+    /// Bounds on requests.
+    pub limits: Limits,
+    /// A map to build on first start.
+    pub seed: Option<Seed>,
+}
+
+/// Why the server could not start or stopped.
+#[derive(Debug, Error)]
+pub enum ServeError {
+    /// The key file.
+    #[error(transparent)]
+    Keys(#[from] KeyError),
+    /// The map directory.
+    #[error(transparent)]
+    Maps(#[from] MapError),
+    /// The graphs.
+    #[error("the graphs in {dir}: {cause}")]
+    Engine {
+        /// Their folder.
+        dir: PathBuf,
+        /// The cause.
+        cause: EngineError,
+    },
+    /// Serving, or a thread, failed.
+    #[error("{what}: {cause}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// The cause.
+        cause: std::io::Error,
+    },
+    /// A server thread failed.
+    #[error("a server thread failed: {0}")]
+    Thread(String),
+    /// The first-start map could not be built.
+    #[error("building the first-start map: {0}")]
+    Seed(String),
+}
+
+/// The router: every endpoint of the contract with its layers.
+pub fn app(state: AppState) -> Router {
+    let limits = &state.limits;
+    let heavy = Router::new()
+        .route(
+            "/v1/maps/{id}/scans",
+            post(routes::upload).layer(DefaultBodyLimit::max(limits.max_upload_bytes)),
+        )
+        .route(
+            "/v1/maps/{id}/query",
+            post(routes::query).layer(DefaultBodyLimit::max(limits.max_body_bytes)),
+        )
+        .route_layer(from_fn_with_state(state.clone(), limits::guard));
+    Router::new()
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(routes::readyz))
+        .route("/metrics", get(routes::metrics))
+        .route("/openapi.yaml", get(routes::openapi))
+        .route(
+            "/v1/maps",
+            get(routes::list_maps)
+                .post(routes::create_map)
+                .layer(DefaultBodyLimit::max(MAX_SPEC_BYTES)),
+        )
+        .route(
+            "/v1/maps/{id}",
+            get(routes::get_map).delete(routes::delete_map),
+        )
+        .merge(heavy)
+        .fallback(routes::not_found)
+        .method_not_allowed_fallback(routes::method_not_allowed)
+        .layer(from_fn_with_state(state.clone(), logging::access_log))
+        .with_state(state)
+}
+
+/// Loads keys, maps and graphs (and builds the first-start map), then makes the
+/// server ready.
+async fn load(state: AppState, config: Config) -> Result<(), ServeError> {
+    let metrics = state.metrics.clone();
+    let limits = state.limits.clone();
+    let (data, models, session) = (
+        config.data.clone(),
+        config.models.clone(),
+        config.session.clone(),
+    );
+    let core = tokio::task::spawn_blocking(move || -> Result<Core, ServeError> {
+        std::fs::create_dir_all(&data).map_err(|cause| ServeError::Io {
+            what: format!("creating {}", data.display()),
+            cause,
+        })?;
+        let keys = auth::Keys::open(&data.join("keys.json"))?;
+        let maps = MapService::open(&data.join("maps"), metrics.clone())?;
+        let engine = match models {
+            None => None,
+            Some(dir) => {
+                let engine = Engine::load(&dir, &session)
+                    .map_err(|cause| ServeError::Engine { dir, cause })?;
+                let queue = InferenceQueue::start(
+                    engine,
+                    limits.inference_queue,
+                    limits.max_batch,
+                    metrics,
+                )
+                .map_err(|cause| ServeError::Io {
+                    what: "starting the inference thread".into(),
+                    cause,
+                })?;
+                Some(queue)
+            }
+        };
+        Ok(Core { maps, keys, engine })
+    })
+    .await
+    .map_err(|e| ServeError::Thread(e.to_string()))??;
+    if let Some(seed) = &config.seed {
+        seed::seed(&core, seed, &state).await?;
+    }
+    let maps = core.maps.sizes();
+    tracing::info!(
+        maps = maps.len(),
+        scans = maps.iter().map(|(_, n)| n).sum::<usize>(),
+        models = core
+            .engine
+            .as_ref()
+            .map_or("none", |e| e.manifest().preset.as_str()),
+        "ready"
+    );
+    state.set_core(core);
+    Ok(())
+}
+
+/// Serves on `listener` until `shutdown` resolves, then drains the requests in flight
+/// and snapshots the maps. A failure to load is returned at once.
+pub async fn serve(
+    listener: TcpListener,
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let state = AppState::new(config.limits.clone(), Arc::new(Metrics::default()));
+    let (failed, load_failed) = tokio::sync::oneshot::channel();
+    {
+        let state = state.clone();
+        tokio::spawn(async move {
+            if let Err(e) = load(state, config).await {
+                let _ = failed.send(e);
+            }
+        });
+    }
+    let server = axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown);
+    tokio::select! {
+        served = server.into_future() => served.map_err(|cause| ServeError::Io {
+            what: "serving".into(),
+            cause,
+        })?,
+        Ok(e) = load_failed => return Err(e),
+    }
+    tracing::info!("drained; closing the maps");
+    tokio::task::spawn_blocking(move || match state.core() {
+        Ok(core) => core.maps.close(),
+        Err(_) => Ok(()),
+    })
+    .await
+    .map_err(|e| ServeError::Thread(e.to_string()))??;
+    Ok(())
+}
+
+/// Resolves on ctrl-c or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = term => {},
+    }
+    tracing::info!("shutdown signal: draining the requests in flight");
+}

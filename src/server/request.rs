@@ -1,0 +1,184 @@
+//! Reading what a request carries (query parameters, content types, JSON, multipart
+//! batches) into typed values, every refusal in the service's error shape with the
+//! field it is about. axum's own extractors answer in plain text; these do not.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Multipart, Request};
+use axum::http::{HeaderMap, StatusCode, header};
+use serde::de::DeserializeOwned;
+
+use super::error::ApiError;
+use crate::lidar::points::Format;
+
+/// The query string's parameters, checked against the names an endpoint takes.
+pub struct Params(Vec<(String, String)>);
+
+impl Params {
+    /// Parses `raw`; an unknown or repeated parameter is a 400 naming it (a typo such as
+    /// `?K=3` would otherwise be ignored silently).
+    pub fn parse(raw: Option<&str>, allowed: &[&str]) -> Result<Self, ApiError> {
+        let mut pairs: Vec<(String, String)> = Vec::new();
+        for (name, value) in form_urlencoded::parse(raw.unwrap_or("").as_bytes()) {
+            if !allowed.contains(&name.as_ref()) {
+                return Err(ApiError::bad_request(format!(
+                    "unknown query parameter '{name}' (this endpoint takes: {})",
+                    allowed.join(", ")
+                ))
+                .with_field(name.into_owned()));
+            }
+            if pairs.iter().any(|(n, _)| *n == name) {
+                return Err(ApiError::bad_request(format!(
+                    "query parameter '{name}' is given twice"
+                ))
+                .with_field(name.into_owned()));
+            }
+            pairs.push((name.into_owned(), value.into_owned()));
+        }
+        Ok(Self(pairs))
+    }
+
+    /// A parameter's raw value.
+    pub fn get(&self, name: &str) -> Option<&str> {
+        self.0
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// A parameter parsed as `T`: 422 naming it when it does not parse.
+    pub fn parsed<T: std::str::FromStr>(
+        &self,
+        name: &str,
+        what: &str,
+    ) -> Result<Option<T>, ApiError> {
+        self.get(name)
+            .map(|v| {
+                v.trim().parse::<T>().map_err(|_| {
+                    ApiError::unprocessable(format!("'{v}' is not {what}")).with_field(name)
+                })
+            })
+            .transpose()
+    }
+
+    /// Whether any parameter was given.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// What a body is, by its Content-Type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyKind {
+    /// One scan in this format.
+    Scan(Format),
+    /// A multipart batch.
+    Multipart,
+    /// JSON.
+    Json,
+}
+
+/// The body's kind, if its Content-Type is one of `accepted`; 415 otherwise.
+pub fn body_kind(headers: &HeaderMap, accepted: &[BodyKind]) -> Result<BodyKind, ApiError> {
+    let names = |k: &BodyKind| match k {
+        BodyKind::Scan(Format::Pcd) => "application/x-pcd",
+        BodyKind::Scan(_) => "application/octet-stream",
+        BodyKind::Multipart => "multipart/form-data",
+        BodyKind::Json => "application/json",
+    };
+    let expected = accepted.iter().map(names).collect::<Vec<_>>().join(", ");
+    let refuse = |got: &str| {
+        ApiError::unsupported_media_type(format!(
+            "Content-Type {got}: this endpoint takes {expected}"
+        ))
+        .with_field("content-type")
+    };
+    let Some(value) = headers.get(header::CONTENT_TYPE) else {
+        return Err(refuse("missing"));
+    };
+    let essence = value
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    accepted
+        .iter()
+        .find(|k| names(k) == essence)
+        .copied()
+        .ok_or_else(|| refuse(&format!("'{essence}'")))
+}
+
+/// An axum rejection (body too large, a broken stream) in the service's error shape.
+fn rejection(status: StatusCode, text: String, field: &str) -> ApiError {
+    match status {
+        StatusCode::PAYLOAD_TOO_LARGE => ApiError::too_large(text),
+        _ => ApiError::bad_request(text),
+    }
+    .with_field(field)
+}
+
+/// The whole body, within the route's body limit (413 past it).
+pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
+    Bytes::from_request(request, &())
+        .await
+        .map_err(|r| rejection(r.status(), r.body_text(), "body"))
+}
+
+/// The body as JSON of `T`: 400 for text that is not JSON, 422 for JSON of the wrong
+/// shape, naming the field (`index`, `[3].pose`).
+pub fn json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let field = if path == "." { "body".to_owned() } else { path };
+        match inner.classify() {
+            serde_json::error::Category::Data => {
+                ApiError::unprocessable(inner.to_string()).with_field(field)
+            }
+            _ => ApiError::bad_request(format!("not JSON: {inner}")).with_field("body"),
+        }
+    })?;
+    de.end()
+        .map_err(|e| ApiError::bad_request(format!("not JSON: {e}")).with_field("body"))?;
+    Ok(value)
+}
+
+/// One part of a multipart body.
+pub struct Part {
+    /// The part's name (`manifest`, or anything for a scan).
+    pub name: String,
+    /// Its bytes.
+    pub bytes: Bytes,
+}
+
+/// Every part of a multipart body, in order, at most `max_parts` (413 past it) and
+/// within the route's body limit.
+pub async fn multipart(request: Request, max_parts: usize) -> Result<Vec<Part>, ApiError> {
+    let mut form = Multipart::from_request(request, &())
+        .await
+        .map_err(|r| rejection(r.status(), r.body_text(), "body"))?;
+    let mut parts = Vec::new();
+    loop {
+        let field = form
+            .next_field()
+            .await
+            .map_err(|e| rejection(e.status(), e.body_text(), "body"))?;
+        let Some(field) = field else { break };
+        if parts.len() == max_parts {
+            return Err(
+                ApiError::too_large(format!("more than {max_parts} parts in one upload"))
+                    .with_field("body"),
+            );
+        }
+        let name = field.name().unwrap_or("").to_owned();
+        let bytes = field
+            .bytes()
+            .await
+            .map_err(|e| rejection(e.status(), e.body_text(), &name))?;
+        parts.push(Part { name, bytes });
+    }
+    Ok(parts)
+}

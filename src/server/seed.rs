@@ -1,0 +1,94 @@
+//! The first-start map: on a data folder without it, the server describes a
+//! KITTI-layout sequence (the synthetic twin `make run` generates) into a map before it
+//! says it is ready. The frame ids are `SEQ/FRAME`, so an interrupted build resumes.
+
+use std::path::PathBuf;
+
+use super::ServeError;
+use super::maps::MapService;
+use super::pipeline::{self, Descriptor, RawScan};
+use super::state::{AppState, Core};
+use crate::descriptor::Describe;
+use crate::descriptor::scancontext::ScanContext;
+use crate::lidar::kitti::KittiSequence;
+use crate::lidar::points::Format;
+use crate::map::{MapSpec, Place};
+
+/// Scans described and committed together.
+const CHUNK: usize = 32;
+
+/// Which sequence to build the first-start map from.
+#[derive(Clone, Debug)]
+pub struct Seed {
+    /// The dataset root (`sequences/SEQ/{velodyne,poses.txt,times.txt}`).
+    pub dataset: PathBuf,
+    /// The sequence.
+    pub seq: String,
+    /// The map's name.
+    pub map: String,
+}
+
+/// Builds the map if it holds fewer scans than the sequence has.
+pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(), ServeError> {
+    let fail = |e: String| ServeError::Seed(format!("{}: {e}", seed.dataset.display()));
+    let sequence = {
+        let (dataset, seq) = (seed.dataset.clone(), seed.seq.clone());
+        tokio::task::spawn_blocking(move || KittiSequence::open(&dataset, &seq))
+            .await
+            .map_err(|e| fail(e.to_string()))?
+            .map_err(|e| fail(e.to_string()))?
+    };
+    let descriptor = match core.engine {
+        Some(_) => Descriptor::Itdnet,
+        None => Descriptor::Scancontext,
+    };
+    let spec = MapSpec::exact(
+        descriptor.name(),
+        match &core.engine {
+            Some(engine) => engine.manifest().descriptor_size,
+            None => ScanContext::default().key_dim(),
+        },
+    );
+    let held = ensure(&core.maps, &seed.map, spec).await?;
+    if held >= sequence.frames.len() {
+        return Ok(());
+    }
+    tracing::info!(map = %seed.map, scans = sequence.frames.len(), "building the first-start map");
+    for chunk in sequence.frames.chunks(CHUNK) {
+        let mut places = Vec::with_capacity(chunk.len());
+        let mut raws = Vec::with_capacity(chunk.len());
+        for frame in chunk {
+            let bytes = tokio::fs::read(&frame.path)
+                .await
+                .map_err(|e| fail(format!("{}: {e}", frame.path.display())))?;
+            raws.push(RawScan {
+                bytes: bytes.into(),
+                format: Format::KittiBin,
+                field: frame.path.display().to_string(),
+            });
+            places.push(Place {
+                frame_id: format!("{}/{:06}", sequence.name, frame.index),
+                sequence: sequence.name.clone(),
+                frame: frame.index,
+                timestamp: frame.timestamp,
+                pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
+            });
+        }
+        pipeline::describe_and_add(state, core, &seed.map, descriptor, places, raws)
+            .await
+            .map_err(|e| fail(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Creates the map if missing; returns the scans it holds.
+async fn ensure(maps: &MapService, name: &str, spec: MapSpec) -> Result<usize, ServeError> {
+    let name = name.to_owned();
+    maps.with(move |maps| {
+        maps.ensure_map(&name, &spec)?;
+        maps.len(&name)
+    })
+    .await
+    .map_err(|e| ServeError::Seed(e.to_string()))?
+    .map_err(ServeError::from)
+}

@@ -1,0 +1,70 @@
+//! What every handler shares: metrics, limits and the concurrency gate from the start,
+//! and the loaded maps, keys and graphs (the "core") once loading has finished.
+
+use std::ops::Deref;
+use std::sync::{Arc, OnceLock};
+
+use super::auth::Keys;
+use super::error::ApiError;
+use super::infer::InferenceQueue;
+use super::limits::{Gate, Limits};
+use super::maps::MapService;
+use super::metrics::Metrics;
+
+/// What loading makes: the server answers maps and queries only with it.
+pub struct Core {
+    /// The maps of the data folder.
+    pub maps: MapService,
+    /// The accepted keys.
+    pub keys: Keys,
+    /// The ITDNet graphs' thread; `None` on a server started without graphs.
+    pub engine: Option<InferenceQueue>,
+}
+
+/// The shared state; cheap to clone.
+#[derive(Clone)]
+pub struct AppState(Arc<Shared>);
+
+/// The state's contents.
+pub struct Shared {
+    /// The metrics.
+    pub metrics: Arc<Metrics>,
+    /// The limits.
+    pub limits: Limits,
+    /// The concurrency limit of the heavy routes.
+    pub gate: Gate,
+    core: OnceLock<Core>,
+}
+
+impl Deref for AppState {
+    type Target = Shared;
+    fn deref(&self) -> &Shared {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// A state whose core is still loading.
+    pub fn new(limits: Limits, metrics: Arc<Metrics>) -> Self {
+        Self(Arc::new(Shared {
+            gate: Gate::new(limits.concurrency, limits.queue),
+            metrics,
+            limits,
+            core: OnceLock::new(),
+        }))
+    }
+
+    /// The loaded core, or 503 with Retry-After while it loads.
+    pub fn core(&self) -> Result<&Core, ApiError> {
+        self.0.core.get().ok_or_else(|| {
+            ApiError::unavailable("the server is loading its maps and graphs").with_retry_after(1)
+        })
+    }
+
+    /// Installs the core: from now on the server is ready.
+    pub fn set_core(&self, core: Core) {
+        if self.0.core.set(core).is_err() {
+            tracing::error!("the core was loaded twice; keeping the first");
+        }
+    }
+}

@@ -164,33 +164,25 @@ fn run_writer(maps: &Mutex<Maps>, receiver: &mpsc::Receiver<Write>, metrics: &Me
                         let _ = write.reply.send(report);
                     }
                 }
+                Err(e) if writes.len() == 1 => {
+                    let _ = writes.into_iter().next().map(|w| w.reply.send(Err(e)));
+                }
                 Err(e) => {
-                    // The whole transaction failed and changed nothing: every upload in it
-                    // gets the error.
-                    tracing::warn!(map = %map, error = %e, "group commit failed");
+                    // The whole transaction failed and changed nothing (an IVF index that
+                    // cannot train, a store fault): each upload is tried alone, so that
+                    // each gets its own answer.
+                    tracing::warn!(map = %map, error = %e, "group commit failed; committing one by one");
                     for write in writes {
-                        let _ = write.reply.send(Err(same_error(&map, &e)));
+                        let result = maps
+                            .add_batches(&map, &[write.scans.as_slice()])
+                            .and_then(|mut r| r.pop().unwrap_or(Ok(AddReport::default())));
+                        let _ = write.reply.send(result);
                     }
                 }
             }
             metrics.stage(Stage::Store, started.elapsed().as_secs_f64());
             changed = true;
         }
-    }
-}
-
-/// The error of a failed group for each of its uploads ([`MapError`] is not `Clone`):
-/// the same kind where it matters to the client (no such map), else unavailable.
-fn same_error(map: &str, e: &MapError) -> MapError {
-    match e {
-        MapError::NoSuchMap { name, known } => MapError::NoSuchMap {
-            name: name.clone(),
-            known: known.clone(),
-        },
-        other => MapError::Unavailable {
-            map: map.to_owned(),
-            reason: other.to_string(),
-        },
     }
 }
 

@@ -1,0 +1,771 @@
+//! The service end to end: the real `itdnet serve` binary on loopback, spoken to over
+//! plain HTTP. Every endpoint, keys and scopes, bad input, the concurrency limit and
+//! the deadline, graceful shutdown, restart, and kill -9 during uploads.
+
+mod support;
+
+use std::io::{BufReader, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use serde_json::json;
+use support::{Request, Server, create_key, multipart, pose, scan};
+
+const OCTET: &str = "application/octet-stream";
+const JSON: &str = "application/json";
+
+fn create_map(server: &Server, key: &str, id: &str, descriptor: &str) {
+    let r = server.call(Request::new("POST", "/v1/maps").key(key).body(
+        JSON,
+        json!({"id": id, "descriptor": descriptor}).to_string(),
+    ));
+    assert_eq!(r.status, 201, "{}", r.text());
+}
+
+fn upload(
+    server: &Server,
+    key: &str,
+    map: &str,
+    frame_id: &str,
+    bytes: Vec<u8>,
+) -> support::Response {
+    let path = format!(
+        "/v1/maps/{map}/scans?frame_id={frame_id}&pose={}&sequence=t",
+        pose(1.5)
+    );
+    server.call(Request::new("POST", &path).key(key).body(OCTET, bytes))
+}
+
+fn map_scans(server: &Server, key: &str, map: &str) -> u64 {
+    let r = server.call(Request::new("GET", &format!("/v1/maps/{map}")).key(key));
+    assert_eq!(r.status, 200, "{}", r.text());
+    r.json()["scans"].as_u64().unwrap()
+}
+
+#[test]
+fn health_readiness_contract_and_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let r = server.call(Request::new("GET", "/healthz"));
+    assert_eq!((r.status, r.json()["status"].as_str()), (200, Some("ok")));
+    assert!(r.header("x-request-id").is_some_and(|id| id.len() == 16));
+
+    let r = server.call(Request::new("GET", "/readyz"));
+    assert_eq!(r.status, 200);
+    assert_eq!(r.json()["models"], "none");
+
+    let r = server.call(Request::new("GET", "/openapi.yaml"));
+    assert_eq!(r.status, 200);
+    assert_eq!(r.header("content-type"), Some("application/yaml"));
+    let spec = std::fs::read_to_string(support::root().join("api/openapi.yaml")).unwrap();
+    assert_eq!(r.text(), spec);
+
+    // A client's request id comes back; a hostile one (it would forge log lines) does not.
+    let r = server.call(Request::new("GET", "/healthz").header("x-request-id", "abc-123"));
+    assert_eq!(r.header("x-request-id"), Some("abc-123"));
+    let r = server.call(Request::new("GET", "/healthz").header("x-request-id", "a\"b c"));
+    assert_ne!(r.header("x-request-id"), Some("a\"b c"));
+
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    upload(&server, &key, "m", "f0", scan(0));
+    server.call(Request::new("GET", "/v1/maps/none").key(&key));
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    for needle in [
+        "itdnet_http_request_duration_seconds_bucket{route=\"/healthz\",method=\"GET\",status=\"200\",le=\"+Inf\"} 3",
+        "itdnet_http_request_duration_seconds_count{route=\"/v1/maps/{id}/scans\",method=\"POST\",status=\"200\"} 1",
+        "itdnet_stage_duration_seconds_count{stage=\"decode\"} 1",
+        "itdnet_stage_duration_seconds_count{stage=\"describe\"} 1",
+        "itdnet_stage_duration_seconds_count{stage=\"store\"} 1",
+        "itdnet_rejections_total{reason=\"not_found\"} 1",
+        "itdnet_map_scans{map=\"m\"} 1",
+        "itdnet_inference_queue_depth 0",
+        "itdnet_http_in_flight 1",
+    ] {
+        assert!(text.contains(needle), "no '{needle}' in:\n{text}");
+    }
+
+    // One JSON object per line on stderr, each request with its id and route.
+    let log = std::fs::read_to_string(&server.log).unwrap();
+    let line = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["span"]["request_id"] == "abc-123")
+        .expect("the request's log line");
+    assert_eq!(line["span"]["route"], "/healthz");
+    assert_eq!(line["fields"]["status"], 200);
+}
+
+#[test]
+fn maps_crud_uploads_and_scancontext_queries() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "town", "scancontext");
+    let r = server.call(Request::new("POST", "/v1/maps").key(&key).body(
+        JSON,
+        json!({"id": "town", "descriptor": "scancontext"}).to_string(),
+    ));
+    r.assert_error(409, Some("id"));
+    let r = server.call(Request::new("POST", "/v1/maps").key(&key).body(
+        JSON,
+        r#"{"id":"hnsw","descriptor":"scancontext","index":"HNSW16"}"#,
+    ));
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(r.json()["index"], "IDMap2,HNSW16");
+
+    let r = server.call(Request::new("GET", "/v1/maps").key(&key));
+    let ids: Vec<_> = r.json()["maps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["id"].as_str().unwrap().to_owned())
+        .collect();
+    assert_eq!(ids, ["hnsw", "town"]);
+
+    // Five single uploads, then a batch of three; the batch's re-send changes nothing.
+    for place in 0..5 {
+        let r = upload(&server, &key, "town", &format!("f{place}"), scan(place));
+        assert_eq!(r.json(), json!({"added": 1, "unchanged": 0}));
+    }
+    let manifest = json!([
+        {"frame_id": "f5", "pose": [1,0,0,5,0,1,0,0,0,0,1,0], "timestamp": 0.5, "frame": 5},
+        {"frame_id": "f6", "pose": [1,0,0,6,0,1,0,0,0,0,1,0,0,0,0,1]},
+        {"frame_id": "f7", "pose": [1,0,0,7,0,1,0,0,0,0,1,0], "format": "kitti"},
+    ]);
+    let (content_type, body) = multipart(&manifest, &[scan(5), scan(6), scan(7)]);
+    let batch = Request::new("POST", "/v1/maps/town/scans")
+        .key(&key)
+        .body(&content_type, body);
+    let r = server.call(batch);
+    assert_eq!(r.json(), json!({"added": 3, "unchanged": 0}));
+    let (content_type, body) = multipart(&manifest, &[scan(5), scan(6), scan(7)]);
+    let r = server.call(
+        Request::new("POST", "/v1/maps/town/scans")
+            .key(&key)
+            .body(&content_type, body),
+    );
+    assert_eq!(r.json(), json!({"added": 0, "unchanged": 3}));
+    assert_eq!(map_scans(&server, &key, "town"), 8);
+
+    // Idempotent by frame id: the same scan again is unchanged, another scan a conflict.
+    assert_eq!(
+        upload(&server, &key, "town", "f2", scan(2)).json()["unchanged"],
+        1
+    );
+    upload(&server, &key, "town", "f2", scan(9)).assert_error(409, Some("frame_id"));
+
+    let r = server.call(
+        Request::new("POST", "/v1/maps/town/query?k=3")
+            .key(&key)
+            .body(OCTET, scan(6)),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let answer = r.json();
+    assert_eq!(answer["places"][0]["frame_id"], "f6");
+    assert_eq!(answer["places"][0]["pose"][3], 6.0);
+    assert!(answer["places"][0]["distance"].as_f64().unwrap() < 1e-6);
+    assert_eq!(answer["places"].as_array().unwrap().len(), 3);
+    assert_eq!(
+        (answer["match"].as_bool(), answer["restored"].as_bool()),
+        (Some(true), Some(false))
+    );
+    for stage in ["decode", "describe", "search"] {
+        assert!(
+            answer["timings_ms"][stage].as_f64().unwrap() >= 0.0,
+            "{answer}"
+        );
+    }
+    // A place not in the map is no match.
+    let r = server.call(
+        Request::new("POST", "/v1/maps/town/query?k=1")
+            .key(&key)
+            .body(OCTET, scan(30)),
+    );
+    assert!(r.json()["places"][0]["distance"].as_f64().unwrap() > 0.0);
+
+    // A PCD query of the same place finds it too.
+    let cloud = support::cloud(3);
+    let mut pcd = format!(
+        "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
+         WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n",
+        n = cloud.points.len()
+    );
+    for p in &cloud.points {
+        pcd.push_str(&format!("{} {} {} {}\n", p.x, p.y, p.z, p.intensity));
+    }
+    let r = server.call(
+        Request::new("POST", "/v1/maps/town/query?k=1&descriptor=scancontext")
+            .key(&key)
+            .body("application/x-pcd", pcd),
+    );
+    assert_eq!(r.json()["places"][0]["frame_id"], "f3", "{}", r.text());
+
+    let r = server.call(Request::new("DELETE", "/v1/maps/town").key(&key));
+    assert_eq!((r.status, r.body.len()), (204, 0));
+    server
+        .call(Request::new("GET", "/v1/maps/town").key(&key))
+        .assert_error(404, None);
+    upload(&server, &key, "town", "f0", scan(0)).assert_error(404, None);
+}
+
+#[test]
+fn keys_scopes_and_no_key_in_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    // Without keys: reads are open, writes refused.
+    assert_eq!(server.call(Request::new("GET", "/v1/maps")).status, 200);
+    server
+        .call(Request::new("POST", "/v1/maps").body(JSON, r#"{"id":"m"}"#))
+        .assert_error(401, Some("authorization"));
+
+    // Keys made while the server runs count at once.
+    let reader = create_key(&server.data, "fleet", "read");
+    let writer = create_key(&server.data, "mapper", "write");
+    let stored = std::fs::read_to_string(server.data.join("keys.json")).unwrap();
+    assert!(!stored.contains(&reader) && !stored.contains(&writer));
+    server
+        .call(Request::new("GET", "/v1/maps"))
+        .assert_error(401, Some("authorization"));
+    assert_eq!(
+        server
+            .call(Request::new("GET", "/v1/maps").key(&reader))
+            .status,
+        200
+    );
+    server
+        .call(Request::new("GET", "/v1/maps").key("itd_0000"))
+        .assert_error(401, Some("authorization"));
+    server
+        .call(Request::new("GET", "/v1/maps").header("authorization", "Basic dTpw"))
+        .assert_error(401, Some("authorization"));
+
+    let create = |key: &str| {
+        server.call(
+            Request::new("POST", "/v1/maps")
+                .key(key)
+                .body(JSON, r#"{"id":"m","descriptor":"scancontext"}"#),
+        )
+    };
+    create(&reader).assert_error(403, Some("authorization"));
+    assert_eq!(create(&writer).status, 201);
+    upload(&server, &reader, "m", "a", scan(1)).assert_error(403, None);
+    assert_eq!(upload(&server, &writer, "m", "a", scan(1)).status, 200);
+    let query = |key: &str| {
+        server.call(
+            Request::new("POST", "/v1/maps/m/query")
+                .key(key)
+                .body(OCTET, scan(1)),
+        )
+    };
+    assert_eq!(query(&reader).status, 200);
+    assert_eq!(
+        query(&writer).status,
+        200,
+        "the write scope includes reading"
+    );
+    server
+        .call(Request::new("DELETE", "/v1/maps/m").key(&reader))
+        .assert_error(403, None);
+
+    // The log names keys by name and never holds one.
+    let log = std::fs::read_to_string(&server.log).unwrap();
+    assert!(!log.contains(&reader) && !log.contains(&writer));
+    assert!(log.contains("\"key\":\"fleet\"") && log.contains("\"key\":\"mapper\""));
+}
+
+#[test]
+fn bad_input_gets_a_json_4xx_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        None,
+        &["--max-points", "5000", "--max-body-mib", "1"],
+    );
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    upload(&server, &key, "m", "seen", scan(1));
+    let post = |path: &str, content_type: &str, body: Vec<u8>| {
+        server.call(
+            Request::new("POST", path)
+                .key(&key)
+                .body(content_type, body),
+        )
+    };
+    let ok_query = "/v1/maps/m/query";
+    let ok_scan = format!("/v1/maps/m/scans?frame_id=x&pose={}", pose(0.0));
+
+    post(ok_query, "text/plain", scan(1)).assert_error(415, Some("content-type"));
+    post(&ok_scan, "application/json", scan(1)).assert_error(415, Some("content-type"));
+    post(ok_query, OCTET, vec![0; 10]).assert_error(400, Some("body"));
+    post(ok_query, OCTET, Vec::new()).assert_error(422, Some("body"));
+    let mut nan = scan(1);
+    nan[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    post(ok_query, OCTET, nan).assert_error(422, Some("body"));
+    post(ok_query, OCTET, vec![0; 16 * 6000]).assert_error(413, Some("body"));
+    post(ok_query, OCTET, vec![0; 2 << 20]).assert_error(413, Some("body"));
+    post(
+        ok_query,
+        "application/x-pcd",
+        b"VERSION 0.7\nFIELDS x\n".to_vec(),
+    )
+    .assert_error(400, Some("body"));
+    let long = "x".repeat(201);
+    let p0 = pose(0.0);
+    let cases: Vec<(String, u16, Option<&str>)> = vec![
+        ("/v1/maps/m/query?k=0".into(), 422, Some("k")),
+        ("/v1/maps/m/query?k=abc".into(), 422, Some("k")),
+        ("/v1/maps/m/query?k=101".into(), 422, Some("k")),
+        (
+            "/v1/maps/m/query?restore=maybe".into(),
+            422,
+            Some("restore"),
+        ),
+        (
+            "/v1/maps/m/query?descriptor=itdnet".into(),
+            422,
+            Some("descriptor"),
+        ),
+        ("/v1/maps/m/query?K=3".into(), 400, Some("K")),
+        ("/v1/maps/m/query?k=1&k=2".into(), 400, Some("k")),
+        // Restoring needs the graphs, which this server runs without.
+        (
+            "/v1/maps/m/query?restore=always".into(),
+            422,
+            Some("descriptor"),
+        ),
+        ("/v1/maps/nope/query".into(), 404, None),
+        ("/v1/maps/bad%20id/query".into(), 404, Some("id")),
+        (
+            "/v1/maps/m/scans?pose=1,0,0,0,0,1,0,0,0,0,1,0".into(),
+            422,
+            Some("frame_id"),
+        ),
+        ("/v1/maps/m/scans?frame_id=x".into(), 422, Some("pose")),
+        (
+            "/v1/maps/m/scans?frame_id=x&pose=1,2,3".into(),
+            422,
+            Some("pose"),
+        ),
+        (
+            "/v1/maps/m/scans?frame_id=x&pose=1,0,0,0,0,1,0,0,0,0,1,0,1,1,1,1".into(),
+            422,
+            Some("pose"),
+        ),
+        (format!("{ok_scan}&timestamp=soon"), 422, Some("timestamp")),
+        (format!("{ok_scan}&frame=-1"), 422, Some("frame")),
+        (
+            format!("/v1/maps/m/scans?frame_id={long}&pose={p0}"),
+            422,
+            Some("frame_id"),
+        ),
+    ];
+    for (path, status, field) in cases {
+        post(&path, OCTET, scan(2)).assert_error(status, field);
+    }
+
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
+        &[],
+    );
+    post("/v1/maps/m/scans", &ct, body).assert_error(400, Some("manifest"));
+    let (ct, body) = multipart(&json!([{"frame_id": "a", "pose": [1, 2]}]), &[scan(3)]);
+    post("/v1/maps/m/scans", &ct, body).assert_error(422, Some("manifest[0].pose"));
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [], "colour": 1}]),
+        &[scan(3)],
+    );
+    post("/v1/maps/m/scans", &ct, body).assert_error(422, Some("manifest[0].colour"));
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
+        &[vec![1; 7]],
+    );
+    post("/v1/maps/m/scans", &ct, body).assert_error(400, Some("scans[0]"));
+    post(
+        "/v1/maps/m/scans",
+        "multipart/form-data; boundary=zz",
+        b"garbage".to_vec(),
+    )
+    .assert_error(400, None);
+
+    post("/v1/maps", JSON, b"{not json".to_vec()).assert_error(400, Some("body"));
+    post("/v1/maps", JSON, br#"{"id":"a","colour":1}"#.to_vec()).assert_error(422, None);
+    post(
+        "/v1/maps",
+        JSON,
+        br#"{"id":"a","descriptor":"sift"}"#.to_vec(),
+    )
+    .assert_error(422, Some("descriptor"));
+    post("/v1/maps", JSON, br#"{"id":"a b"}"#.to_vec()).assert_error(422, Some("id"));
+    post(
+        "/v1/maps",
+        JSON,
+        br#"{"id":"a","descriptor":"scancontext","index":"PQ1x999"}"#.to_vec(),
+    )
+    .assert_error(422, Some("index"));
+    post(
+        "/v1/maps",
+        JSON,
+        br#"{"id":"a","descriptor":"scancontext","index":"HNSW100000"}"#.to_vec(),
+    )
+    .assert_error(422, Some("index"));
+    post("/v1/maps", JSON, br#"{"id":"a"}"#.to_vec()).assert_error(422, Some("descriptor"));
+    post("/v1/maps", JSON, br#"[1,2]"#.to_vec()).assert_error(422, None);
+
+    // An IVF map whose first upload is too small to train it: the client's to fix.
+    post(
+        "/v1/maps",
+        JSON,
+        br#"{"id":"ivf","descriptor":"scancontext","index":"IVF64,Flat"}"#.to_vec(),
+    );
+    post(&ok_scan.replace("/m/", "/ivf/"), OCTET, scan(2)).assert_error(422, Some("body"));
+
+    server
+        .call(Request::new("GET", "/nowhere"))
+        .assert_error(404, None);
+    server
+        .call(Request::new("PUT", "/v1/maps").key(&key))
+        .assert_error(405, None);
+    // Nothing above was a server fault, and the map is as it was.
+    assert_eq!(map_scans(&server, &key, "m"), 1);
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    let faults: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("status=\"5") && !l.contains("/readyz"))
+        .collect();
+    assert!(faults.is_empty(), "a 5xx was answered: {faults:?}");
+}
+
+/// Opens a query whose body never finishes: the request holds its concurrency slot.
+fn hold_a_slot(server: &Server, key: &str) -> TcpStream {
+    let mut stream = TcpStream::connect(server.addr).unwrap();
+    write!(
+        stream,
+        "POST /v1/maps/m/query HTTP/1.1\r\nhost: x\r\ncontent-type: {OCTET}\r\n\
+         authorization: Bearer {key}\r\ncontent-length: 1600\r\n\r\n"
+    )
+    .unwrap();
+    stream.write_all(&[0; 16]).unwrap();
+    stream
+}
+
+#[test]
+fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        None,
+        &["--concurrency", "1", "--queue", "1", "--timeout-s", "2"],
+    );
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    let holder = hold_a_slot(&server, &key);
+    std::thread::sleep(Duration::from_millis(200));
+    // One may wait...
+    let waiting = {
+        let addr = server.addr;
+        let key = key.clone();
+        std::thread::spawn(move || {
+            support::send(
+                addr,
+                &Request::new("POST", "/v1/maps/m/query")
+                    .key(&key)
+                    .body(OCTET, scan(1)),
+            )
+            .unwrap()
+        })
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    // ... the next is refused at once.
+    let r = server.call(
+        Request::new("POST", "/v1/maps/m/query")
+            .key(&key)
+            .body(OCTET, scan(1)),
+    );
+    r.assert_error(503, None);
+    assert_eq!(r.json()["code"], "overloaded");
+    assert_eq!(r.header("retry-after"), Some("1"));
+    // Light endpoints are not behind the gate.
+    assert_eq!(server.call(Request::new("GET", "/healthz")).status, 200);
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    assert!(
+        text.contains("itdnet_rejections_total{reason=\"overloaded\"} 1"),
+        "{text}"
+    );
+    assert!(text.contains("itdnet_concurrency_waiting 1"), "{text}");
+
+    // The holder's body never comes: its deadline answers 504, and the waiter gets in.
+    let mut holder = BufReader::new(holder);
+    let r = support::read_response(&mut holder).unwrap();
+    r.assert_error(504, None);
+    let r = waiting.join().unwrap();
+    assert!(r.status == 200 || r.status == 504, "{}", r.text());
+}
+
+#[test]
+fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
+    let models = support::tiny_model();
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), Some(&models), &[]);
+    assert_eq!(
+        server.call(Request::new("GET", "/readyz")).json()["models"],
+        "tiny"
+    );
+    let key = create_key(&server.data, "mapper", "write");
+    let r = server.call(
+        Request::new("POST", "/v1/maps")
+            .key(&key)
+            .body(JSON, r#"{"id":"itd"}"#),
+    );
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(r.json()["descriptor"], "itdnet");
+    assert_eq!(r.json()["dim"], 16);
+
+    let scans: Vec<Vec<u8>> = support::real_scans()
+        .iter()
+        .take(3)
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    let manifest = json!([
+        {"frame_id": "r0", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]},
+        {"frame_id": "r1", "pose": [1,0,0,10,0,1,0,0,0,0,1,0]},
+        {"frame_id": "r2", "pose": [1,0,0,20,0,1,0,0,0,0,1,0]},
+    ]);
+    let (ct, body) = multipart(&manifest, &scans);
+    let r = server.call(
+        Request::new("POST", "/v1/maps/itd/scans")
+            .key(&key)
+            .body(&ct, body),
+    );
+    assert_eq!(
+        r.json(),
+        json!({"added": 3, "unchanged": 0}),
+        "{}",
+        r.text()
+    );
+    // Re-sent one at a time, the descriptors come out of other batches: still unchanged.
+    let r = server.call(
+        Request::new(
+            "POST",
+            "/v1/maps/itd/scans?frame_id=r1&pose=1,0,0,10,0,1,0,0,0,0,1,0",
+        )
+        .key(&key)
+        .body(OCTET, scans[1].clone()),
+    );
+    assert_eq!(
+        r.json(),
+        json!({"added": 0, "unchanged": 1}),
+        "{}",
+        r.text()
+    );
+
+    // Without restoration the query's descriptor is the map's: distance ~0.
+    let query = |params: &str, body: &[u8]| {
+        server.call(
+            Request::new("POST", &format!("/v1/maps/itd/query?{params}"))
+                .key(&key)
+                .body(OCTET, body.to_vec()),
+        )
+    };
+    let r = query("restore=never&k=3", &scans[1]);
+    let answer = r.json();
+    assert_eq!(answer["places"][0]["frame_id"], "r1", "{answer}");
+    assert!(
+        answer["places"][0]["distance"].as_f64().unwrap() < 1e-2,
+        "{answer}"
+    );
+    assert_eq!(answer["restored"], false);
+    assert!(answer["timings_ms"].get("ldr").is_none(), "{answer}");
+    for stage in ["decode", "project", "lpr", "search"] {
+        assert!(answer["timings_ms"][stage].as_f64().is_some(), "{answer}");
+    }
+    assert_eq!(answer["threshold"], 0.5);
+
+    // auto restores (the graphs ship an LDR); the answer says so and times it.
+    let answer = query("", &scans[2]).json();
+    assert_eq!(answer["restored"], true, "{answer}");
+    assert!(
+        answer["timings_ms"]["ldr"].as_f64().unwrap() > 0.0,
+        "{answer}"
+    );
+    assert_eq!(answer["places"].as_array().unwrap().len(), 3);
+    query("descriptor=scancontext", &scans[2]).assert_error(422, Some("descriptor"));
+
+    // Scan Context with restore=always goes through the LDR too.
+    create_map(&server, &key, "sc", "scancontext");
+    let r = server.call(
+        Request::new(
+            "POST",
+            "/v1/maps/sc/scans?frame_id=r0&pose=1,0,0,0,0,1,0,0,0,0,1,0",
+        )
+        .key(&key)
+        .body(OCTET, scans[0].clone()),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let r = server.call(
+        Request::new("POST", "/v1/maps/sc/query?restore=always")
+            .key(&key)
+            .body(OCTET, scans[0].clone()),
+    );
+    let answer = r.json();
+    assert_eq!(
+        (
+            answer["restored"].as_bool(),
+            answer["places"][0]["frame_id"].as_str()
+        ),
+        (Some(true), Some("r0")),
+        "{answer}"
+    );
+
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    for stage in ["ldr", "lpr", "project"] {
+        assert!(
+            text.contains(&format!(
+                "itdnet_stage_duration_seconds_count{{stage=\"{stage}\"}}"
+            )),
+            "{text}"
+        );
+    }
+    assert!(text.contains("itdnet_inference_batch_size_count"), "{text}");
+}
+
+#[test]
+fn sigterm_drains_in_flight_work_and_a_restart_reloads() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let server = Server::start(&data, None, &[]);
+    let key = create_key(&data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    for place in 0..4 {
+        upload(&server, &key, "m", &format!("f{place}"), scan(place));
+    }
+    // An upload in flight when SIGTERM comes: its body arrives after the signal.
+    let body = scan(4);
+    let head = format!(
+        "POST /v1/maps/m/scans?frame_id=f4&pose={} HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {key}\r\n\
+         content-type: {OCTET}\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+        pose(4.0),
+        body.len()
+    );
+    let mut stream = TcpStream::connect(server.addr).unwrap();
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(&body[..100]).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    server.signal_term();
+    std::thread::sleep(Duration::from_millis(300));
+    stream.write_all(&body[100..]).unwrap();
+    let r = support::read_response(&mut BufReader::new(stream)).unwrap();
+    assert_eq!(
+        r.json(),
+        json!({"added": 1, "unchanged": 0}),
+        "{}",
+        r.text()
+    );
+    let status = server.wait();
+    assert!(status.success(), "{status:?}");
+    assert!(
+        data.join("maps/snapshots/m.json").is_file(),
+        "closing snapshots the map"
+    );
+
+    let server = Server::start(&data, None, &[]);
+    assert_eq!(map_scans(&server, &key, "m"), 5);
+    let r = server.call(
+        Request::new("POST", "/v1/maps/m/query?k=1")
+            .key(&key)
+            .body(OCTET, scan(4)),
+    );
+    assert_eq!(r.json()["places"][0]["frame_id"], "f4");
+}
+
+/// Uploads the scan of `place` as frame `p{place}`, at a pose of its own.
+fn upload_place(addr: SocketAddr, key: &str, place: u64) -> std::io::Result<support::Response> {
+    let path = format!(
+        "/v1/maps/m/scans?frame_id=p{place}&pose={}",
+        pose(place as f64)
+    );
+    support::send(
+        addr,
+        &Request::new("POST", &path)
+            .key(key)
+            .body(OCTET, scan(place)),
+    )
+}
+
+#[test]
+fn kill_9_during_uploads_loses_nothing_acknowledged() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let server = Server::start(&data, None, &[]);
+    let key = create_key(&data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+
+    let acked = Arc::new(Mutex::new(Vec::new()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let uploaders: Vec<_> = (0..4u64)
+        .map(|client| {
+            let (acked, stop, key, addr) = (acked.clone(), stop.clone(), key.clone(), server.addr);
+            std::thread::spawn(move || {
+                let mut attempted = Vec::new();
+                for i in 0.. {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let place = client * 10_000 + i;
+                    attempted.push(place);
+                    match upload_place(addr, &key, place) {
+                        Ok(r) if r.status == 200 => acked.lock().unwrap().push(place),
+                        Ok(r) => panic!("upload refused: {} {}", r.status, r.text()),
+                        Err(_) => break, // the server is gone
+                    }
+                }
+                attempted
+            })
+        })
+        .collect();
+    while acked.lock().unwrap().len() < 40 {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    server.kill9();
+    stop.store(true, Ordering::Relaxed);
+    let attempted: Vec<u64> = uploaders
+        .into_iter()
+        .flat_map(|t| t.join().unwrap())
+        .collect();
+    let acked = acked.lock().unwrap().clone();
+
+    let server = Server::start(&data, None, &[]);
+    let held = map_scans(&server, &key, "m") as usize;
+    assert!(
+        (acked.len()..=attempted.len()).contains(&held),
+        "{} acknowledged, {} attempted, {held} held",
+        acked.len(),
+        attempted.len()
+    );
+    // Every acknowledged scan is there, whole: re-sending it changes nothing, and a query
+    // by it finds it at distance 0.
+    for place in &acked {
+        let r = upload_place(server.addr, &key, *place).unwrap();
+        assert_eq!(
+            r.json(),
+            json!({"added": 0, "unchanged": 1}),
+            "p{place} was acknowledged"
+        );
+    }
+    let probe = acked[acked.len() / 2];
+    let r = server.call(
+        Request::new("POST", "/v1/maps/m/query?k=1")
+            .key(&key)
+            .body(OCTET, scan(probe)),
+    );
+    let top = &r.json()["places"][0];
+    assert_eq!(top["frame_id"], format!("p{probe}"), "{top}");
+    assert!(top["distance"].as_f64().unwrap() < 1e-6, "{top}");
+    // What was not acknowledged is there whole or not at all: never a conflict.
+    for place in attempted.iter().filter(|p| !acked.contains(p)) {
+        let r = upload_place(server.addr, &key, *place).unwrap();
+        assert_eq!(r.status, 200, "p{place}: {}", r.text());
+    }
+}

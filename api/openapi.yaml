@@ -10,8 +10,14 @@ info:
 
     Scans are sent as raw bytes: KITTI `.bin` (`application/octet-stream`, float32 x y z
     reflectance records) or PCD (`application/x-pcd`, ASCII or binary). Write endpoints need
-    a key with the `write` scope; queries need `read` once any key exists. Keys go in
-    `Authorization: Bearer <key>`.
+    a key with the `write` scope (which includes `read`); reads (listing and querying maps)
+    are open while no key exists and need the `read` scope once one does. Keys go in
+    `Authorization: Bearer <key>` and are made with `itdnet keys create`.
+
+    While the server loads its maps and graphs, the map endpoints answer 503 with
+    `Retry-After` (and `/readyz` says so). Uploads and queries pass a concurrency limit
+    with a bounded queue: past it, 503 `overloaded` with `Retry-After`; a request past
+    its deadline gets 504.
 
     Every error is a JSON object `{code, message, field?}`; a full queue answers 503 with
     `Retry-After`.
@@ -79,6 +85,7 @@ paths:
                     items: {$ref: "#/components/schemas/MapInfo"}
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Create a map.
       requestBody:
@@ -96,8 +103,10 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -112,6 +121,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a map and all its scans.
       responses:
@@ -120,6 +130,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/scans:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -131,10 +142,13 @@ paths:
         `manifest` (JSON: a list of `ScanMeta`, one per scan part, in order) followed by one
         part per scan. Re-sending a frame id with the same scan is accepted and changes
         nothing; the same frame id with other contents is a 409. The response comes only
-        after every scan is durable.
+        after every scan is durable (it survives a crash of the server); a batch is
+        all or nothing. Scans of an `itdnet` map are described by the LPR alone (map scans
+        are the clean reference); Scan Context maps need no graphs. The batch form takes
+        no query parameters; an unknown query parameter is a 400 in either form.
       parameters:
-        - {name: frame_id, in: query, schema: {type: string, minLength: 1, maxLength: 200}, description: "Single-scan form: the client's id for the scan."}
-        - {name: pose, in: query, schema: {type: string}, description: "Single-scan form: 12 or 16 comma-separated numbers, row-major 3x4 or 4x4 LiDAR-to-world."}
+        - {name: frame_id, in: query, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "Single-scan form (required there): the client's id for the scan."}
+        - {name: pose, in: query, schema: {type: string, examples: ["1,0,0,0,0,1,0,0,0,0,1,0"]}, description: "Single-scan form (required there): 12 or 16 comma-separated numbers, row-major 3x4 or 4x4 LiDAR-to-world (a 4x4's last row is 0 0 0 1)."}
         - {name: timestamp, in: query, schema: {type: number}, description: "Single-scan form: seconds."}
         - {name: sequence, in: query, schema: {type: string}}
         - {name: frame, in: query, schema: {type: integer, minimum: 0}}
@@ -167,11 +181,21 @@ paths:
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "504": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/query:
     parameters:
       - $ref: "#/components/parameters/MapId"
     post:
       summary: Where am I? One scan to the top-k places of a map.
+      description: |
+        `restore=auto` restores with the LDR whenever the map's descriptor is `itdnet`: the
+        graphs always include an LDR, trained to leave clean scans as they are, and the
+        service has no weather detector that could decide better. Scan Context maps are
+        queried without restoration unless `restore=always` (then the scan is projected,
+        restored and unprojected first; this needs the graphs). `descriptor` must be the
+        map's own (a map has one descriptor, fixed at creation). For `itdnet` maps the
+        distance is the euclidean distance of the unit descriptors (the manifest's
+        threshold is on it); for Scan Context, its column-shift distance in [0, 1].
       parameters:
         - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 5}}
         - {name: restore, in: query, schema: {type: string, enum: [auto, always, never], default: auto}}
@@ -236,8 +260,8 @@ components:
       additionalProperties: false
       properties:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
-        descriptor: {type: string, enum: [itdnet, scancontext], default: itdnet}
-        index: {type: string, description: "faiss index-factory string; exact search by default.", examples: ["IVF1024,Flat", "HNSW32"]}
+        descriptor: {type: string, enum: [itdnet, scancontext], default: itdnet, description: "itdnet needs the server's graphs."}
+        index: {type: string, description: "faiss index: Flat (exact, the default), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["Flat", "HNSW32", "IVF1024,Flat"]}
     MapInfo:
       type: object
       required: [id, descriptor, dim, scans]
@@ -251,13 +275,14 @@ components:
       type: object
       required: [frame_id, pose]
       properties:
-        frame_id: {type: string, minLength: 1, maxLength: 200}
+        frame_id: {type: string, minLength: 1, maxLength: 200, examples: ["07/000005"]}
         pose:
           type: array
           items: {type: number}
           minItems: 12
           maxItems: 16
-          description: Row-major 3x4 or 4x4 LiDAR-to-world.
+          description: Row-major 3x4 or 4x4 LiDAR-to-world (12 or 16 numbers).
+          examples: [[1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0]]
         timestamp: {type: number}
         sequence: {type: string}
         frame: {type: integer, minimum: 0}
@@ -287,6 +312,7 @@ components:
       type: object
       required: [places, match, threshold, timings_ms]
       properties:
+        map: {type: string}
         places:
           type: array
           items: {$ref: "#/components/schemas/Place"}
@@ -296,5 +322,5 @@ components:
         descriptor: {type: string}
         timings_ms:
           type: object
-          description: Per stage (decode, project, ldr, lpr, search), milliseconds.
+          description: "Per stage, milliseconds: decode, project, ldr (when restored), lpr (itdnet) or describe (Scan Context), search."
           additionalProperties: {type: number}

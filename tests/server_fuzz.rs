@@ -1,0 +1,431 @@
+//! API fuzzing from the contract: requests generated from `api/openapi.yaml` (every
+//! operation, its parameters and bodies by their schemas, then mutated: values out of
+//! range, wrong types, unknown fields, random bytes, missing or wrong keys) sent to the
+//! real server. Properties: no 5xx, every status is one the spec declares for the
+//! operation, every error is the JSON error shape, every JSON success matches its
+//! schema. proptest drives the generator's choices, so a failure shrinks to a simple
+//! request. (schemathesis would do the same from PyPI; this needs no Python.)
+
+mod support;
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, TestCaseError, TestRunner};
+use serde_json::{Value, json};
+use support::{Request, Server, create_key, multipart};
+
+/// The contract as JSON.
+fn spec() -> Value {
+    let text = std::fs::read_to_string(support::root().join("api/openapi.yaml")).unwrap();
+    serde_yaml_ng::from_str(&text).unwrap()
+}
+
+/// `#/components/...` references resolved.
+fn resolve<'a>(spec: &'a Value, v: &'a Value) -> &'a Value {
+    match v.get("$ref").and_then(Value::as_str) {
+        Some(r) => {
+            let mut node = spec;
+            for part in r.trim_start_matches("#/").split('/') {
+                node = &node[part];
+            }
+            resolve(spec, node)
+        }
+        None => v,
+    }
+}
+
+/// The generator's source of choices: proptest's values, then a mix of them.
+struct Choices {
+    values: Vec<u64>,
+    next: usize,
+    /// Whether this request may be flawed; the others are valid by the schemas, so
+    /// that the fuzzing also reaches past the refusals.
+    flawed: bool,
+}
+
+impl Choices {
+    fn u64(&mut self) -> u64 {
+        let i = self.next;
+        self.next += 1;
+        let v = self.values[i % self.values.len()];
+        v ^ (i as u64 / self.values.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.u64() % n.max(1) as u64) as usize
+    }
+    /// True one time in `n`; proptest shrinks towards 0, i.e. towards "true" never.
+    fn one_in(&mut self, n: u64) -> bool {
+        self.u64() % n == n - 1
+    }
+    /// A flaw, one time in `n`, in a request that may have one.
+    fn flaw(&mut self, n: u64) -> bool {
+        self.flawed && self.one_in(n)
+    }
+}
+
+const MAPS: [&str; 2] = ["fz", "sc"];
+
+/// A value for `schema`, mostly valid, sometimes not.
+fn value(spec: &Value, schema: &Value, c: &mut Choices, depth: usize) -> Value {
+    let schema = resolve(spec, schema);
+    if c.flaw(12) {
+        // The wrong type.
+        return [
+            json!(null),
+            json!(-1),
+            json!("x"),
+            json!([1]),
+            json!({"a": 1}),
+            json!(1e308),
+        ][c.below(6)]
+        .clone();
+    }
+    if let Some(options) = schema["enum"].as_array() {
+        return match c.flaw(6) {
+            true => json!("bogus"),
+            false => options[c.below(options.len())].clone(),
+        };
+    }
+    if let Some(examples) = schema["examples"].as_array()
+        && !c.one_in(3)
+    {
+        return examples[c.below(examples.len())].clone();
+    }
+    match schema["type"].as_str().unwrap_or("") {
+        "integer" => {
+            let min = schema["minimum"].as_i64().unwrap_or(-5);
+            let max = schema["maximum"].as_i64().unwrap_or(min + 10);
+            match c.below(4) {
+                0 if c.flawed => json!(min - 1 - c.below(3) as i64),
+                1 if c.flawed => json!(max + 1),
+                _ => json!(min + c.below((max - min + 1) as usize) as i64),
+            }
+        }
+        "number" => json!([0.0, 1.5, -3.25, 1e300, 42.0][c.below(5)]),
+        "boolean" => json!(c.one_in(2)),
+        "string" => {
+            if schema["pattern"].is_string() && !c.flaw(4) {
+                // A map id: one that exists, or a new one.
+                return match c.below(4) {
+                    i @ 0..2 => json!(MAPS[i]),
+                    _ => json!(format!("n{}", c.below(1000))),
+                };
+            }
+            let len = c.below(schema["maxLength"].as_u64().unwrap_or(12) as usize + 3);
+            let alphabet: Vec<char> = "ab09_-. /%é\u{0}\"".chars().collect();
+            json!(
+                (0..len)
+                    .map(|_| alphabet[c.below(alphabet.len())])
+                    .collect::<String>()
+            )
+        }
+        "array" if depth < 3 => {
+            let min = schema["minItems"].as_u64().unwrap_or(0) as usize;
+            let max = schema["maxItems"].as_u64().unwrap_or(3) as usize;
+            let n = match c.flaw(5) {
+                true => c.below(max + 3),
+                false => min + c.below(max - min + 1),
+            };
+            json!(
+                (0..n)
+                    .map(|_| value(spec, &schema["items"], c, depth + 1))
+                    .collect::<Vec<_>>()
+            )
+        }
+        "object" if depth < 3 => {
+            let required: Vec<&str> = schema["required"]
+                .as_array()
+                .map(|r| r.iter().filter_map(Value::as_str).collect())
+                .unwrap_or_default();
+            let mut object = serde_json::Map::new();
+            if let Some(props) = schema["properties"].as_object() {
+                for (name, prop) in props {
+                    let wanted = match required.contains(&name.as_str()) {
+                        true => !c.flaw(8),
+                        false => c.one_in(2),
+                    };
+                    if wanted {
+                        object.insert(name.clone(), value(spec, prop, c, depth + 1));
+                    }
+                }
+            }
+            if c.flaw(8) {
+                object.insert("unknown".into(), json!(1));
+            }
+            Value::Object(object)
+        }
+        _ => json!("x"),
+    }
+}
+
+/// A query or path parameter's text.
+fn text(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        Value::Array(items) => items.iter().map(text).collect::<Vec<_>>().join(","),
+        other => other.to_string(),
+    }
+}
+
+fn encode(s: &str) -> String {
+    form_urlencoded::byte_serialize(s.as_bytes()).collect()
+}
+
+/// A body of `content_type` for `schema`.
+fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (String, Vec<u8>) {
+    let scan = |c: &mut Choices| match c.below(4) {
+        0 if c.flawed => (0..c.below(200)).map(|_| c.u64() as u8).collect(),
+        1 if c.flawed => {
+            let mut bytes = support::scan(c.below(50) as u64);
+            let at = c.below(bytes.len() / 4) * 4;
+            bytes[at..at + 4]
+                .copy_from_slice(&[f32::NAN, f32::INFINITY, 1e30][c.below(3)].to_le_bytes());
+            bytes
+        }
+        _ => support::scan(c.below(50) as u64),
+    };
+    match content_type {
+        "application/json" => {
+            let v = value(spec, schema, c, 0);
+            let mut bytes = v.to_string().into_bytes();
+            if c.flaw(10) {
+                bytes.truncate(c.below(bytes.len() + 1));
+            }
+            (content_type.into(), bytes)
+        }
+        "application/x-pcd" => {
+            let cloud = support::cloud(c.below(50) as u64);
+            let n = cloud.points.len();
+            let declared = match c.flaw(4) {
+                true => c.below(2 * n),
+                false => n,
+            };
+            let mut pcd = format!(
+                "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
+                 WIDTH {declared}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {declared}\nDATA ascii\n"
+            );
+            for p in &cloud.points {
+                pcd.push_str(&format!("{} {} {} {}\n", p.x, p.y, p.z, p.intensity));
+            }
+            if c.flaw(4) {
+                let cut = c.below(pcd.len());
+                pcd.truncate(cut);
+            }
+            (content_type.into(), pcd.into_bytes())
+        }
+        "multipart/form-data" => {
+            let manifest = value(spec, &schema["properties"]["manifest"], c, 0);
+            let n = c.below(4);
+            let scans: Vec<Vec<u8>> = (0..n).map(|_| scan(c)).collect();
+            multipart(&manifest, &scans)
+        }
+        _ => (content_type.into(), scan(c)),
+    }
+}
+
+/// Whether `v` matches `schema` (the subset of JSON Schema the contract uses).
+fn conforms(spec: &Value, schema: &Value, v: &Value) -> Result<(), String> {
+    let schema = resolve(spec, schema);
+    let fail = |why: &str| Err(format!("{why}: {v} against {schema}"));
+    match schema["type"].as_str() {
+        Some("object") => {
+            let Some(object) = v.as_object() else {
+                return fail("not an object");
+            };
+            for name in schema["required"].as_array().into_iter().flatten() {
+                if !object.contains_key(name.as_str().unwrap_or("")) {
+                    return fail(&format!("no {name}"));
+                }
+            }
+            for (name, item) in object {
+                if let Some(prop) = schema["properties"].get(name) {
+                    conforms(spec, prop, item)?;
+                } else if let Some(extra) = schema.get("additionalProperties")
+                    && extra.is_object()
+                {
+                    conforms(spec, extra, item)?;
+                }
+            }
+            Ok(())
+        }
+        Some("array") => {
+            let Some(items) = v.as_array() else {
+                return fail("not an array");
+            };
+            let n = items.len() as u64;
+            if schema["minItems"].as_u64().is_some_and(|m| n < m)
+                || schema["maxItems"].as_u64().is_some_and(|m| n > m)
+            {
+                return fail("length");
+            }
+            items
+                .iter()
+                .try_for_each(|item| conforms(spec, &schema["items"], item))
+        }
+        Some("string") if !v.is_string() => fail("not a string"),
+        Some("integer") if !(v.is_i64() || v.is_u64()) => fail("not an integer"),
+        Some("number") if !v.is_number() => fail("not a number"),
+        Some("boolean") if !v.is_boolean() => fail("not a boolean"),
+        _ => Ok(()),
+    }
+}
+
+struct Operation {
+    method: String,
+    path: String,
+    parameters: Vec<Value>,
+    body: Vec<(String, Value)>,
+    responses: serde_json::Map<String, Value>,
+}
+
+fn operations(spec: &Value) -> Vec<Operation> {
+    let mut ops = Vec::new();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        let shared: Vec<Value> = item["parameters"].as_array().cloned().unwrap_or_default();
+        for method in ["get", "post", "delete"] {
+            let Some(op) = item.get(method) else { continue };
+            let mut parameters: Vec<Value> =
+                shared.iter().map(|p| resolve(spec, p).clone()).collect();
+            for p in op["parameters"].as_array().into_iter().flatten() {
+                parameters.push(resolve(spec, p).clone());
+            }
+            let body = op["requestBody"]["content"]
+                .as_object()
+                .map(|c| {
+                    c.iter()
+                        .map(|(t, m)| (t.clone(), m["schema"].clone()))
+                        .collect()
+                })
+                .unwrap_or_default();
+            ops.push(Operation {
+                method: method.to_uppercase(),
+                path: path.clone(),
+                parameters,
+                body,
+                responses: op["responses"].as_object().unwrap().clone(),
+            });
+        }
+    }
+    ops
+}
+
+#[test]
+fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
+    let spec = spec();
+    let ops = operations(&spec);
+    assert!(
+        ops.len() >= 10,
+        "every operation of the contract: {}",
+        ops.len()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &["--max-points", "20000"]);
+    let writer = create_key(&server.data, "fuzz-writer", "write");
+    let reader = create_key(&server.data, "fuzz-reader", "read");
+    let ensure_maps = || {
+        for id in MAPS {
+            let r = server.call(Request::new("POST", "/v1/maps").key(&writer).body(
+                "application/json",
+                json!({"id": id, "descriptor": "scancontext"}).to_string(),
+            ));
+            assert!(r.status == 201 || r.status == 409, "{}", r.text());
+        }
+    };
+    let statuses =
+        std::cell::RefCell::new(std::collections::BTreeMap::<(String, u16), usize>::new());
+    let mut runner = TestRunner::new(Config {
+        cases: 2000,
+        failure_persistence: None,
+        ..Config::default()
+    });
+    let result = runner.run(&prop::collection::vec(any::<u64>(), 48), |values| {
+        let flawed = values[0] % 2 == 1;
+        let mut c = Choices {
+            values,
+            next: 1,
+            flawed,
+        };
+        let op = &ops[c.below(ops.len())];
+        ensure_maps();
+        let mut path = op.path.clone();
+        let mut query = Vec::new();
+        for p in &op.parameters {
+            let v = text(&value(&spec, &p["schema"], &mut c, 0));
+            match p["in"].as_str() {
+                Some("path") => {
+                    path =
+                        path.replace(&format!("{{{}}}", p["name"].as_str().unwrap()), &encode(&v))
+                }
+                // A valid request names most parameters; a flawed one any half of them.
+                _ if c.below(4) < if c.flawed { 2 } else { 3 } => {
+                    query.push(format!("{}={}", p["name"].as_str().unwrap(), encode(&v)))
+                }
+                _ => {}
+            }
+        }
+        if c.flaw(10) {
+            query.push("undeclared=1".into());
+        }
+        if !query.is_empty() {
+            path = format!("{path}?{}", query.join("&"));
+        }
+        let mut request = Request::new(&op.method, &path);
+        request = match c.below(6) {
+            0 if c.flawed => request,
+            1 if c.flawed => request.key(&reader),
+            2 if c.flawed => request.header("authorization", "Bearer itd_forged"),
+            _ => request.key(&writer),
+        };
+        if !op.body.is_empty() {
+            let (t, schema) = &op.body[c.below(op.body.len())];
+            let (mut content_type, bytes) = body(&spec, t, schema, &mut c);
+            if c.flaw(12) {
+                content_type = "text/csv".into();
+            }
+            request = request.body(&content_type, bytes);
+        }
+        let r = server
+            .send(&request)
+            .map_err(|e| TestCaseError::fail(format!("{path}: {e}")))?;
+        *statuses
+            .borrow_mut()
+            .entry((format!("{} {}", op.method, op.path), r.status))
+            .or_default() += 1;
+        let shown = format!("{} {path} -> {} {}", op.method, r.status, r.text());
+        prop_assert!(r.status < 500, "a server fault: {shown}");
+        let declared = op.responses.get(&r.status.to_string());
+        prop_assert!(
+            declared.is_some(),
+            "a status the contract does not declare: {shown}"
+        );
+        if r.status >= 400 {
+            let body: Value = serde_json::from_slice(&r.body)
+                .map_err(|e| TestCaseError::fail(format!("{e}: {shown}")))?;
+            prop_assert!(
+                body["code"].is_string() && body["message"].is_string(),
+                "{shown}"
+            );
+        } else if let Some(schema) = declared
+            .map(|d| resolve(&spec, d))
+            .and_then(|d| d["content"]["application/json"]["schema"].as_object())
+        {
+            let body: Value = serde_json::from_slice(&r.body)
+                .map_err(|e| TestCaseError::fail(format!("{e}: {shown}")))?;
+            conforms(&spec, &Value::Object(schema.clone()), &body)
+                .map_err(|e| TestCaseError::fail(format!("{e}: {shown}")))?;
+        }
+        Ok(())
+    });
+    if let Err(e) = result {
+        panic!("{e}");
+    }
+    eprintln!("statuses by operation: {:?}", statuses.borrow());
+    // The fuzzing reached past the refusals: some of every operation succeeded.
+    for op in &ops {
+        let name = format!("{} {}", op.method, op.path);
+        let ok = statuses
+            .borrow()
+            .iter()
+            .any(|((n, s), _)| *n == name && (200..300).contains(s));
+        assert!(ok, "no success for {name}: {:?}", statuses.borrow());
+    }
+}

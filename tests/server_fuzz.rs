@@ -333,7 +333,7 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
     let statuses =
         std::cell::RefCell::new(std::collections::BTreeMap::<(String, u16), usize>::new());
     let mut runner = TestRunner::new(Config {
-        cases: 2000,
+        cases: 3000,
         failure_persistence: None,
         ..Config::default()
     });

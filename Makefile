@@ -1,4 +1,4 @@
-# itdnet: `make run` runs the main job, `make test` passes the tests. Both set up what
+# itdnet: `make run` starts the service, `make test` passes the tests. Both set up what
 # they need on a fresh Debian machine: system packages, the Python environment, the build.
 
 SHELL := /bin/bash
@@ -7,13 +7,34 @@ PYTHON := $(VENV)/bin/python
 SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SCAN := ../shared/data/kitti/sequences/00/velodyne/000000.bin
+# The service (docs/service.md): the shipped graphs, a data folder, and the synthetic twin
+# of KITTI 07 (every 5th frame) that the first start builds the default map `kitti-07` from.
+MODELS ?= onnx
+DATA ?= out/serve
+TWIN ?= out/twin
+ADDR ?= 127.0.0.1:8080
+QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
+ITDNET := ./target/release/itdnet
 
 .PHONY: run test lint system venv build fixtures bench clean
 
+# Idempotent: the twin and the map are made on the first start only; a second start
+# loads the map's snapshot. Ctrl-C (or SIGTERM) drains and stops the server.
 run: build
-	@mkdir -p out
-	./target/release/itdnet project $(SCAN) --out out/range_image.png
-	@echo "range image of the real KITTI scan $(SCAN): out/range_image.png"
+	@test -f $(MODELS)/manifest.json || { echo "no graphs in $(MODELS)/ (manifest.json, ldr.onnx, lpr.onnx): use make run MODELS=DIR, or export untrained ones: cd training && ../$(PYTHON) -m itdnet_training.export --preset small --threshold 1.0 --out ../$(MODELS)"; exit 1; }
+	@test -f $(TWIN)/sequences/07/poses.txt || $(ITDNET) simulate --world kitti --seq 07 --stride 5 --out $(TWIN)
+	@$(ITDNET) serve --addr $(ADDR) --data $(DATA) --models $(MODELS) --seed-dataset $(TWIN) --seed-seq 07 & pid=$$!; \
+	trap 'kill -TERM $$pid; wait $$pid; exit 0' INT TERM; \
+	until curl -sf http://$(ADDR)/readyz >/dev/null; do kill -0 $$pid 2>/dev/null || exit 1; sleep 0.5; done; \
+	echo; echo "itdnet is serving on http://$(ADDR) (map kitti-07). Try, from this folder:"; echo; \
+	echo "  curl -s http://$(ADDR)/readyz"; \
+	echo '  KEY=$$($(ITDNET) keys create --data $(DATA) --name "me-$$(date +%s%N)" --scope write)'; \
+	echo '  curl -s -H "Authorization: Bearer $$KEY" http://$(ADDR)/v1/maps'; \
+	echo '  curl -s -X POST -H "Authorization: Bearer $$KEY" -H "Content-Type: application/octet-stream" --data-binary @$(QUERY_SCAN) "http://$(ADDR)/v1/maps/kitti-07/query?k=3"'; \
+	echo '  curl -s -X POST -H "Authorization: Bearer $$KEY" -H "Content-Type: application/octet-stream" --data-binary @$(QUERY_SCAN) "http://$(ADDR)/v1/maps/kitti-07/scans?frame_id=real-07-000000&pose=1,0,0,0,0,1,0,0,0,0,1,0"'; \
+	echo "  curl -s http://$(ADDR)/metrics | grep itdnet_map_scans"; \
+	echo; echo "(docs/service.md has more; Ctrl-C stops the server.)"; \
+	wait $$pid
 
 test: lint
 	cargo test

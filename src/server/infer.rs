@@ -3,8 +3,9 @@
 //! bounded queue. Jobs waiting together run as one batch; a full queue is refused at
 //! once, so memory stays bounded and clients get a 503 to retry.
 //!
-//! Whether batching pays is measured, not assumed (BENCHMARKS.md, "Service"):
-//! `--max-batch 1` turns it off.
+//! Whether batching pays is measured, not assumed (BENCHMARKS.md, "Service"): the LPR
+//! runs the waiting images as one batch (`--max-batch 1` turns that off), the LDR one
+//! image at a time, which measured faster per image.
 
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
@@ -177,7 +178,15 @@ fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {
         .flat_map(|j| j.images.iter().cloned())
         .collect();
     let ran_ldr = !to_restore.is_empty();
-    let mut restored = engine.restore(&to_restore).map_err(fail)?.into_iter();
+    // The LDR runs image by image: batched it was slower per image on this machine
+    // (ORT CPU provider, 2 threads, small preset at 64 x 1024: 155 ms for one image,
+    // 177 ms per image in a batch of 4, 200 in a batch of 8), while the LPR gains from
+    // batches (83, 76, 75 ms per image): BENCHMARKS.md, "Service".
+    let mut restored_images = Vec::with_capacity(to_restore.len());
+    for image in to_restore.chunks(1) {
+        restored_images.extend(engine.restore(image).map_err(fail)?);
+    }
+    let mut restored = restored_images.into_iter();
     let ldr_ms = ms_since(started);
 
     // Each job's images as the LPR (or the client) takes them: restored or as sent.

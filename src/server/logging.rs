@@ -48,7 +48,12 @@ pub async fn access_log(State(state): State<AppState>, request: Request, next: N
         .get::<MatchedPath>()
         .map_or("unmatched", |p| p.as_str())
         .to_owned();
-    let method = request.method().as_str().to_owned();
+    // A label value from a fixed set: a client's made-up method must not grow the metrics.
+    let method = match request.method().as_str() {
+        m @ ("GET" | "POST" | "PUT" | "DELETE" | "HEAD" | "OPTIONS" | "PATCH") => m,
+        _ => "other",
+    }
+    .to_owned();
     let span = tracing::info_span!(
         "request",
         request_id = %id,

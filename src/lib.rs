@@ -6,7 +6,9 @@
 //! scans with fog, rain, snow, wet ground and sensor corruptions; [`descriptor`] turns scans into vectors (Scan Context, and the
 //! ITDNet engine through the same seam); [`map`] keeps described scans with their poses in
 //! a persistent faiss index + SQLite store; [`place`] builds maps from datasets and
-//! answers "where am I?"; [`eval`] runs the paper's benchmarks through the real graphs; [`figure`] and [`npy`] write what people and the Python half read.
+//! answers "where am I?"; [`eval`] runs the paper's benchmarks through the real graphs;
+//! [`server`] serves it all over HTTP; [`figure`] and [`npy`] write what people and the
+//! Python half read.
 //!
 //! ```no_run
 //! use itdnet::lidar::{points, projection::Projection};
@@ -24,10 +26,12 @@
 pub mod descriptor;
 pub mod eval;
 pub mod figure;
+pub mod fsutil;
 pub mod lidar;
 pub mod map;
 pub mod model;
 pub mod npy;
 pub mod place;
+pub mod server;
 pub mod sim;
 pub mod weather;

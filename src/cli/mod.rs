@@ -4,5 +4,6 @@ pub mod eval;
 pub mod map;
 pub mod models;
 pub mod project;
+pub mod serve;
 pub mod simulate;
 pub mod weather;

@@ -23,6 +23,12 @@ pub const NAME: &str = "itdnet";
 /// 64 x 1024 images (0.5 MB each, and the graphs' activations) stays in tens of MB.
 pub const BATCH: usize = 16;
 
+/// The euclidean distance of two unit descriptors from the map index's `1 - cosine`
+/// (`|a - b|^2 = 2 (1 - cos)`): the distance the manifest's match threshold is on.
+pub fn euclidean(index_distance: f32) -> f32 {
+    (2.0 * index_distance).max(0.0).sqrt()
+}
+
 /// The ITDNet engine as a descriptor.
 pub struct Itdnet {
     engine: Engine,
@@ -116,6 +122,10 @@ impl Describe for Itdnet {
     fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
         let mut all = self.describe_batch(std::slice::from_ref(cloud))?;
         Ok(all.pop().unwrap_or_default())
+    }
+
+    fn distance_from_index(&self, index_distance: f32) -> f32 {
+        euclidean(index_distance)
     }
 
     fn threshold(&self) -> f32 {

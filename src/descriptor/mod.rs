@@ -94,6 +94,13 @@ pub trait Describe {
         descriptor.to_vec()
     }
 
+    /// The descriptor's distance given the index's (`1 - cosine` of the keys, see
+    /// [`crate::map`]), when it has no exact comparison: the scale of
+    /// [`Describe::threshold`].
+    fn distance_from_index(&self, index_distance: f32) -> f32 {
+        index_distance
+    }
+
     /// An exact comparison to re-rank the index's candidates with; `None` when the
     /// index's distance is final.
     fn compare(&self, _query: &[f32], _candidate: &[f32]) -> Option<Comparison> {

@@ -39,8 +39,8 @@ COMMON=(
 )
 # Direct trains the LPR every epoch; Union and Separate every other epoch, so the three get
 # the same LPR steps. Two stages: the short runs (Union 12 epochs, Direct 6, Separate 12),
-# then each resumed to twice its epochs (a warm restart of its cosine schedule). The stage-1
-# checkpoints are kept in RUNS/short.
+# then Union and Direct resumed to twice their epochs (a warm restart of the cosine
+# schedule). The stage-1 checkpoints are kept in RUNS/short.
 train() {  # name mode epochs
     local out resume=False
     out=$(realpath -m "$RUNS/$1")
@@ -61,7 +61,9 @@ if [ ! -d "$RUNS/short" ]; then
 fi
 train union union 24
 train direct direct 12
-train separate separate 24
+# Separate stays at stage 1 (12 epochs) in the shipped results: its resumed run was stopped
+# for time (onnx/MODEL_CARD.md). SEPARATE_EPOCHS=24 resumes it like the others.
+train separate separate "${SEPARATE_EPOCHS:-12}"
 export_run "$RUNS/union/ckpt.pt" onnx
 export_run "$RUNS/direct/ckpt.pt" "$RUNS/direct/onnx"
 export_run "$RUNS/separate/ckpt.pt" "$RUNS/separate/onnx"

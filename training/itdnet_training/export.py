@@ -198,7 +198,7 @@ def export(
         "validation": validation,
         "parity": check_parity(ldr, lpr, paths, images),
     }
-    text = json.dumps(manifest, indent=2) + "\n"
+    text = json.dumps(manifest, indent=2, allow_nan=False) + "\n"
     (out / "manifest.json").write_text(text)
     return json.loads(text)  # what the service reads: lists where the configs hold tuples
 
@@ -225,7 +225,9 @@ def last_validation(checkpoint: Path) -> dict:
     validated = [r for r in history if "recall@1" in r]
     if not validated:
         return {}
-    return {k: v for k, v in validated[-1].items() if isinstance(v, int | float)}
+    # None for a non-finite value (no threshold gave a true positive): the manifest is strict JSON.
+    scalars = {k: v for k, v in validated[-1].items() if isinstance(v, int | float)}
+    return {k: v if np.isfinite(v) else None for k, v in scalars.items()}
 
 
 def main() -> None:

@@ -101,7 +101,7 @@ def main() -> None:
     ]
     for (seq, weather, name), r in sorted(results.items()):
         p = r["place"]
-        providers = r["config"].get("providers") or "-"
+        providers = " / ".join(r["config"].get("providers") or ["-"])
         lines.append(
             f"| {seq} | {weather} | {ROWS.get(name, name)} | {p['recall@1']:.3f} | {p['recall@5']:.3f} | "
             f"{p['recall@1%']:.3f} | {p['f1max']:.3f} | {cell(r, 'ssim')} | {cell(r, 'fss')} | "

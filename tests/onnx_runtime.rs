@@ -3,7 +3,7 @@
 
 mod common;
 
-use itdnet::model::runtime::{Graph, SessionConfig};
+use itdnet::model::runtime::{Graph, Provider, SessionConfig};
 use itdnet::npy;
 
 /// Over the common prefix of the two slices.
@@ -27,7 +27,9 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
 
     let input = npy::read(&dir.path().join("input.npy")).unwrap();
     let expected = npy::read(&dir.path().join("expected.npy")).unwrap();
-    let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &SessionConfig::default()).unwrap();
+    // fp32 parity: the CPU provider (the default, OpenVINO in bf16, is ~1e-3 off).
+    let cpu = SessionConfig::with_provider(Provider::Cpu);
+    let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &cpu).unwrap();
     assert_eq!(graph.input_name(), "range_image");
     assert_eq!(graph.output_name(), "descriptor");
 

@@ -288,14 +288,15 @@ def run(config: TrainConfig) -> list[dict]:
     if checkpoint:
         # The architecture is the checkpoint's, whatever the preset says now.
         ldr_config = LDRConfig(**checkpoint["model_args"]["ldr"])
-        lpr = build_lpr(config, checkpoint["model_args"]["lpr"])
+        lpr_args = checkpoint["model_args"]["lpr"]
     else:
         ldr_config = PRESETS[config.preset].ldr
-        lpr = build_lpr(config, dataclasses.asdict(lpr_config_of(config, projection.height)))
-    lpr_config = lpr.config
+        lpr_args = dataclasses.asdict(lpr_config_of(config, projection.height))
     uses_ldr = config.mode != "direct"
+    # The LDR first: the order of initialisation is the seed's contract (tests rebuild it).
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None
-    lpr = lpr.to(config.device)
+    lpr = build_lpr(config, lpr_args).to(config.device)
+    lpr_config = lpr.config
     ldr_optimiser = (
         torch.optim.AdamW(ldr.parameters(), config.lr_ldr, weight_decay=config.weight_decay) if ldr else None
     )

@@ -17,10 +17,15 @@ SEQUENCES = ("00", "07")
 WEATHERS = ("snow", "fog", "rain")
 
 
+def metric(result: dict, key: str) -> float | None:
+    """A place-recognition metric (R@N) from results.json's "place", or SSIM / FSS."""
+    return result["place"][key] if key.startswith("recall") else result[key]
+
+
 def cell(result: dict | None, *keys: str) -> str:
     if result is None:
         return "-"
-    values = [result["place"][k] if k.startswith("recall") else result[k] for k in keys]
+    values = [metric(result, k) for k in keys]
     return " / ".join("-" if v is None else f"{v:.2f}" for v in values)
 
 

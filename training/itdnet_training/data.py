@@ -45,37 +45,38 @@ class ImageCache:
     def _file(self, scan: Path) -> Path:
         return self.folder / (hashlib.sha256(str(scan.resolve()).encode()).hexdigest()[:24] + ".npy")
 
+    def _from_disk(self, scan: Path) -> bool:
+        """Loads a scan's image from the disk cache into memory; whether it was there."""
+        if self.folder and self._file(scan).exists():
+            self.memory[scan] = np.load(self._file(scan))
+        return scan in self.memory
+
+    def _keep(self, scan: Path, image: np.ndarray) -> None:
+        """Keeps a new image in memory and on disk (written aside, then renamed: a killed
+        run leaves no half-written image)."""
+        self.memory[scan] = image
+        if self.folder:
+            path = self._file(scan)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.save(path.with_suffix(".tmp.npy"), image)
+            path.with_suffix(".tmp.npy").rename(path)
+
     def get(self, scan: Path, fmt: str = "kitti") -> np.ndarray:
         """The range image of a scan file in point format `fmt`."""
-        if scan not in self.memory:
-            cached = self.folder and self._file(scan)
-            if cached and cached.exists():
-                self.memory[scan] = np.load(cached)
-            else:
-                self.memory[scan] = self.projection.project(read(scan, fmt))
-                if cached:
-                    cached.parent.mkdir(parents=True, exist_ok=True)
-                    np.save(cached.with_suffix(".tmp.npy"), self.memory[scan])
-                    cached.with_suffix(".tmp.npy").rename(cached)
+        if scan not in self.memory and not self._from_disk(scan):
+            self._keep(scan, self.projection.project(read(scan, fmt)))
         return self.memory[scan]
 
     def warm(self, scans: list[tuple[Path, str]], workers: int = 2) -> None:
         """Projects the (scan, format) not cached yet in `workers` processes, with a progress bar."""
-        missing = [(s, f) for s, f in dict.fromkeys(scans) if s not in self.memory]
-        if self.folder:
-            for scan, _ in [(s, f) for s, f in missing if self._file(s).exists()]:
-                self.memory[scan] = np.load(self._file(scan))
-            missing = [(s, f) for s, f in missing if s not in self.memory]
+        missing = [(s, f) for s, f in dict.fromkeys(scans) if s not in self.memory and not self._from_disk(s)]
         if not missing:
             return
         with ProcessPoolExecutor(workers) as pool:
             paths, formats = zip(*missing, strict=True)
             images = pool.map(_project, [self.projection] * len(missing), paths, formats, chunksize=16)
             for scan, image in tqdm(zip(paths, images, strict=True), total=len(missing), desc="projecting"):
-                self.memory[scan] = image
-                if self.folder:
-                    self._file(scan).parent.mkdir(parents=True, exist_ok=True)
-                    np.save(self._file(scan), image)
+                self._keep(scan, image)
 
 
 def _project(projection: Projection, scan: Path, fmt: str) -> np.ndarray:

@@ -144,6 +144,11 @@ def latency(path: Path, image: np.ndarray, provider: str, runs: int = 50, thread
     }
 
 
+def graphs_of(ldr: nn.Module | None, lpr: nn.Module) -> dict[str, nn.Module]:
+    """The graphs an export writes, by name: no LDR from a direct-mode run."""
+    return {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -162,7 +167,7 @@ def export(
     holds ONNX Runtime's max abs errors against PyTorch, "training" the training config,
     "validation" the metrics of the last validation. Without an LDR (a direct-mode run) only
     the LPR graph is written, and the manifest names no "ldr" graph."""
-    models = {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
+    models = graphs_of(ldr, lpr)
     for model in models.values():
         model.eval()
     h, w = projection.height, projection.width
@@ -207,7 +212,7 @@ def benchmark(ldr: LDR | None, lpr: nn.Module, out: Path, projection: Projection
     """ONNX Runtime latency of each exported graph in `out` at batch 1, on every provider of
     `PROVIDERS`, with each one's max abs error against PyTorch."""
     image = torch.rand(1, 2, projection.height, projection.width, generator=torch.Generator().manual_seed(1))
-    models = {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
+    models = graphs_of(ldr, lpr)
     with torch.no_grad():
         reference = {name: model.eval()(image).numpy() for name, model in models.items()}
     report = {}

@@ -1,47 +1,76 @@
 #!/usr/bin/env bash
-# docs/results.md: the paper's Weather-KITTI table on the kitti twin, every number from
-# `itdnet eval` (Rust: decode, projection, the exported graphs through ONNX Runtime, metrics).
+# docs/results.md: the paper's tables on the synthetic twins, every number from `itdnet eval`
+# (Rust: decode, projection, the exported graphs through ONNX Runtime, metrics).
 #
 #   scripts/results.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
 #
 # Expects what scripts/train_kitti_twin.sh leaves: DATA/kitti (clean twin), DATA/weather
-# (its weather twin), the shipped Union graphs in onnx/, and the exports of the Direct and
-# Separate runs in RUNS/{direct,separate}/onnx. Per-run outputs (results.json, Recall@N,
-# PR and FSS figures, descriptors) go to RUNS/eval/SEQ_WEATHER_ROW.
+# (its weather twin), the shipped Union graphs in onnx/, and the exports of the other runs
+# in RUNS/NAME/onnx. Renders the apollo and boreas twins and their weather when missing.
+# Per-run outputs (results.json, Recall@N, PR and FSS figures, descriptors) go to
+# RUNS/eval/SET_WEATHER_ROW; a run already there is kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data}
 RUNS=${2:-runs}
 ITDNET=target/release/itdnet
 [ -x "$ITDNET" ] || cargo build --release
-# The protocol excludes the 50 frames before a query; the twin keeps every 2nd frame of 07
-# and every 5th of 00 (train_kitti_twin.sh), so that is ceil(50 / stride) of its frames.
-declare -A EXCLUDE=([00]=10 [07]=25)
-# name, descriptor, mode, models
+# name, descriptor, mode, models: the paper's rows, training-free first.
 ROWS=(
     "scancontext scancontext direct -"
+    "ot_direct itdnet direct $RUNS/ot_direct/onnx"
     "direct itdnet direct $RUNS/direct/onnx"
+    "ot_separate itdnet separate $RUNS/ot_separate/onnx"
     "separate itdnet separate $RUNS/separate/onnx"
     "union itdnet union onnx"
 )
+evaluate() {  # prefix, then itdnet eval arguments: every row into PREFIX_ROW
+    local prefix=$1 name descriptor mode models
+    shift
+    for row in "${ROWS[@]}"; do
+        read -r name descriptor mode models <<<"$row"
+        [ -f "${prefix}_$name/results.json" ] && continue
+        local args=("$@" --mode "$mode" --descriptor "$descriptor" --out "${prefix}_$name")
+        [ "$models" != - ] && args+=(--models "$models")
+        "$ITDNET" eval "${args[@]}" >/dev/null
+    done
+}
+
+# Weather-KITTI: the protocol excludes the 50 frames before a query; the twin keeps every
+# 2nd frame of 07 and every 5th of 00 (train_kitti_twin.sh), so that is ceil(50 / stride).
+declare -A EXCLUDE=([00]=10 [07]=25)
 for seq in 00 07; do
     for weather in snow fog rain; do
-        for row in "${ROWS[@]}"; do
-            read -r name descriptor mode models <<<"$row"
-            out=$RUNS/eval/${seq}_${weather}_$name
-            [ -f "$out/results.json" ] && continue
-            args=(--dataset "$DATA/kitti" --weather-root "$DATA/weather" --protocol kitti --seq "$seq"
-                --weather "$weather" --mode "$mode" --descriptor "$descriptor"
-                --exclude-recent "${EXCLUDE[$seq]}" --out "$out")
-            [ "$models" != - ] && args+=(--models "$models")
-            "$ITDNET" eval "${args[@]}" >/dev/null
-        done
+        evaluate "$RUNS/eval/${seq}_$weather" --dataset "$DATA/kitti" --weather-root "$DATA/weather" \
+            --protocol kitti --seq "$seq" --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}"
     done
 done
+
+# Weather-Apollo: run 01 under moderate weather against the clean run 00, with the models
+# trained on the kitti twin, unchanged (the same sensor, as in the paper).
+[ -d "$DATA/apollo/sequences/01" ] || $ITDNET simulate --world apollo --stride 5 --out "$DATA/apollo"
+for weather in snow fog rain; do
+    [ -d "$DATA/apollo_weather/${weather}_moderate" ] ||
+        $ITDNET weather "$DATA/apollo" --out "$DATA/apollo_weather" --kind "$weather" --sequences 01
+    evaluate "$RUNS/eval/apollo_$weather" --dataset "$DATA/apollo" \
+        --weather-root "$DATA/apollo_weather/${weather}_moderate" --protocol apollo --weather "$weather"
+done
+
+# Boreas: runs 01 (forward) and 02 (reverse) in heavy snow against the clean run 00. Its
+# 128-beam scans go through the kitti models' 64-row projection: no Boreas-trained model.
+[ -d "$DATA/boreas/sequences/02" ] || $ITDNET simulate --world boreas --stride 5 --out "$DATA/boreas"
+[ -d "$DATA/boreas_weather/snow_heavy" ] ||
+    $ITDNET weather "$DATA/boreas" --out "$DATA/boreas_weather" --kind snow --severity heavy --sequences 01,02
+for level in easy hard; do
+    evaluate "$RUNS/eval/boreas-${level}_snow" --dataset "$DATA/boreas" \
+        --weather-root "$DATA/boreas_weather/snow_heavy" --protocol boreas --boreas "$level" --weather snow
+done
+
 python3 scripts/results_table.py "$RUNS/eval" docs/results.md
 mkdir -p docs/results
 for name in scancontext union; do
     cp "$RUNS/eval/07_snow_$name/recall_at_n.png" "docs/results/recall_at_n_07_snow_$name.png"
 done
+cp "$RUNS/eval/apollo_rain_union/recall_at_n.png" docs/results/recall_at_n_apollo_rain_union.png
 cp "$RUNS/eval/07_snow_union/fss_matrix.png" docs/results/fss_matrix_07_snow_union.png
 echo "wrote docs/results.md"

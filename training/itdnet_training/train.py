@@ -13,6 +13,8 @@ Modes (epochs count from 0):
 - direct: every epoch trains the LPR, on degraded queries against clean scans; no LDR.
 - separate: even epochs train the LDR on L_REC alone, odd epochs the LPR alone on clean
   scans; they meet only at evaluation (LPR(LDR(degraded)) against LPR(clean)).
+  With `ldr_from`, the LDR is that separate run's, frozen, and every epoch trains the
+  LPR: ITDNet-D paired with another LPR (the paper's "OT + ITDNet-D").
 - union: the paper's Algorithm 1: even epochs train the LDR on L_REC + lambda L_LTD with the
   LPR frozen, odd epochs the LPR on restored queries (the frozen LDR's output) against clean
   scans.
@@ -74,6 +76,8 @@ class TrainConfig:
     # model
     preset: str = "small"
     lpr_model: str = "itdnet"  # itdnet (the preset's LPR) | ot (the OverlapTransformer baseline)
+    ablate: str = ""  # components switched off, comma-separated: fmx, sag (LDR), mft, wpn (LPR)
+    ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
     # optimisation
     mode: str = "union"  # direct | separate | union
     epochs: int = 20
@@ -130,9 +134,9 @@ def cosine_lr(step: int, total: int, lr: float, min_lr: float) -> float:
     return min_lr + 0.5 * (lr - min_lr) * (1 + math.cos(math.pi * min(step / max(total, 1), 1.0)))
 
 
-def epoch_kind(mode: str, epoch: int) -> str:
-    """Which module an epoch trains: "ldr" or "lpr"."""
-    if mode == "direct":
+def epoch_kind(mode: str, epoch: int, ldr_given: bool = False) -> str:
+    """Which module an epoch trains: "ldr" or "lpr" (always the LPR when the LDR is given)."""
+    if mode == "direct" or (mode == "separate" and ldr_given):
         return "lpr"
     if mode in ("separate", "union"):
         return "ldr" if epoch % 2 == 0 else "lpr"
@@ -224,11 +228,25 @@ def projection_of(config: TrainConfig) -> Projection:
 LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
 
 
+ABLATIONS = {"fmx": "ldr", "sag": "ldr", "mft": "lpr", "wpn": "lpr"}
+
+
+def ablated(config: TrainConfig, network: str, model_config):
+    """`model_config` with the components `config.ablate` names for `network` switched off."""
+    names = [n for n in config.ablate.split(",") if n]
+    unknown = [n for n in names if n not in ABLATIONS]
+    if unknown:
+        raise ConfigError(f"unknown ablation '{unknown[0]}': known are {', '.join(ABLATIONS)}")
+    return dataclasses.replace(model_config, **{n: False for n in names if ABLATIONS[n] == network})
+
+
 def lpr_config_of(config: TrainConfig, height: int):
     """The configuration of a new run's LPR: the preset's, or the baseline's, for `height` rows."""
     if config.lpr_model == "itdnet":
-        return dataclasses.replace(PRESETS[config.preset].lpr, height=height)
+        return ablated(config, "lpr", dataclasses.replace(PRESETS[config.preset].lpr, height=height))
     if config.lpr_model == "ot":
+        if any(ABLATIONS.get(n) == "lpr" for n in config.ablate.split(",")):
+            raise ConfigError(f"--ablate={config.ablate}: mft and wpn are ITDNet's LPR components, not OT's")
         return OTConfig(height=height)
     raise ConfigError(f"unknown lpr_model '{config.lpr_model}': known are {', '.join(LPR_MODELS)}")
 
@@ -285,17 +303,31 @@ def run(config: TrainConfig) -> list[dict]:
         images.warm([scan for s in [*splits, *([val] if val else [])] for scan in s.scans()], config.workers)
 
     checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
+    given = None
+    if config.ldr_from:
+        if config.mode != "separate":
+            raise ConfigError(f"--ldr_from pairs a trained LDR in separate mode, not in {config.mode}")
+        given = torch.load(config.ldr_from, map_location=config.device)
+        if given["ldr"] is None:
+            raise ConfigError(f"--ldr_from {config.ldr_from}: the checkpoint has no LDR (a direct run)")
     if checkpoint:
         # The architecture is the checkpoint's, whatever the preset says now.
         ldr_config = LDRConfig(**checkpoint["model_args"]["ldr"])
         lpr_args = checkpoint["model_args"]["lpr"]
     else:
-        ldr_config = PRESETS[config.preset].ldr
+        ldr_config = (
+            LDRConfig(**given["model_args"]["ldr"])
+            if given
+            else ablated(config, "ldr", PRESETS[config.preset].ldr)
+        )
         lpr_args = dataclasses.asdict(lpr_config_of(config, projection.height))
     uses_ldr = config.mode != "direct"
     # The LDR first: the order of initialisation is the seed's contract (tests rebuild it).
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None
     lpr = build_lpr(config, lpr_args).to(config.device)
+    ldr_given = given is not None
+    if ldr_given and not checkpoint:
+        ldr.load_state_dict(given["ldr"])
     lpr_config = lpr.config
     ldr_optimiser = (
         torch.optim.AdamW(ldr.parameters(), config.lr_ldr, weight_decay=config.weight_decay) if ldr else None
@@ -315,14 +347,15 @@ def run(config: TrainConfig) -> list[dict]:
     optimisers = {"ldr": ldr_optimiser, "lpr": lpr_optimiser}
     rates = {"ldr": config.lr_ldr, "lpr": config.lr_lpr}
     totals = {
-        k: config.steps * sum(epoch_kind(config.mode, e) == k for e in range(config.epochs)) for k in trained
+        k: config.steps * sum(epoch_kind(config.mode, e, ldr_given) == k for e in range(config.epochs))
+        for k in trained
     }
     if master:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
 
     for epoch in range(start, config.epochs):
-        kind = epoch_kind(config.mode, epoch)
+        kind = epoch_kind(config.mode, epoch, ldr_given)
         other = "lpr" if kind == "ldr" else "ldr"
         # The module this epoch trains learns; the other one is frozen (and, in union, used).
         trained[kind].requires_grad_(True).train()

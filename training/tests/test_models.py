@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 import torch
 from torch import nn
@@ -157,3 +159,24 @@ def test_profile_counts_every_preset_and_the_paper_preset_is_paper_sized():
     assert 28e6 < params["paper", "LDR"] + params["paper", "LPR"] < 32e6
     assert 17e6 < params["baseline", "OverlapTransformer"] < 20e6
     assert all(flops > 0 for *_, flops in rows)
+
+
+@pytest.mark.parametrize(
+    "network, switch, gone",
+    [
+        ("ldr", "fmx", "fmx1"),
+        ("ldr", "sag", "sag."),
+        ("lpr", "mft", "mft.0.attention"),
+        ("lpr", "wpn", "vlads.1"),
+    ],
+)
+def test_each_ablation_removes_its_component_and_the_network_still_runs(network, switch, gone):
+    from itdnet_training.models import LPR, PRESETS
+
+    full = getattr(PRESETS["tiny"], network)
+    build = LDR if network == "ldr" else LPR
+    whole, ablated = build(full), build(dataclasses.replace(full, **{switch: False}))
+    assert any(gone in name for name, _ in whole.named_parameters())
+    assert not any(gone in name for name, _ in ablated.named_parameters())
+    image = torch.randn(2, 2, 16, 64)
+    assert ablated(image).shape == whole(image).shape

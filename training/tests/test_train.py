@@ -18,9 +18,11 @@ from itdnet_training.projection import Projection
 from itdnet_training.train import (
     ConfigError,
     TrainConfig,
+    ablated,
     cosine_lr,
     epoch_kind,
     load_checkpoint,
+    lpr_config_of,
     parse_overrides,
     projection_of,
     run,
@@ -90,6 +92,17 @@ def _restoration_error(ldr: LDR, tiny_kitti) -> float:
         return reconstruction_loss(ldr.eval()(degraded), target).item()
 
 
+def test_ablations_switch_off_the_named_components_and_unknown_names_are_errors():
+    config = TrainConfig(ablate="fmx,wpn")
+    ldr = ablated(config, "ldr", PRESETS["small"].ldr)
+    lpr = lpr_config_of(config, 64)
+    assert (ldr.fmx, ldr.sag, lpr.mft, lpr.wpn) == (False, True, True, False)
+    with pytest.raises(ConfigError, match="unknown ablation 'ddm'"):
+        ablated(TrainConfig(ablate="ddm"), "ldr", PRESETS["small"].ldr)
+    with pytest.raises(ConfigError, match="not OT's"):
+        lpr_config_of(TrainConfig(ablate="mft", lpr_model="ot"), 64)
+
+
 def test_union_epochs_train_one_module_each_and_resume_continues(tmp_path, tiny_kitti):
     # Epoch 0 trains the LDR with the LPR frozen; resumed, epoch 1 the LPR with the LDR frozen.
     config = tiny_config(tiny_kitti, tmp_path, epochs=1)
@@ -134,6 +147,25 @@ def test_direct_and_separate_modes_run(tmp_path, tiny_kitti, mode, kinds, restor
     assert [r["trained"] for r in history] == kinds
     assert ("ssim" in history[-1]) == restores
     assert (torch.load(tmp_path / "ckpt.pt")["ldr"] is not None) == restores
+
+
+def test_separate_with_a_given_ldr_trains_only_the_lpr_and_keeps_that_ldr(tmp_path, tiny_kitti):
+    # The paper's "OT + ITDNet-D": the LDR of a separate run, paired with a new LPR.
+    apart = run(tiny_config(tiny_kitti, tmp_path / "apart", mode="separate", epochs=1, steps=2))
+    assert [r["trained"] for r in apart] == ["ldr"]
+    given = tmp_path / "apart" / "ckpt.pt"
+    config = tiny_config(tiny_kitti, tmp_path / "paired", mode="separate", ldr_from=str(given), steps=2)
+    history = run(config)
+    assert [r["trained"] for r in history] == ["lpr", "lpr"] and "ssim" in history[-1]
+    saved = torch.load(tmp_path / "paired" / "ckpt.pt")
+    ldr = torch.load(given)["ldr"]
+    assert all(torch.equal(v, ldr[k]) for k, v in saved["ldr"].items())
+    assert saved["steps"] == {"ldr": 0, "lpr": 4}
+    with pytest.raises(ConfigError, match="separate mode, not in union"):
+        run(dataclasses.replace(config, mode="union"))
+    run(tiny_config(tiny_kitti, tmp_path / "direct", mode="direct", epochs=1, steps=1))
+    with pytest.raises(ConfigError, match="has no LDR"):
+        run(dataclasses.replace(config, ldr_from=str(tmp_path / "direct" / "ckpt.pt")))
 
 
 def test_training_runs_under_torchrun_with_two_processes(tmp_path, tiny_kitti):

@@ -36,6 +36,9 @@ class LDRConfig:
     ffn_expansion: int = 2  # FFN hidden width over its input width
     sag_prompts: int = 5  # N semantic parameters per scale
     sag_sizes: tuple[tuple[int, int], ...] = ((2, 16), (4, 32))  # (h, w) of each scale's parameters
+    # Ablation switches (train.py --ablate): False removes the component.
+    fmx: bool = True  # the DDM's frequency mixers (without them a DDM mixes in space only)
+    sag: bool = True  # the SAG block on the latent
 
     def __post_init__(self):
         for name in ("blocks", "kernels", "fmx_bands"):
@@ -137,10 +140,10 @@ class SMX(nn.Module):
 class DDM(nn.Module):
     """Dual-domain mixer, eqs. 1-5: FMX, SMX, FMX, SMX with residuals, then LN + FFN."""
 
-    def __init__(self, channels: int, kernel: int, band: float, expansion: int) -> None:
+    def __init__(self, channels: int, kernel: int, band: float, expansion: int, fmx: bool = True) -> None:
         super().__init__()
-        self.norm1 = ChannelNorm(channels)
-        self.fmx1, self.fmx2 = FMX(channels, band), FMX(channels, band)
+        self.norm1 = ChannelNorm(channels) if fmx else None
+        self.fmx1, self.fmx2 = (FMX(channels, band), FMX(channels, band)) if fmx else (None, None)
         self.smx1, self.smx2 = SMX(channels, kernel), SMX(channels, kernel)
         self.norm2 = ChannelNorm(channels)
         # The paper leaves the FFN unspecified: the usual pointwise expand, GELU, project.
@@ -152,9 +155,9 @@ class DDM(nn.Module):
         _silence(self.ffn[2])
 
     def forward(self, f0: torch.Tensor) -> torch.Tensor:
-        f1 = f0 + self.fmx1(self.norm1(f0))
+        f1 = f0 + self.fmx1(self.norm1(f0)) if self.fmx1 else f0
         f2 = f1 + self.smx1(f1)
-        f3 = f2 + self.fmx2(f2)
+        f3 = f2 + self.fmx2(f2) if self.fmx2 else f2
         f4 = f3 + self.smx2(f3)
         return f4 + self.ffn(self.norm2(f4))
 
@@ -184,7 +187,7 @@ def _stage(config: LDRConfig, level: int) -> nn.Sequential:
     channels = config.channels * 2**level
     return nn.Sequential(
         *(
-            DDM(channels, config.kernels[level], config.fmx_bands[level], config.ffn_expansion)
+            DDM(channels, config.kernels[level], config.fmx_bands[level], config.ffn_expansion, config.fmx)
             for _ in range(config.blocks[level])
         )
     )
@@ -208,7 +211,7 @@ class LDR(nn.Module):
         self.bottleneck = _stage(config, LEVELS - 1)
         # One SAG, on the latent, as the paper says ("F_d first passes through an SAG block");
         # its semantic parameters are multi-scale. (The authors' code has one per stage.)
-        self.sag = SAG(c * 2 ** (LEVELS - 1), config.sag_prompts, config.sag_sizes)
+        self.sag = SAG(c * 2 ** (LEVELS - 1), config.sag_prompts, config.sag_sizes) if config.sag else None
         self.up = nn.ModuleList(
             nn.Sequential(nn.Conv2d(2 * c * 2**level, 4 * c * 2**level, 1), nn.PixelShuffle(2))
             for level in range(LEVELS - 1)
@@ -229,7 +232,8 @@ class LDR(nn.Module):
             skips.append(x)
             x = down(x)
         x = self.bottleneck(x)
-        x = x + self.sag(x)
+        if self.sag:
+            x = x + self.sag(x)
         for level in reversed(range(LEVELS - 1)):
             x = self.up[level](x)
             x = self.decoder[level](self.fuse[level](torch.cat([x, skips[level]], dim=1)))

@@ -47,6 +47,9 @@ class LPRConfig:
         4,
     )  # NetVLAD clusters at each scale; its length is the number of scales
     descriptor_size: int = 256
+    # Ablation switches (train.py --ablate): False removes the component.
+    mft: bool = True  # the MFT blocks (without them each scale goes to the head as it is)
+    wpn: bool = True  # the wavelet pyramid (without it one NetVLAD on the finest scale)
 
     @property
     def rows(self) -> int:
@@ -133,8 +136,12 @@ class LPR(nn.Module):
             channels, channels, (1, config.column_stride), stride=(1, config.column_stride)
         )
         self.transformer = TransformerLayer(config.rows * channels, config.heads, config.ffn_expansion)
-        self.mft = nn.ModuleList(MFT(channels, heads, config.windows) for heads in config.mft_heads)
-        self.head = VLADHead([(channels, k) for k in config.clusters], config.descriptor_size)
+        scales = len(config.clusters) if config.wpn else 1
+        self.mft = nn.ModuleList(
+            MFT(channels, heads, config.windows) if config.mft else nn.Identity()
+            for heads in config.mft_heads[:scales]
+        )
+        self.head = VLADHead([(channels, k) for k in config.clusters[:scales]], config.descriptor_size)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         if image.shape[-2] != self.config.height:

@@ -1,0 +1,44 @@
+# Sourced by the training scripts: the kitti twin's training settings, and `train` and
+# `export_run`, which resume or skip what is already done. Needs DATA and RUNS set.
+#
+# Sized for the 2-core development machine (BENCHMARKS.md has the wall times): training
+# sequences at every 8th frame, test sequences 07 at every 2nd and 00 at every 5th, images
+# of 64 x 256, the `small` preset. Extra `--key=value` arguments in TRAIN_ARGS go to every
+# training run.
+ITDNET=target/release/itdnet
+PYTHON=$PWD/.venv/bin/python
+
+[ -x "$ITDNET" ] || cargo build --release
+if [ ! -d "$DATA/kitti/sequences/10" ]; then
+    $ITDNET simulate --world kitti --seq 03,04,05,06,08,09,10 --stride 8 --out "$DATA/kitti"
+    $ITDNET simulate --world kitti --seq 07 --stride 2 --out "$DATA/kitti"
+    $ITDNET simulate --world kitti --seq 00 --stride 5 --out "$DATA/kitti"
+fi
+[ -d "$DATA/weather/train/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split train
+[ -d "$DATA/weather/test/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split test
+
+W=$(realpath "$DATA/weather")
+COMMON=(
+    --clean="$(realpath "$DATA/kitti")"
+    --degraded="$W/train/snow_mixed,$W/train/fog_mixed,$W/train/rain_mixed"
+    --val_degraded="$W/test/snow_mixed"
+    --columns=256 --crop_columns=256 --preset=small --bf16=True
+    --positives=1 --negatives=2 --batch=6 --steps=60
+    --lr_lpr=3e-4 --lr_ldr=5e-4 --warmup_epochs=4
+    --cache="$(realpath -m "$DATA/cache")" --workers=2
+    ${TRAIN_ARGS:-}
+)
+
+train() {  # name mode epochs [--key=value ...]: trains RUNS/name, resuming its checkpoint
+    local out resume=False
+    out=$(realpath -m "$RUNS/$1")
+    [ -f "$out/ckpt.pt" ] && resume=True
+    (cd training && $PYTHON -m itdnet_training.train "${COMMON[@]}" --mode="$2" --epochs="$3" \
+        --out="$out" --resume=$resume "${@:4}")
+}
+
+export_run() {  # checkpoint out
+    local checkpoint out
+    checkpoint=$(realpath "$1") out=$(realpath -m "$2")
+    (cd training && $PYTHON -m itdnet_training.export --checkpoint="$checkpoint" --out="$out" --runs=20)
+}

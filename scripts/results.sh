@@ -24,10 +24,19 @@ ROWS=(
     "separate itdnet separate $RUNS/separate/onnx"
     "union itdnet union onnx"
 )
-evaluate() {  # prefix, then itdnet eval arguments: every row into PREFIX_ROW
-    local prefix=$1 name descriptor mode models
-    shift
-    for row in "${ROWS[@]}"; do
+# The ablation (scripts/ablation.sh): the full network and each variant at 12 epochs.
+ABLATION=(
+    "short_union itdnet union $RUNS/short/union/onnx"
+    "no_fmx itdnet union $RUNS/no_fmx/onnx"
+    "no_sag itdnet union $RUNS/no_sag/onnx"
+    "no_mft itdnet union $RUNS/no_mft/onnx"
+    "no_wpn itdnet union $RUNS/no_wpn/onnx"
+)
+evaluate() {  # rows prefix, then itdnet eval arguments: each of the rows into PREFIX_ROW
+    local -n rows=$1
+    local prefix=$2 name descriptor mode models
+    shift 2
+    for row in "${rows[@]}"; do
         read -r name descriptor mode models <<<"$row"
         [ -f "${prefix}_$name/results.json" ] && continue
         local args=("$@" --mode "$mode" --descriptor "$descriptor" --out "${prefix}_$name")
@@ -41,8 +50,11 @@ evaluate() {  # prefix, then itdnet eval arguments: every row into PREFIX_ROW
 declare -A EXCLUDE=([00]=10 [07]=25)
 for seq in 00 07; do
     for weather in snow fog rain; do
-        evaluate "$RUNS/eval/${seq}_$weather" --dataset "$DATA/kitti" --weather-root "$DATA/weather" \
-            --protocol kitti --seq "$seq" --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}"
+        kitti=(--dataset "$DATA/kitti" --weather-root "$DATA/weather" --protocol kitti --seq "$seq"
+            --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}")
+        evaluate ROWS "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
+        # The ablation's rows once scripts/ablation.sh has run.
+        [ ! -f "$RUNS/no_wpn/onnx/manifest.json" ] || evaluate ABLATION "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
     done
 done
 
@@ -52,18 +64,21 @@ done
 for weather in snow fog rain; do
     [ -d "$DATA/apollo_weather/${weather}_moderate" ] ||
         $ITDNET weather "$DATA/apollo" --out "$DATA/apollo_weather" --kind "$weather" --sequences 01
-    evaluate "$RUNS/eval/apollo_$weather" --dataset "$DATA/apollo" \
+    evaluate ROWS "$RUNS/eval/apollo_$weather" --dataset "$DATA/apollo" \
         --weather-root "$DATA/apollo_weather/${weather}_moderate" --protocol apollo --weather "$weather"
 done
 
 # Boreas: runs 01 (forward) and 02 (reverse) in heavy snow against the clean run 00. Its
-# 128-beam scans go through the kitti models' 64-row projection: no Boreas-trained model.
+# 128-beam scans go through the kitti models' 64-row projection (no Boreas-trained model),
+# their 8-bit intensities read as reflectance (--intensity-scale 255).
 [ -d "$DATA/boreas/sequences/02" ] || $ITDNET simulate --world boreas --stride 5 --out "$DATA/boreas"
 [ -d "$DATA/boreas_weather/snow_heavy" ] ||
-    $ITDNET weather "$DATA/boreas" --out "$DATA/boreas_weather" --kind snow --severity heavy --sequences 01,02
+    $ITDNET weather "$DATA/boreas" --out "$DATA/boreas_weather" --kind snow --severity heavy \
+        --sequences 01,02 --sensor vls128
 for level in easy hard; do
-    evaluate "$RUNS/eval/boreas-${level}_snow" --dataset "$DATA/boreas" \
-        --weather-root "$DATA/boreas_weather/snow_heavy" --protocol boreas --boreas "$level" --weather snow
+    evaluate ROWS "$RUNS/eval/boreas-${level}_snow" --dataset "$DATA/boreas" \
+        --weather-root "$DATA/boreas_weather/snow_heavy" --protocol boreas --boreas "$level" --weather snow \
+        --intensity-scale 255
 done
 
 python3 scripts/results_table.py "$RUNS/eval" docs/results.md

@@ -18,6 +18,13 @@ ROWS = {
     "separate": "ITDNet-P + ITDNet-D (Separate)",
     "union": "ITDNet (Union)",
 }
+ABLATION = {
+    "short_union": "ITDNet (Union), 12 epochs",
+    "no_fmx": "without FMX (the DDM mixes in space only)",
+    "no_sag": "without SAG",
+    "no_mft": "without MFT",
+    "no_wpn": "without WPN (one NetVLAD, on the finest scale)",
+}
 WEATHERS = ("snow", "fog", "rain")
 KITTI = [(s, w) for s in ("00", "07") for w in WEATHERS]
 APOLLO = [("apollo", w) for w in WEATHERS]
@@ -45,13 +52,13 @@ def mean_cell(found: list, keys) -> str:
     return " / ".join(f"{v:.2f}" for v in means)
 
 
-def table(results: dict, columns: list, keys, heading) -> list[str]:
-    """One row per method present, one cell per (set, weather) column, and their mean."""
+def table(results: dict, columns: list, keys, heading, rows: dict = ROWS) -> list[str]:
+    """One row per method of `rows` present, one cell per (set, weather) column, and their mean."""
     lines = [
         "| method | " + " | ".join(heading(s, w) for s, w in columns) + " | mean |",
         "|---|" + "---|" * (len(columns) + 1),
     ]
-    for name, label in ROWS.items():
+    for name, label in rows.items():
         found = [results.get((s, w, name)) for s, w in columns]
         if all(r is None for r in found):
             continue
@@ -79,7 +86,7 @@ def every_run(results: dict) -> list[str]:
         p = r["place"]
         providers = " / ".join(r["config"].get("providers") or ["-"])
         lines.append(
-            f"| {where} | {weather} | {ROWS.get(name, name)} | {p['recall@1']:.3f} | {p['recall@5']:.3f} | "
+            f"| {where} | {weather} | {(ROWS | ABLATION).get(name, name)} | {p['recall@1']:.3f} | {p['recall@5']:.3f} | "
             f"{p['recall@1%']:.3f} | {p['f1max']:.3f} | {cell(r, ['ssim'])} | {cell(r, ['fss'])} | "
             f"{p['queries_counted']} | {r['database']} | {providers} |"
         )
@@ -136,6 +143,15 @@ def main() -> None:
         "+2 degrees are dropped and the rest are resampled to 64 rows: a cross-sensor test.",
         "",
         *table(results, BOREAS, FULL, lambda s, w: s.removeprefix("boreas-")),
+        "",
+        "## Ablation (kitti twin): R@1 / R@1%",
+        "",
+        "Union trained for 12 epochs (`scripts/ablation.sh`), each variant with one component",
+        "switched off (`--ablate`), against the full network at the same length.",
+        "",
+        *table(
+            results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION
+        ),
         "",
         "## Restoration (sequence 07, mean over snow, fog and rain): FSS / SSIM / R@1 / R@1%",
         "",

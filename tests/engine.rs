@@ -190,3 +190,30 @@ fn itdnet_descriptor_batches_equal_single_scans_and_take_the_manifest() {
         .unwrap();
     assert!(missing.to_string().contains("--models"), "{missing}");
 }
+
+#[test]
+fn an_intensity_scale_reads_eight_bit_scans_as_the_graphs_read_reflectance() {
+    let mut engine =
+        Engine::load(exported(), &SessionConfig::with_provider(Provider::Cpu)).unwrap();
+    let reflectance = real_clouds(1).remove(0);
+    let mut eight_bit = reflectance.clone();
+    eight_bit
+        .points
+        .iter_mut()
+        .for_each(|p| p.intensity *= 255.0);
+    let as_stored = engine.projection().project(&eight_bit);
+    assert_ne!(as_stored, engine.projection().project(&reflectance));
+
+    engine.set_intensity_scale(255.0).unwrap();
+    let read = engine.projection().project(&eight_bit);
+    engine.set_intensity_scale(1.0).unwrap();
+    let expected = engine.projection().project(&reflectance);
+    let error = common::max_abs_difference(&read.data, &expected.data);
+    assert!(error < 1e-6, "{error}");
+    for bad in [0.0, -1.0, f64::NAN] {
+        assert!(matches!(
+            engine.set_intensity_scale(bad),
+            Err(EngineError::IntensityScale(_))
+        ));
+    }
+}

@@ -6,14 +6,6 @@ mod common;
 use itdnet::model::runtime::{Graph, Provider, SessionConfig};
 use itdnet::npy;
 
-/// Over the common prefix of the two slices.
-fn max_abs_difference(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
 #[test]
 fn torch_exported_graph_gives_torch_output_through_ort() {
     let dir = tempfile::tempdir().unwrap();
@@ -35,7 +27,7 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
 
     let (shape, output) = graph.run(&input.shape, &input.data).unwrap();
     assert_eq!(shape, expected.shape);
-    let worst = max_abs_difference(&output, &expected.data);
+    let worst = common::max_abs_difference(&output, &expected.data);
     assert!(worst <= 1e-5, "max abs difference {worst}");
 
     // The batch is dynamic: one image alone gives the first row of the batch result.
@@ -43,7 +35,7 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
     let single_shape = [1, input.shape[1], input.shape[2], input.shape[3]];
     let (shape, single) = graph.run(&single_shape, &input.data[..one]).unwrap();
     assert_eq!(shape, vec![1, expected.shape[1]]);
-    let worst = max_abs_difference(&single, &expected.data);
+    let worst = common::max_abs_difference(&single, &expected.data);
     assert!(worst <= 1e-5, "batch of one differs by {worst}");
 }
 

@@ -54,6 +54,10 @@ pub struct EvalArgs {
     /// Frames excluded before each query, instead of the protocol's 50 (kitti).
     #[arg(long)]
     exclude_recent: Option<u32>,
+    /// The full scale of the dataset's intensities when it is not the graphs' (255 for the
+    /// 8-bit intensities of Ouster or VLS-128 scans read by graphs trained on KITTI).
+    #[arg(long)]
+    intensity_scale: Option<f64>,
     /// The longest N of the Recall@N curve.
     #[arg(long, default_value_t = 20)]
     curve: usize,
@@ -76,6 +80,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         stride: args.stride as usize,
         radius: args.radius,
         exclude_recent: args.exclude_recent,
+        intensity_scale: args.intensity_scale,
         curve: args.curve.max(1),
         progress: true,
     };

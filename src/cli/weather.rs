@@ -45,6 +45,10 @@ pub struct WeatherArgs {
     /// Seed; each scan of a dataset derives its own from it, its sequence and frame.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The sensor that recorded the scans: hdl64 (KITTI, reflectance 0-1), os1-64 or vls128
+    /// (8-bit intensities, as Ouster and Boreas store them).
+    #[arg(long, default_value = "hdl64")]
+    sensor: String,
     /// Dataset only: just these sequences, comma-separated.
     #[arg(long, value_delimiter = ',')]
     sequences: Option<Vec<String>>,
@@ -105,7 +109,7 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
         water_height: args.water_height,
     };
     let weather = Weather::with_overrides(args.kind, args.severity, &overrides)?;
-    let sensor = Sensor::hdl64();
+    let sensor = Sensor::preset(&args.sensor)?;
     if args.input.is_file() {
         let counts = dataset::degrade_file(&args.input, &args.out, &weather, &sensor, args.seed)?;
         tracing::info!(

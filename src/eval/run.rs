@@ -83,6 +83,9 @@ pub struct EvalOptions {
     pub radius: Option<f64>,
     /// The recent-frame exclusion, if not the protocol's (kitti).
     pub exclude_recent: Option<u32>,
+    /// The dataset's intensity full scale, if not the graphs' (see
+    /// [`crate::model::engine::Engine::set_intensity_scale`]).
+    pub intensity_scale: Option<f64>,
     /// The longest N of the Recall@N curve.
     pub curve: usize,
     /// Draw progress bars.
@@ -138,6 +141,9 @@ pub struct RunConfig {
     pub radius: f64,
     /// Frames excluded before each query.
     pub exclude_recent: Option<u32>,
+    /// The intensity full scale the scans were read with (the graphs'), when not the manifest's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intensity_scale: Option<f64>,
 }
 
 /// What an evaluation found.
@@ -296,7 +302,11 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
                     .ok_or_else(|| DescribeError::ModelsRequired {
                         name: itdnet::NAME.into(),
                     })?;
-            Describer::Learned(Box::new(Itdnet::load(dir, &options.models.session, false)?))
+            let mut net = Itdnet::load(dir, &options.models.session, false)?;
+            if let Some(scale) = options.intensity_scale {
+                net.engine_mut().set_intensity_scale(scale)?;
+            }
+            Describer::Learned(Box::new(net))
         }
         scancontext::NAME => {
             if options.mode.restores() {
@@ -344,6 +354,9 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         stride: options.stride,
         radius: plan.radius,
         exclude_recent: plan.exclude_recent,
+        intensity_scale: options
+            .intensity_scale
+            .filter(|_| matches!(describer, Describer::Learned(_))),
     };
     tracing::info!(
         database = plan.database.len(),

@@ -29,6 +29,9 @@ pub enum EngineError {
     /// Restoration was asked of an export without an LDR (a direct-mode run).
     #[error("these graphs have no LDR (a direct-mode export): restoration is not available")]
     NoLdr,
+    /// An intensity scale that cannot be.
+    #[error("intensity scale {0}: it must be positive and finite")]
+    IntensityScale(f64),
     /// An input image does not have the manifest's size.
     #[error("range image is {got}, the graphs take {expected}")]
     ImageSize {
@@ -156,6 +159,17 @@ impl Engine {
     /// The projection scans must go through before they reach the graphs.
     pub fn projection(&self) -> &Projection {
         &self.projection
+    }
+
+    /// Reads scans whose intensities have full scale `scale` (255 for the 8-bit intensities
+    /// of Ouster or Boreas scans) instead of the manifest's: the images keep the [0, 1]
+    /// intensity channel the graphs were trained on. Geometry is unchanged.
+    pub fn set_intensity_scale(&mut self, scale: f64) -> Result<(), EngineError> {
+        if !(scale > 0.0 && scale.is_finite()) {
+            return Err(EngineError::IntensityScale(scale));
+        }
+        self.projection.intensity_scale = scale;
+        Ok(())
     }
 
     /// Stacks images into one [batch, 2, H, W] tensor, refusing a wrong size.

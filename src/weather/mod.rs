@@ -85,15 +85,18 @@ pub enum WeatherError {
         /// The kind asked for.
         kind: Kind,
     },
-    /// An intensity is not KITTI reflectance.
+    /// An intensity is outside the sensor's scale.
     #[error(
-        "point {index}: intensity {value} is outside [0, 1] (the weather models take KITTI reflectance)"
+        "point {index}: intensity {value} is outside [0, {scale}], the sensor's intensity scale \
+         (KITTI stores reflectance in [0, 1]; 8-bit Ouster or Boreas scans need their sensor)"
     )]
     IntensityOutOfRange {
         /// Index of the point.
         index: usize,
         /// The intensity found.
         value: f32,
+        /// The sensor's full scale.
+        scale: f32,
     },
     /// The ring-based corruptions need a scan stored ring after ring, as KITTI's are.
     #[error(
@@ -434,6 +437,9 @@ pub struct Sensor {
     pub range_accuracy: f64,
     /// Detection threshold over floor power (Hahner's noise-floor ratio).
     pub noise_floor_ratio: f64,
+    /// Full scale of the stored intensities: 1 for KITTI's reflectance, 255 for the 8-bit
+    /// counts of Ouster and Boreas scans. The models work in reflectance [0, 1].
+    pub intensity_scale: f64,
 }
 
 impl Sensor {
@@ -448,6 +454,50 @@ impl Sensor {
             divergence: 3e-3,
             range_accuracy: 0.02,
             noise_floor_ratio: 0.7,
+            intensity_scale: 1.0,
+        }
+    }
+
+    /// Ouster OS1-64 (the simulator's `os1-64`): 1-120 m, 0.18 deg divergence, 3 cm, 8-bit
+    /// intensities.
+    pub fn os1_64() -> Self {
+        Self {
+            rings: 64,
+            r_min: 1.0,
+            r_max: 120.0,
+            divergence: 3.1e-3,
+            range_accuracy: 0.03,
+            noise_floor_ratio: 0.7,
+            intensity_scale: 255.0,
+        }
+    }
+
+    /// A 128-beam Velodyne like Boreas's (the simulator's `vls128`): 2-200 m, 3 cm, 8-bit
+    /// intensities.
+    pub fn vls128() -> Self {
+        Self {
+            rings: 128,
+            r_min: 2.0,
+            r_max: 200.0,
+            divergence: 3e-3,
+            range_accuracy: 0.03,
+            noise_floor_ratio: 0.7,
+            intensity_scale: 255.0,
+        }
+    }
+
+    /// The preset called `name`: `hdl64`, `os1-64` or `vls128` (the simulator's and the
+    /// projection's names).
+    pub fn preset(name: &str) -> Result<Self, WeatherError> {
+        match name {
+            "hdl64" => Ok(Self::hdl64()),
+            "os1-64" => Ok(Self::os1_64()),
+            "vls128" => Ok(Self::vls128()),
+            _ => Err(WeatherError::UnknownName {
+                what: "sensor",
+                name: name.to_owned(),
+                expected: "hdl64, os1-64, vls128".into(),
+            }),
         }
     }
 
@@ -493,6 +543,12 @@ impl Sensor {
             "noise floor ratio",
             self.noise_floor_ratio,
             "in (0, 1]",
+        )?;
+        require(
+            self.intensity_scale > 0.0 && self.intensity_scale.is_finite(),
+            "intensity scale",
+            self.intensity_scale,
+            "positive and finite",
         )
     }
 }
@@ -578,17 +634,29 @@ pub fn apply(
 ) -> Result<Degraded, WeatherError> {
     weather.validate()?;
     sensor.validate()?;
+    let scale = sensor.intensity_scale as f32;
     if let Some((index, p)) = cloud
         .points
         .iter()
         .enumerate()
-        .find(|(_, p)| !(0.0..=1.0).contains(&p.intensity))
+        .find(|(_, p)| !(0.0..=scale).contains(&p.intensity))
     {
         return Err(WeatherError::IntensityOutOfRange {
             index,
             value: p.intensity,
+            scale,
         });
     }
+    // The models work in reflectance: other scales go down to it here and back up at the end.
+    let reflectance;
+    let cloud = if scale == 1.0 {
+        cloud
+    } else {
+        let mut scaled = cloud.clone();
+        scaled.points.iter_mut().for_each(|p| p.intensity /= scale);
+        reflectance = scaled;
+        &reflectance
+    };
     let mut rng = Rng::seed_from_u64(seed);
     let mut out = Output::new(sensor, cloud.points.len());
     match weather {
@@ -601,7 +669,15 @@ pub fn apply(
         Weather::MotionBlur(p) => p.apply(cloud, &mut rng, &mut out),
         Weather::CrossSensor(p) => p.apply(cloud, sensor, &mut out)?,
     }
-    Ok(out.degraded)
+    let mut degraded = out.degraded;
+    if scale != 1.0 {
+        degraded
+            .cloud
+            .points
+            .iter_mut()
+            .for_each(|p| p.intensity *= scale);
+    }
+    Ok(degraded)
 }
 
 /// A Poisson count: inversion for the small means the models draw per beam, rand_distr's
@@ -777,9 +853,46 @@ mod tests {
             apply(&cloud, &fog, &Sensor::hdl64(), 0),
             Err(WeatherError::IntensityOutOfRange {
                 index: 0,
-                value: 37.0
+                value: 37.0,
+                scale: 1.0
             })
         );
+    }
+
+    #[test]
+    fn eight_bit_intensities_are_degraded_as_reflectance_and_written_back_in_their_scale() {
+        let cloud = |intensity: f32| PointCloud {
+            points: (0..400)
+                .map(|i| Point {
+                    x: 3.0 + i as f32 * 0.1,
+                    y: (i % 7) as f32 - 3.0,
+                    z: -1.0,
+                    intensity,
+                })
+                .collect(),
+        };
+        let fog = Weather::preset(Kind::Fog, Severity::Heavy);
+        let in_reflectance = Sensor {
+            intensity_scale: 1.0,
+            ..Sensor::vls128()
+        };
+        let eight_bit = apply(&cloud(127.5), &fog, &Sensor::vls128(), 3).unwrap();
+        let reflectance = apply(&cloud(0.5), &fog, &in_reflectance, 3).unwrap();
+        assert_eq!(eight_bit.labels, reflectance.labels);
+        assert!(eight_bit.labels.contains(&LABEL_WEATHER));
+        for (p, q) in eight_bit.cloud.points.iter().zip(&reflectance.cloud.points) {
+            assert_eq!((p.x, p.y, p.z), (q.x, q.y, q.z));
+            assert!((p.intensity - 255.0 * q.intensity).abs() < 1e-3);
+        }
+        assert_eq!(
+            apply(&cloud(300.0), &fog, &Sensor::vls128(), 3),
+            Err(WeatherError::IntensityOutOfRange {
+                index: 0,
+                value: 300.0,
+                scale: 255.0
+            })
+        );
+        assert!(Sensor::preset("hdl32").is_err());
     }
 
     #[test]

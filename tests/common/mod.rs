@@ -64,3 +64,11 @@ pub fn unit_vectors(n: usize, dim: usize, seed: u64) -> Vec<f32> {
 pub fn itdnet() -> std::process::Command {
     std::process::Command::new(env!("CARGO_BIN_EXE_itdnet"))
 }
+
+/// The largest absolute difference over the common prefix of the two slices.
+pub fn max_abs_difference(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}

@@ -26,3 +26,4 @@ for seq_exclude in 00:10 07:25; do
         --cache="$(realpath -m "$DATA/cache")" \
         "$(realpath "$RUNS/seed$SEED/union/ckpt.pt")" "$(realpath "$RUNS/seed$SEED/direct/ckpt.pt")")
 done | tee "$RUNS/seed$SEED/compare.txt"
+$PYTHON scripts/union_vs_direct_report.py "$RUNS" docs/union_vs_direct.md docs/results/union_vs_direct.png

@@ -26,11 +26,11 @@ ROWS=(
 )
 # The ablation (scripts/ablation.sh): the full network and each variant at 12 epochs.
 ABLATION=(
-    "short_union itdnet union $RUNS/short/union/onnx"
-    "no_fmx itdnet union $RUNS/no_fmx/onnx"
-    "no_sag itdnet union $RUNS/no_sag/onnx"
-    "no_mft itdnet union $RUNS/no_mft/onnx"
-    "no_wpn itdnet union $RUNS/no_wpn/onnx"
+    "full itdnet union $RUNS/ablation/full/onnx"
+    "no_fmx itdnet union $RUNS/ablation/no_fmx/onnx"
+    "no_sag itdnet union $RUNS/ablation/no_sag/onnx"
+    "no_mft itdnet union $RUNS/ablation/no_mft/onnx"
+    "no_wpn itdnet union $RUNS/ablation/no_wpn/onnx"
 )
 evaluate() {  # rows prefix, then itdnet eval arguments: each of the rows into PREFIX_ROW
     local -n rows=$1
@@ -54,7 +54,7 @@ for seq in 00 07; do
             --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}")
         evaluate ROWS "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
         # The ablation's rows once scripts/ablation.sh has run.
-        [ ! -f "$RUNS/no_wpn/onnx/manifest.json" ] || evaluate ABLATION "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
+        [ ! -f "$RUNS/ablation/no_wpn/onnx/manifest.json" ] || evaluate ABLATION "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
     done
 done
 

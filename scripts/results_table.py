@@ -19,7 +19,7 @@ ROWS = {
     "union": "ITDNet (Union)",
 }
 ABLATION = {
-    "short_union": "ITDNet (Union), 12 epochs",
+    "full": "ITDNet (Union), 12 epochs",
     "no_fmx": "without FMX (the DDM mixes in space only)",
     "no_sag": "without SAG",
     "no_mft": "without MFT",
@@ -146,8 +146,8 @@ def main() -> None:
         "",
         "## Ablation (kitti twin): R@1 / R@1%",
         "",
-        "Union trained for 12 epochs (`scripts/ablation.sh`), each variant with one component",
-        "switched off (`--ablate`), against the full network at the same length.",
+        "Union trained for 12 epochs (`scripts/ablation.sh`), the full network and each variant",
+        "with one component switched off (`--ablate`), with the same data, seed and schedule.",
         "",
         *table(
             results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION

@@ -6,6 +6,8 @@ it. The head concatenates one NetVLAD per feature map, projects, normalises, gat
 (context gating, Miech et al.) and L2-normalises.
 """
 
+import contextlib
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -39,5 +41,9 @@ class VLADHead(nn.Module):
 
     def forward(self, maps: list[torch.Tensor]) -> torch.Tensor:
         pooled = torch.cat([vlad(x) for vlad, x in zip(self.vlads, maps, strict=True)], dim=1)
-        x = self.norm(self.project(pooled))
-        return F.normalize(x * torch.sigmoid(self.gate(x)), dim=1)
+        # The head runs in fp32 under bf16 autocast too: oneDNN's bf16 matmul dies of a
+        # floating-point exception (SIGFPE) on OverlapTransformer's 65,536 inputs at batch 24.
+        device = pooled.device.type
+        with torch.autocast(device, enabled=False) if device in ("cpu", "cuda") else contextlib.nullcontext():
+            x = self.norm(self.project(pooled.float()))
+            return F.normalize(x * torch.sigmoid(self.gate(x)), dim=1)

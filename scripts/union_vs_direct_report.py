@@ -56,7 +56,9 @@ def main() -> None:
         "360 steps of 6 triplets, on the kitti twin (training sequences at every 8th frame, 64 x",
         "256 images, the `small` preset); scored by the Python evaluator",
         "(`python -m itdnet_training.evaluate`) on the held-out 00 (162 counted queries) and 07",
-        "(60) under the weather twin's snow, fog and rain.",
+        "(60) under the weather twin's snow, fog and rain. Seed 0's runs are the first stage",
+        "of `scripts/train_kitti_twin.sh` (RUNS/short), trained when the LPR was initialised",
+        "before the LDR; the LDR now comes first, so seed 0 retrained today draws other weights.",
         "",
         "| sequence | weather | "
         + " | ".join(f"seed {s} Union / Direct" for s in seeds)
@@ -64,7 +66,9 @@ def main() -> None:
         "|---|---|" + "---|" * (len(seeds) + 2),
     ]
     for key, label in (("recall@1", "R@1"), ("recall@1%", "R@1%")):
-        lines.append(f"| **{label}** | | " + " | " * len(seeds) + " |")
+        lines.append(
+            "| " + " | ".join([f"**{label}**"] + [""] * (len(seeds) + 3)) + " |"
+        )
         for case in cases:
             union, direct = values("union", case, key), values("direct", case, key)
             cells = " | ".join(

@@ -16,5 +16,6 @@ for variant in full no_fmx no_sag no_mft no_wpn; do
     ablate=${variant#no_}
     [ "$variant" = full ] && ablate=""
     train "ablation/$variant" union 8 --ablate="$ablate"
-    [ -f "$RUNS/ablation/$variant/onnx/manifest.json" ] || export_run "$RUNS/ablation/$variant/ckpt.pt" "$RUNS/ablation/$variant/onnx"
+    [ -f "$RUNS/ablation/$variant/onnx/manifest.json" ] || export_run "$RUNS/ablation/$variant/ckpt.pt" "$RUNS/ablation/$variant/onnx" \
+        "${TABLE_EXPORT[@]}"
 done

@@ -32,5 +32,5 @@ train ot_direct direct 12 --lpr_model=ot
 train ot_separate separate 12 --lpr_model=ot --ldr_from="$(realpath "$RUNS/separate/ckpt.pt")"
 export_run "$RUNS/union/ckpt.pt" onnx
 for name in direct separate ot_direct ot_separate; do
-    export_run "$RUNS/$name/ckpt.pt" "$RUNS/$name/onnx"
+    export_run "$RUNS/$name/ckpt.pt" "$RUNS/$name/onnx" "${TABLE_EXPORT[@]}"
 done

@@ -37,8 +37,13 @@ train() {  # name mode epochs [--key=value ...]: trains RUNS/name, resuming its 
         --out="$out" --resume=$resume "${@:4}")
 }
 
-export_run() {  # checkpoint out
+export_run() {  # checkpoint out [--key=value ...]
     local checkpoint out
     checkpoint=$(realpath "$1") out=$(realpath -m "$2")
-    (cd training && $PYTHON -m itdnet_training.export --checkpoint="$checkpoint" --out="$out" --runs=20)
+    (cd training && $PYTHON -m itdnet_training.export --checkpoint="$checkpoint" --out="$out" --runs=20 "${@:3}")
 }
+
+# Exports that only `itdnet eval` reads (the tables) are never served: eval sweeps its own
+# threshold for F1max, and a run whose validation found no true match has no F1max
+# threshold to calibrate the manifest's from. These get the exporter's neutral 1.0.
+TABLE_EXPORT=(--threshold=1.0)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The ablation on the kitti twin: short Union runs (8 epochs: 4 LDR, 4 LPR), the full network and
+# The ablation on the kitti twin: short Union runs (6 epochs: 3 LDR, 3 LPR), the full network and
 # one variant per component switched off: FMX (the DDM's frequency mixers), SAG, MFT, WPN.
 # Trains and exports RUNS/ablation/{full,no_fmx,no_sag,no_mft,no_wpn}; scripts/results.sh
 # scores them.
@@ -15,7 +15,7 @@ source scripts/twin_training.sh
 for variant in full no_fmx no_sag no_mft no_wpn; do
     ablate=${variant#no_}
     [ "$variant" = full ] && ablate=""
-    train "ablation/$variant" union 8 --ablate="$ablate"
+    train "ablation/$variant" union 6 --ablate="$ablate"
     [ -f "$RUNS/ablation/$variant/onnx/manifest.json" ] || export_run "$RUNS/ablation/$variant/ckpt.pt" "$RUNS/ablation/$variant/onnx" \
         "${TABLE_EXPORT[@]}"
 done

@@ -24,7 +24,7 @@ ROWS=(
     "separate itdnet separate $RUNS/separate/onnx"
     "union itdnet union onnx"
 )
-# The ablation (scripts/ablation.sh): the full network and each variant at 8 epochs.
+# The ablation (scripts/ablation.sh): the full network and each variant at 6 epochs.
 ABLATION=(
     "full itdnet union $RUNS/ablation/full/onnx"
     "no_fmx itdnet union $RUNS/ablation/no_fmx/onnx"

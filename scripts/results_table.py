@@ -19,7 +19,7 @@ ROWS = {
     "union": "ITDNet (Union)",
 }
 ABLATION = {
-    "full": "ITDNet (Union), 8 epochs",
+    "full": "ITDNet (Union), 6 epochs",
     "no_fmx": "without FMX (the DDM mixes in space only)",
     "no_sag": "without SAG",
     "no_mft": "without MFT",
@@ -146,7 +146,7 @@ def main() -> None:
         "",
         "## Ablation (kitti twin): R@1 / R@1%",
         "",
-        "Union trained for 8 epochs (`scripts/ablation.sh`), the full network and each variant",
+        "Union trained for 6 epochs (`scripts/ablation.sh`), the full network and each variant",
         "with one component switched off (`--ablate`), with the same data, seed and schedule.",
         "",
         *table(

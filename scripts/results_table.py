@@ -71,10 +71,48 @@ def restoration(results: dict) -> list[str]:
     lines = ["| method | FSS | SSIM | R@1 | R@1% |", "|---|---|---|---|---|"]
     for name in ("direct", "ot_separate", "separate", "union"):
         found = [results.get(("07", w, name)) for w in WEATHERS]
-        lines.append(
-            f"| {ROWS[name]} | {mean_cell(found, ('fss', 'ssim', 'recall@1', 'recall@1%'))} |"
-        )
+        means = mean_cell(found, ("fss", "ssim", "recall@1", "recall@1%"))
+        lines.append(f"| {ROWS[name]} | {means.replace(' / ', ' | ')} |")
     return lines
+
+
+def targets(results: dict) -> list[str]:
+    """Issue 8's targets against what was measured on the kitti twin."""
+    order = [
+        (s, w)
+        for s, w in KITTI
+        if all((s, w, n) in results for n in ("union", "separate", "direct"))
+    ]
+
+    def r1(case, name):
+        return results[(*case, name)]["place"]["recall@1"]
+
+    def held(better, worse, judged=True) -> str:
+        cells = sum(r1(c, better) >= r1(c, worse) for c in order)
+        verdict = ("yes" if cells == len(order) else "no") if judged else "-"
+        return f"{cells} of {len(order)} cells | {verdict}"
+
+    found = [results.get((*c, "union")) for c in KITTI]
+    means = [
+        sum(metric(r, k) for r in found) / len(found) for k in ("recall@1", "recall@1%")
+    ]
+    met = "yes" if means[0] >= 0.85 and means[1] >= 0.95 else "no"
+    return [
+        "| target (issue 8) | measured | met |",
+        "|---|---|---|",
+        f"| Union >= Separate in R@1, every kitti weather | {held('union', 'separate')} |",
+        f"| Separate >= Direct in R@1, every kitti weather | {held('separate', 'direct')} |",
+        f"| (not a target: Union >= Direct in R@1) | {held('union', 'direct', judged=False)} |",
+        f"| Union mean R@1 / R@1% on 00 and 07 >= 0.85 / 0.95 | {means[0]:.2f} / {means[1]:.2f} | {met} |",
+        "",
+        "What limits it: the networks saw 2,160-4,320 triplets of 6 in 60-step epochs on two CPU",
+        "cores, where the paper trains 200 epochs on four GPUs; validation recall is still noisy",
+        "and far from converged (BENCHMARKS.md, training). Separate mostly trails Direct: its LPR never",
+        "sees a weather or restored scan (it trains on clean queries), and its LDR, trained on",
+        "L_REC alone, restores pixels (higher SSIM) without keeping what the LPR keys on (lower",
+        "FSS; the restoration table below). Scan Context, training-free, is far ahead on the",
+        "twin, likely because the simulated worlds' static geometry is what its height bins hold.",
+    ]
 
 
 def every_run(results: dict) -> list[str]:
@@ -113,6 +151,10 @@ def main() -> None:
         "Weather-Apollo or Boreas numbers and must not be compared with them as such. OT is the",
         "OverlapTransformer-style baseline (`lpr_model=ot`); OT + ITDNet-D pairs it, trained on",
         "clean scans, with the Separate run's LDR.",
+        "",
+        "## Targets",
+        "",
+        *targets(results),
         "",
         "## Weather-KITTI protocol: R@1 / R@1%",
         "",
@@ -153,7 +195,7 @@ def main() -> None:
             results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION
         ),
         "",
-        "## Restoration (sequence 07, mean over snow, fog and rain): FSS / SSIM / R@1 / R@1%",
+        "## Restoration (sequence 07, mean over snow, fog and rain)",
         "",
         "SSIM compares the images the LPR saw (restored, or the degraded ones without an LDR) with",
         "their clean twins; FSS is the mean cosine between their descriptors and the clean twins'.",

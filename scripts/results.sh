@@ -45,6 +45,13 @@ evaluate() {  # rows prefix, then itdnet eval arguments: each of the rows into P
     done
 }
 
+# The ablation's rows whose runs scripts/ablation.sh has exported.
+ABLATION_DONE=()
+for row in "${ABLATION[@]}"; do
+    read -r _ _ _ models <<<"$row"
+    [ ! -f "$models/manifest.json" ] || ABLATION_DONE+=("$row")
+done
+
 # Weather-KITTI: the protocol excludes the 50 frames before a query; the twin keeps every
 # 2nd frame of 07 and every 5th of 00 (train_kitti_twin.sh), so that is ceil(50 / stride).
 declare -A EXCLUDE=([00]=10 [07]=25)
@@ -53,8 +60,7 @@ for seq in 00 07; do
         kitti=(--dataset "$DATA/kitti" --weather-root "$DATA/weather" --protocol kitti --seq "$seq"
             --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}")
         evaluate ROWS "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
-        # The ablation's rows once scripts/ablation.sh has run.
-        [ ! -f "$RUNS/ablation/no_wpn/onnx/manifest.json" ] || evaluate ABLATION "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
+        evaluate ABLATION_DONE "$RUNS/eval/${seq}_$weather" "${kitti[@]}"
     done
 done
 

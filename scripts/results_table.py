@@ -190,6 +190,8 @@ def main() -> None:
         "",
         "Union trained for 6 epochs (`scripts/ablation.sh`), the full network and each variant",
         "with one component switched off (`--ablate`), with the same data, seed and schedule.",
+        "One seed at six epochs: differences of this size are within the spread between seeds",
+        "(docs/union_vs_direct.md), so the table is no evidence for or against a component yet.",
         "",
         *table(
             results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION

@@ -155,9 +155,9 @@ class DDM(nn.Module):
         _silence(self.ffn[2])
 
     def forward(self, f0: torch.Tensor) -> torch.Tensor:
-        f1 = f0 + self.fmx1(self.norm1(f0)) if self.fmx1 else f0
+        f1 = f0 + self.fmx1(self.norm1(f0)) if self.fmx1 is not None else f0
         f2 = f1 + self.smx1(f1)
-        f3 = f2 + self.fmx2(f2) if self.fmx2 else f2
+        f3 = f2 + self.fmx2(f2) if self.fmx2 is not None else f2
         f4 = f3 + self.smx2(f3)
         return f4 + self.ffn(self.norm2(f4))
 
@@ -232,7 +232,7 @@ class LDR(nn.Module):
             skips.append(x)
             x = down(x)
         x = self.bottleneck(x)
-        if self.sag:
+        if self.sag is not None:
             x = x + self.sag(x)
         for level in reversed(range(LEVELS - 1)):
             x = self.up[level](x)

@@ -318,6 +318,12 @@ components:
           items: {$ref: "#/components/schemas/Place"}
         match: {type: boolean, description: "Whether the nearest place is within the threshold."}
         threshold: {type: number}
+        threshold_precision:
+          type: number
+          description: >-
+            For ITDNet maps: the share of accepted top-1 matches that were right on held-out
+            data at this threshold (the manifest's match_precision); absent when the graphs'
+            threshold was set by hand.
         restored: {type: boolean}
         descriptor: {type: string}
         timings_ms:

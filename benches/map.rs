@@ -2,7 +2,8 @@
 //! benchmark thread's CPU time (`measure`): a search runs on the calling thread alone.
 //!
 //! `cargo bench --bench map`; one part: `cargo bench --bench map -- 100k` (opening and
-//! exact search) or `-- approx` (IVF or HNSW at 1M).
+//! exact search), `-- approx` (IVF or HNSW at 1M) or `-- scancontext` (a Scan Context
+//! query: ring-key search, then the column-shift distance over its re-ranked candidates).
 //! Figures and the exact commands in BENCHMARKS.md ("Map").
 //!
 //! Queries are revisits: a database vector plus a random direction of half its length,
@@ -19,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use itdnet::map::index::{IndexSpec, VectorIndex};
-use itdnet::map::{MapSpec, Maps, Place, Scan};
+use itdnet::map::{MapSpec, Maps, Scan};
 use measure::ThreadCpuTime;
 
 const DIM: usize = 256;
@@ -56,17 +57,7 @@ fn map_dir(n: usize, db: &[f32]) -> tempfile::TempDir {
     let scans: Vec<Scan> = db
         .chunks_exact(DIM)
         .enumerate()
-        .map(|(i, key)| Scan {
-            place: Place {
-                frame_id: format!("{i}"),
-                sequence: "00".into(),
-                frame: i as u32,
-                timestamp: i as f64,
-                pose: [0.0; 16],
-            },
-            key: key.to_vec(),
-            descriptor: None,
-        })
+        .map(|(i, key)| common::numbered_scan(i, key.to_vec(), None))
         .collect();
     let start = Instant::now();
     maps.add("m", &scans).unwrap();
@@ -193,9 +184,56 @@ fn approximate(c: &mut Criterion<ThreadCpuTime>) {
     group.finish();
 }
 
+/// A Scan Context map of `ITDNET_BENCH_SC_N` scans (default 20k) of random 20 x 60
+/// matrices: a query costs the ring-key search over the map plus fetching and comparing
+/// `RERANK_DEPTH` candidates, so past that size only the (cheap) key search grows.
+fn scancontext_query(c: &mut Criterion<ThreadCpuTime>) {
+    use itdnet::descriptor::Describe;
+    use itdnet::descriptor::scancontext::{RERANK_DEPTH, ScanContext};
+
+    let n: usize = std::env::var("ITDNET_BENCH_SC_N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20_000);
+    let sc = ScanContext::default();
+    let dim = sc.dim();
+    let mut setup: Option<(tempfile::TempDir, Maps, Vec<Vec<f32>>)> = None;
+    let mut group = c.benchmark_group(format!("scancontext_{n}"));
+    group.sample_size(20);
+    group.measurement_time(Duration::from_secs(5));
+    group.bench_function(format!("query_rerank_{RERANK_DEPTH}_k5"), |b| {
+        let (_, maps, queries) = setup.get_or_insert_with(|| {
+            let matrices = common::unit_vectors(n, dim, 3);
+            let dir = tempfile::tempdir().unwrap();
+            let mut maps = Maps::create_or_open(dir.path()).unwrap();
+            maps.ensure_map("m", &MapSpec::exact("scancontext", sc.key_dim()))
+                .unwrap();
+            let scans: Vec<Scan> = matrices
+                .chunks_exact(dim)
+                .enumerate()
+                .map(|(i, m)| {
+                    let matrix: Vec<f32> = m.iter().map(|v| v.abs()).collect();
+                    common::numbered_scan(i, sc.key(&matrix), Some(matrix))
+                })
+                .collect();
+            maps.add("m", &scans).unwrap();
+            let queries = (0..QUERIES)
+                .map(|q| scans[(q * 7919) % n].descriptor.clone().unwrap())
+                .collect();
+            (dir, maps, queries)
+        });
+        let mut q = 0;
+        b.iter(|| {
+            q = (q + 1) % QUERIES;
+            itdnet::place::query::answer(maps, "m", &sc, black_box(&queries[q]), 5, None).unwrap()
+        })
+    });
+    group.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = exact_100k, approximate
+    targets = exact_100k, approximate, scancontext_query
 }
 criterion_main!(benches);

@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+import heldout_table  # beside this script
+
 ROWS = {
     "scancontext": "Scan Context (training-free)",
     "ot_direct": "OT (Direct)",
@@ -152,6 +154,10 @@ def main() -> None:
         "OverlapTransformer-style baseline (`lpr_model=ot`); OT + ITDNet-D pairs it, trained on",
         "clean scans, with the Separate run's LDR.",
         "",
+        "The tables up to the held-out world's were last regenerated for the graphs of the first",
+        "training recipe (shipped until a506a70); the held-out world's section scores the current",
+        "ones (docs/training.md: what changed). `scripts/results.sh` regenerates them all.",
+        "",
         "## Targets",
         "",
         *targets(results),
@@ -224,6 +230,9 @@ def main() -> None:
         "",
         f"Protocol details as `itdnet eval` resolved them (one run): `{json.dumps(some['config'])}`.",
         "",
+        *heldout_table.section(
+            runs.parent / "heldout"
+        ),  # scripts/heldout_twin.sh's, when run
     ]
     out.write_text("\n".join(lines))
 

@@ -2,15 +2,18 @@
 # `export_run`, which resume or skip what is already done. Needs DATA and RUNS set.
 #
 # Sized for the 2-core development machine (BENCHMARKS.md has the wall times): training
-# sequences at every 8th frame, test sequences 07 at every 2nd and 00 at every 5th, images
-# of 64 x 256, the `small` preset. Extra `--key=value` arguments in TRAIN_ARGS go to every
-# training run.
+# sequences at every 4th frame, test sequences 07 at every 2nd and 00 at every 5th, images
+# of 64 x 256 (LDR crops of 128 columns), the `bev` preset. The recipe is docs/training.md's:
+# batches of 16 places in three views (degraded, clean, a clean revisit), multi-similarity
+# loss over all pairs, hard negatives mined over the training set each epoch; the precision
+# is measured, not assumed.
+# Extra `--key=value` arguments in TRAIN_ARGS go to every training run.
 ITDNET=target/release/itdnet
 PYTHON=$PWD/.venv/bin/python
 
 [ -x "$ITDNET" ] || cargo build --release
 if [ ! -d "$DATA/kitti/sequences/10" ]; then
-    $ITDNET simulate --world kitti --seq 03,04,05,06,08,09,10 --stride 8 --out "$DATA/kitti"
+    $ITDNET simulate --world kitti --seq 03,04,05,06,08,09,10 --stride 4 --out "$DATA/kitti"
     $ITDNET simulate --world kitti --seq 07 --stride 2 --out "$DATA/kitti"
     $ITDNET simulate --world kitti --seq 00 --stride 5 --out "$DATA/kitti"
 fi
@@ -22,9 +25,9 @@ COMMON=(
     --clean="$(realpath "$DATA/kitti")"
     --degraded="$W/train/snow_mixed,$W/train/fog_mixed,$W/train/rain_mixed"
     --val_degraded="$W/test/snow_mixed"
-    --columns=256 --crop_columns=256 --preset=small --bf16=True
-    --positives=1 --negatives=2 --batch=6 --steps=60
-    --lr_lpr=3e-4 --lr_ldr=5e-4 --warmup_epochs=4
+    --columns=256 --crop_columns=128 --preset=bev
+    --batch=16 --steps=150 --revisit_gap=13 --exclude_recent=25
+    --lr_lpr=1e-3 --lr_ldr=5e-4 --warmup_epochs=4
     --cache="$(realpath -m "$DATA/cache")" --workers=2
     ${TRAIN_ARGS:-}
 )

@@ -107,9 +107,16 @@ fn tiny_twin_trains_in_union_mode_exports_and_runs_in_the_engine() {
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(onnx.join("manifest.json")).unwrap())
             .unwrap();
-    // The threshold is the one the last validation reached F1max at.
+    // The threshold is the last validation's at 95 % precision, stated in the manifest; where
+    // the tiny validation reached no such threshold, its F1max threshold, with no precision.
     let last = &history.as_array().unwrap()[1];
-    assert_eq!(manifest["match_threshold"], last["threshold"]);
+    if last["threshold_at_precision"].is_null() {
+        assert_eq!(manifest["match_threshold"], last["threshold"]);
+        assert!(manifest["match_precision"].is_null());
+    } else {
+        assert_eq!(manifest["match_threshold"], last["threshold_at_precision"]);
+        assert_eq!(manifest["match_precision"], 0.95);
+    }
     assert_eq!(manifest["validation"]["recall@1"], last["recall@1"]);
     for name in ["descriptor", "descriptor_through_both"] {
         let error = manifest["parity"][name].as_f64().unwrap();

@@ -47,3 +47,37 @@ fn scans_of_different_places_are_far_apart() {
     let found = sc.distance(&a, &b);
     assert!(found.distance > 0.13, "{found:?}");
 }
+
+#[test]
+fn a_query_reranks_the_whole_of_a_small_map_whatever_the_ring_keys_say() {
+    use itdnet::map::{MapSpec, Maps};
+    use itdnet::place::query::answer;
+
+    let sc = ScanContext::default();
+    // 60 random "places" (heights 0-2 m in every bin), then a query of place 17 whose two
+    // nearest rings are buried under snow returns (4 m everywhere): its ring key moves far
+    // from place 17's, while the column-shift distance, over all 20 rings, still finds it.
+    let places: Vec<Vec<f32>> = common::unit_vectors(60, sc.dim(), 5)
+        .chunks_exact(sc.dim())
+        .map(|m| m.iter().map(|v| 2.0 * v.abs() / (v.abs() + 0.05)).collect())
+        .collect();
+    let mut query = places[17].clone();
+    query[..2 * 60].iter_mut().for_each(|v| *v = 4.0);
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    maps.ensure_map("m", &MapSpec::exact("scancontext", sc.key_dim()))
+        .unwrap();
+    let scans: Vec<_> = places
+        .iter()
+        .enumerate()
+        .map(|(i, m)| common::numbered_scan(i, sc.key(m), Some(m.clone())))
+        .collect();
+    maps.add("m", &scans).unwrap();
+    let by_key = maps.search("m", &sc.key(&query), 10).unwrap();
+    assert!(
+        by_key.iter().all(|hit| hit.place.frame_id != "17"),
+        "the test needs place 17 outside the 10 nearest ring keys"
+    );
+    let found = answer(&mut maps, "m", &sc, &query, 1, None).unwrap();
+    assert_eq!(found.places[0].place.frame_id, "17");
+}

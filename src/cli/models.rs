@@ -11,8 +11,8 @@ pub struct ModelArgs {
     /// The export folder (manifest.json, ldr.onnx, lpr.onnx) of the "itdnet" descriptor.
     #[arg(long, default_value = "onnx")]
     pub models: PathBuf,
-    /// ONNX Runtime execution provider: openvino (bf16, falls back to cpu with a warning
-    /// when it does not register) or cpu (fp32).
+    /// ONNX Runtime execution provider: openvino (bf16 where the CPU has bf16 instructions,
+    /// else f32; falls back to cpu with a warning when it does not register) or cpu (fp32).
     #[arg(long, default_value = "openvino")]
     pub provider: Provider,
     /// ONNX Runtime threads per graph.

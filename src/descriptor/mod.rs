@@ -106,6 +106,12 @@ pub trait Describe {
     fn compare(&self, _query: &[f32], _candidate: &[f32]) -> Option<Comparison> {
         None
     }
+
+    /// How many of the index's nearest candidates a query re-ranks with [`Describe::compare`]
+    /// (0 without an exact comparison: the index's order is final).
+    fn rerank_depth(&self) -> usize {
+        0
+    }
 }
 
 /// What a descriptor needs beyond its name: the learned one needs its graphs.

@@ -28,6 +28,12 @@ pub const NAME: &str = "scancontext";
 /// The usual match threshold on the distance (PEERS.md: 0.1 to 0.2).
 pub const THRESHOLD: f32 = 0.13;
 
+/// Ring-key candidates a query re-ranks by the full distance: every scan of a map up to
+/// this size, as `itdnet eval` ranks them (the original's 10 lost most true matches under
+/// weather, `place::query`); beyond, the nearest ring keys, at a cost linear in this
+/// (BENCHMARKS.md, "Scan Context queries").
+pub const RERANK_DEPTH: usize = 2000;
+
 /// The Scan Context descriptor with its geometry and FFT plans.
 #[derive(Clone)]
 pub struct ScanContext {
@@ -208,6 +214,10 @@ impl Describe for ScanContext {
 
     fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
         Some(self.distance(query, candidate))
+    }
+
+    fn rerank_depth(&self) -> usize {
+        RERANK_DEPTH
     }
 }
 

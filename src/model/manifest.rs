@@ -75,8 +75,13 @@ pub struct Manifest {
     pub descriptor_size: usize,
     /// How descriptors are compared; the service reads `euclidean` only.
     pub distance: String,
-    /// Largest descriptor distance still called a match (calibrated at F1max).
+    /// Largest descriptor distance still called a match.
     pub match_threshold: f32,
+    /// The share of accepted top-1 matches that were right on held-out data at that
+    /// threshold, when it was calibrated to one (the exporter's default, 0.95); absent
+    /// when the threshold was given by hand.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub match_precision: Option<f32>,
     /// The models' configuration, kept for people.
     #[serde(default)]
     pub config: serde_json::Value,

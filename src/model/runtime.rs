@@ -122,10 +122,10 @@ pub fn environment() -> Result<&'static Environment, RuntimeError> {
 pub enum Provider {
     /// ONNX Runtime's own CPU kernels, in fp32: exact, and available in every build.
     Cpu,
-    /// The OpenVINO provider on the CPU with the bf16 inference precision hint: ~4x faster
-    /// on these AMX-BF16 cores (DESIGN.md, 8.8 vs 34.4 ms for LDR + LPR at 64 x 1024),
-    /// descriptors within cosine 0.999 of fp32. Falls back to [`Provider::Cpu`], with a
-    /// warning, where the library has no OpenVINO provider.
+    /// The OpenVINO provider on the CPU, with the bf16 inference precision hint where the
+    /// CPU has bf16 instructions: ~4x faster on AMX-BF16 cores (DESIGN.md, 8.8 vs 34.4 ms for
+    /// LDR + LPR at 64 x 1024), descriptors within cosine 0.999 of fp32; f32 elsewhere. Falls
+    /// back to [`Provider::Cpu`], with a warning, where the library has no OpenVINO provider.
     #[default]
     OpenVino,
 }
@@ -194,12 +194,38 @@ impl SessionConfig {
     }
 }
 
-/// The OpenVINO provider as DESIGN.md verified it: device CPU, bf16 precision hint,
-/// `threads` inference threads. An unknown key here makes registration fail (caught).
+/// Whether the CPU has bf16 instructions (`amx_bf16` or `avx512_bf16` in /proc/cpuinfo).
+/// Without them OpenVINO's bf16 hint emulates bf16 and is slower, not faster: on an
+/// AVX-512 Xeon without either, the LDR took 207 ms in bf16 against 53 ms in f32.
+pub fn cpu_has_bf16() -> bool {
+    std::fs::read_to_string("/proc/cpuinfo").is_ok_and(|info| lists_bf16(&info))
+}
+
+/// Whether a /proc/cpuinfo text lists a bf16 instruction set among its flags.
+fn lists_bf16(cpuinfo: &str) -> bool {
+    cpuinfo
+        .lines()
+        .filter(|line| line.starts_with("flags"))
+        .flat_map(|line| {
+            line.split_once(':')
+                .map_or("", |(_, flags)| flags)
+                .split_whitespace()
+        })
+        .any(|flag| flag == "amx_bf16" || flag == "avx512_bf16")
+}
+
+/// The precision OpenVINO infers in: bf16 where the CPU has it, else f32.
+fn openvino_precision() -> &'static str {
+    if cpu_has_bf16() { "bf16" } else { "f32" }
+}
+
+/// The OpenVINO provider as DESIGN.md verified it: device CPU, the precision hint of
+/// [`openvino_precision`], `threads` inference threads. An unknown key here makes
+/// registration fail (caught).
 fn openvino(threads: usize) -> ort::ep::ExecutionProviderDispatch {
     let load_config = serde_json::json!({
         "CPU": {
-            "INFERENCE_PRECISION_HINT": "bf16",
+            "INFERENCE_PRECISION_HINT": openvino_precision(),
             "INFERENCE_NUM_THREADS": threads.to_string(),
         }
     });
@@ -284,7 +310,7 @@ impl Graph {
         tracing::info!(
             graph = %file,
             provider = provider.name(),
-            precision = if provider == Provider::OpenVino { "bf16" } else { "fp32" },
+            precision = if provider == Provider::OpenVino { openvino_precision() } else { "fp32" },
             threads = config.intra_threads,
             "graph loaded"
         );
@@ -357,5 +383,22 @@ impl Graph {
             .map_err(|e| fail(e.to_string()))?;
         let out_shape = out_shape.iter().map(|&d| d as usize).collect();
         Ok((out_shape, values.to_vec()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lists_bf16;
+
+    #[test]
+    fn bf16_is_read_from_the_cpu_flags_only() {
+        let amx = "processor : 0\nflags : fpu avx2 avx512f amx_bf16 amx_tile\n";
+        assert!(lists_bf16(amx));
+        assert!(lists_bf16("flags\t\t: sse2 avx512_bf16\n"));
+        assert!(!lists_bf16("flags : fpu sse2 avx2 avx512f avx512bw\n"));
+        // A model name that mentions bf16 is not a flag.
+        assert!(!lists_bf16(
+            "model name : amx_bf16 edition\nflags : fpu avx2\n"
+        ));
     }
 }

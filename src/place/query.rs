@@ -1,10 +1,14 @@
 //! "Where am I?": a scan's nearest places in a map, and the match decision.
 //!
 //! The map's index proposes candidates by key; a descriptor with an exact comparison
-//! (Scan Context) re-ranks them by it, as the original Scan Context does with its 10
-//! ring-key candidates. The re-ranking is only as good as the candidates: a true match
-//! whose ring key is not among the 10 nearest is missed. A descriptor without one (a
-//! learned global descriptor) keeps the index's order and distances.
+//! (Scan Context) re-ranks them by it. The original Scan Context re-ranks its 10 nearest
+//! ring keys, but the ring key is what weather disturbs most (snow fills the near rings,
+//! fog empties the far ones): on the held-out twin under moderate weather 10 candidates kept
+//! R@1 at 0.00-0.62 where ranking the whole map gave 0.80-0.99 (BENCHMARKS.md, "Scan
+//! Context queries"). So such a descriptor re-ranks up to [`Describe::rerank_depth`]
+//! candidates: the whole of a map that size or smaller, as `itdnet eval` ranks it. A
+//! descriptor without an exact comparison (a learned global descriptor) keeps the index's
+//! order and distances.
 
 use std::path::Path;
 
@@ -14,9 +18,6 @@ use super::PlaceError;
 use crate::descriptor::{self, Describe, DescriptorOptions};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::map::{Maps, Place};
-
-/// Candidates the index proposes for re-ranking (Scan Context's 10), or `k` if more.
-pub const CANDIDATES: usize = 10;
 
 /// One place found.
 #[derive(Clone, Debug, Serialize)]
@@ -87,7 +88,11 @@ pub fn answer(
     k: usize,
     threshold: Option<f32>,
 ) -> Result<Answer, PlaceError> {
-    let candidates = maps.search(map, &describer.key(descriptor), k.max(CANDIDATES))?;
+    let candidates = maps.search(
+        map,
+        &describer.key(descriptor),
+        k.max(describer.rerank_depth()),
+    )?;
     let mut places: Vec<Found> = candidates
         .into_iter()
         .map(|hit| {

@@ -298,6 +298,9 @@ pub struct QueryAnswer {
     #[serde(rename = "match")]
     is_match: bool,
     threshold: f32,
+    /// The held-out precision the threshold was calibrated at, when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    threshold_precision: Option<f32>,
     restored: bool,
     timings_ms: std::collections::BTreeMap<&'static str, f64>,
 }
@@ -461,6 +464,7 @@ async fn query_itdnet(
         is_match: places.first().is_some_and(|p| p.distance <= threshold),
         places,
         threshold,
+        threshold_precision: engine.manifest().match_precision,
         restored: restore,
         timings_ms: timings.0,
     })
@@ -534,6 +538,7 @@ async fn query_scancontext(
         places: answer.places,
         is_match: answer.is_match,
         threshold: answer.threshold,
+        threshold_precision: None,
         restored: restore,
         timings_ms: timings.0,
     })

@@ -72,3 +72,19 @@ pub fn max_abs_difference(a: &[f32], b: &[f32]) -> f32 {
         .map(|(x, y)| (x - y).abs())
         .fold(0.0, f32::max)
 }
+
+/// Map scan `i` of sequence "00" (frame id, frame and timestamp `i`, an identity-free
+/// zero pose) with its index key and, for an exact comparison, its descriptor.
+pub fn numbered_scan(i: usize, key: Vec<f32>, descriptor: Option<Vec<f32>>) -> itdnet::map::Scan {
+    itdnet::map::Scan {
+        place: itdnet::map::Place {
+            frame_id: format!("{i}"),
+            sequence: "00".into(),
+            frame: i as u32,
+            timestamp: i as f64,
+            pose: [0.0; 16],
+        },
+        key,
+        descriptor,
+    }
+}

@@ -1,20 +1,20 @@
-"""Training data: the range images of a sequence's clean and degraded scans, triplets for the
-LPR, (degraded, clean) crops for the LDR.
+"""Training data: the range images of a sequence's clean and degraded scans, batches of places
+in several views for the LPR, (degraded, clean) crops for the LDR.
 
 A `Split` pairs one sequence of a clean tree with the same sequence of a degraded tree
 (Weather-KITTI keeps one tree per weather; the same frame numbers in each, or a subset). Images come
 from the project's one projection and are cached in memory (512 KiB a 64 x 1024 image: plan
 the frame stride for long sequences).
 
-Triplets follow the paper and the authors' thresholds: positives are the other frames
-within `pos_m` metres of the query (the closest of those drawn, in descriptor space, is
-chosen by the loss), negatives are frames farther than `neg_m`, drawn at random.
+Labels follow the authors' thresholds: positives are the other frames within `pos_m`
+metres, negatives frames farther than `neg_m`; the losses mine the pairs of a batch.
 """
 
 import dataclasses
 import hashlib
 import json
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -135,27 +135,91 @@ def mine(positions: np.ndarray, pos_m: float, neg_m: float) -> tuple[list[np.nda
     return positives, negatives
 
 
-class Triplets:
-    """Draws (query, positives, negatives) frame triplets across splits, with replacement."""
+@dataclass(frozen=True)
+class View:
+    """One image of a batch: split `split`, frame index `index`, degraded or clean."""
 
-    def __init__(self, splits: list[Split], pos_m: float, neg_m: float) -> None:
-        self.splits = splits
-        self.mined = [mine(s.positions, pos_m, neg_m) for s in splits]
-        self.queries = [
-            (k, i)
-            for k, (pos, neg) in enumerate(self.mined)
-            for i in range(len(pos))
-            if len(pos[i]) and len(neg[i])
+    split: int
+    index: int
+    degraded: bool
+
+
+class Places:
+    """Batches of places, each seen in several views, for losses over all pairs of a batch.
+
+    A place is a training frame; its views are the frame degraded (the query the service
+    gets), the frame clean, and a clean positive: a *revisit* (a frame within `pos_m` metres
+    more than `revisit_gap` frames away, another pass of the road) wherever the frame has one,
+    else a neighbour of the same pass. Revisits are the hard part (reference/TRAINING.md: a
+    same-pass neighbour is easy, and positives drawn within 10 m were almost all such), so
+    `revisit_share` of the places are drawn among the frames that have one.
+
+    Hard negatives: given every training frame's nearest frames in descriptor space
+    (`remember_neighbours`, from the current network), half of a batch's places are the
+    nearest frame beyond `neg_m` of one of the others: places the network confuses, met in
+    one batch. Labels come from positions: `pairs` says which views are positives (the same
+    sequence, within `pos_m`) and which negatives (another sequence, or beyond `neg_m`).
+    """
+
+    def __init__(
+        self, splits: list[Split], pos_m: float, neg_m: float, revisit_gap: int, revisit_share: float = 0.5
+    ) -> None:
+        self.splits, self.pos_m, self.neg_m, self.revisit_share = splits, pos_m, neg_m, revisit_share
+        self.positives = [mine(s.positions, pos_m, neg_m)[0] for s in splits]
+        self.revisits = [
+            [p[np.abs(s.frames[p] - s.frames[i]) > revisit_gap] for i, p in enumerate(positives)]
+            for s, positives in zip(splits, self.positives, strict=True)
         ]
-        if not self.queries:
-            raise DatasetError(
-                f"no frame has both a positive within {pos_m} m and a negative beyond {neg_m} m"
-            )
+        self.frames = [(k, i) for k, pos in enumerate(self.positives) for i in range(len(pos)) if len(pos[i])]
+        self.with_revisit = [(k, i) for k, i in self.frames if len(self.revisits[k][i])]
+        if not self.frames:
+            raise DatasetError(f"no training frame has another within {pos_m} m")
+        # A sequence's identity is its clean folder: its weathers are the same places.
+        names = [str(s.clean.directory) for s in splits]
+        self.sequence = np.array([names.index(n) for n in names])
+        self.neighbours: list[np.ndarray] | None = None
 
-    def draw(self, rng: np.random.Generator, positives: int, negatives: int) -> tuple[Split, int, list, list]:
-        k, i = self.queries[rng.integers(len(self.queries))]
-        pos, neg = self.mined[k][0][i], self.mined[k][1][i]
-        return self.splits[k], i, list(rng.choice(pos, positives)), list(rng.choice(neg, negatives))
+    def remember_neighbours(self, neighbours: list[np.ndarray]) -> None:
+        """Per split, (frames, n) indices of each frame's nearest frames in descriptor space
+        within the same split, nearest first (from the current network)."""
+        self.neighbours = neighbours
+
+    def _hard_negative(self, k: int, i: int, rng: np.random.Generator) -> tuple[int, int] | None:
+        if self.neighbours is None:
+            return None
+        positions = self.splits[k].positions
+        far = [j for j in self.neighbours[k][i] if np.linalg.norm(positions[j] - positions[i]) > self.neg_m]
+        far = [j for j in far if len(self.positives[k][j])]
+        return (k, int(far[rng.integers(min(len(far), 3))])) if far else None
+
+    def draw(self, rng: np.random.Generator, places: int) -> list[View]:
+        """`places` places x 3 views (degraded, clean, clean positive), place by place."""
+        chosen: list[tuple[int, int]] = []
+        while len(chosen) < places:
+            pool = (
+                self.with_revisit if self.with_revisit and rng.random() < self.revisit_share else self.frames
+            )
+            k, i = pool[rng.integers(len(pool))]
+            chosen.append((k, i))
+            hard = self._hard_negative(k, i, rng) if len(chosen) < places else None
+            if hard is not None:
+                chosen.append(hard)
+        views = []
+        for k, i in chosen:
+            revisits = self.revisits[k][i]
+            positive = rng.choice(revisits if len(revisits) else self.positives[k][i])
+            views += [View(k, i, True), View(k, i, False), View(k, int(positive), False)]
+        return views
+
+    def pairs(self, views: list[View]) -> tuple[np.ndarray, np.ndarray]:
+        """(positive, negative) (V, V) bool masks over the views; the diagonal is neither."""
+        sequence = self.sequence[[v.split for v in views]]
+        positions = np.stack([self.splits[v.split].positions[v.index] for v in views])
+        gaps = np.linalg.norm(positions[:, None] - positions[None], axis=2)
+        same = sequence[:, None] == sequence[None]
+        positive = same & (gaps <= self.pos_m)
+        np.fill_diagonal(positive, False)
+        return positive, ~same | (gaps > self.neg_m)
 
 
 def crop_pair(

@@ -13,9 +13,12 @@ CPU provider and, when it registers, the OpenVINO provider (fp32 and bf16).
     python -m itdnet_training.export --checkpoint=out/train/ckpt.pt --out=onnx
 
 exports a trained pair (its architecture, projection, training config and last validation
-metrics go into the manifest); its match threshold is the one at which the last validation
-reached F1max unless `--threshold` says otherwise. Without a checkpoint the weights are a
-seeded initialisation, which is enough for the graphs' structure and latency.
+metrics go into the manifest); its match threshold is the one at which the last validation's
+accepted top-1 matches were right 95 % of the time (`match_precision` in the manifest says
+so; where none was, the F1max threshold, with no precision stated) unless `--threshold` says
+otherwise (the manifest then states no precision either). Without a
+checkpoint the weights are a seeded initialisation, which is enough for the graphs'
+structure and latency.
 """
 
 import argparse
@@ -37,7 +40,7 @@ from torch import nn
 from .models import LDR, LPR, PRESETS
 from .projection import PRESETS as SENSORS
 from .projection import Projection
-from .train import load_checkpoint, projection_of
+from .train import TrainConfig, load_checkpoint, lpr_config_of, projection_of
 
 INPUT = "range_image"
 OUTPUTS = {"ldr": "restored", "lpr": "descriptor"}
@@ -162,10 +165,12 @@ def export(
     preset_name: str,
     training: dict | None = None,
     validation: dict | None = None,
+    precision: float | None = None,
 ) -> dict:
     """Writes the graphs and the manifest to `out` and returns the manifest; its "parity"
     holds ONNX Runtime's max abs errors against PyTorch, "training" the training config,
-    "validation" the metrics of the last validation. Without an LDR (a direct-mode run) only
+    "validation" the metrics of the last validation, "match_precision" the precision the
+    threshold was calibrated at (None when it was given). Without an LDR (a direct-mode run) only
     the LPR graph is written, and the manifest names no "ldr" graph."""
     models = graphs_of(ldr, lpr)
     for model in models.values():
@@ -198,6 +203,7 @@ def export(
         "descriptor_size": size,
         "distance": "euclidean",
         "match_threshold": threshold,
+        "match_precision": precision,
         "config": {name: dataclasses.asdict(model.config) for name, model in models.items()},
         "training": training,
         "validation": validation,
@@ -247,11 +253,15 @@ def main() -> None:
         "--sensor", default="hdl64", choices=list(SENSORS), help="projection, without checkpoint"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the weights, without checkpoint")
+    parser.add_argument(
+        "--columns", type=int, default=0, help="image columns, without checkpoint (0: the sensor's)"
+    )
     parser.add_argument("--out", type=Path, default=Path("onnx"), help="folder for the graphs and manifest")
     parser.add_argument(
         "--threshold",
         type=float,
-        help="match threshold on the descriptor distance (default: the checkpoint's F1max threshold)",
+        help="match threshold on the descriptor distance (default: the checkpoint's validation "
+        "threshold at 95 %% precision)",
     )
     parser.add_argument("--runs", type=int, default=50, help="timed runs per graph and provider")
     args = parser.parse_args()
@@ -259,20 +269,28 @@ def main() -> None:
         ldr, lpr, config = load_checkpoint(args.checkpoint)
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
         validation = last_validation(args.checkpoint)
-        threshold = args.threshold if args.threshold is not None else validation.get("threshold")
+        threshold, precision = args.threshold, None
+        if threshold is None:
+            threshold, precision = validation.get("threshold_at_precision"), validation.get("match_precision")
+        if threshold is None and args.threshold is None:
+            # Too few right matches to reach the precision: the F1max threshold, said so.
+            threshold = validation.get("threshold")
+            print(f"{args.checkpoint}: no validation threshold reaches the match precision: using F1max's")
         if threshold is None or not np.isfinite(threshold):
             raise SystemExit(
-                f"{args.checkpoint}: no validation F1max threshold to calibrate from: give --threshold"
+                f"{args.checkpoint}: no validation threshold to calibrate from: give --threshold"
             )
     else:
         if args.threshold is None:
             raise SystemExit("--threshold is needed without a checkpoint (nothing to calibrate it on)")
-        threshold, validation = args.threshold, None
-        projection, name, training = Projection.preset(args.sensor), args.preset, None
+        threshold, validation, precision = args.threshold, None, None
+        projection = Projection.preset(args.sensor)
+        projection = dataclasses.replace(projection, width=args.columns or projection.width)
+        name, training = args.preset, None
         torch.manual_seed(args.seed)
         chosen = PRESETS[args.preset]
-        ldr, lpr = LDR(chosen.ldr), LPR(dataclasses.replace(chosen.lpr, height=projection.height))
-    manifest = export(ldr, lpr, args.out, projection, threshold, name, training, validation)
+        ldr, lpr = LDR(chosen.ldr), LPR(lpr_config_of(TrainConfig(preset=args.preset), projection))
+    manifest = export(ldr, lpr, args.out, projection, threshold, name, training, validation, precision)
     latency_report = benchmark(ldr, lpr, args.out, projection, args.runs)
     print(json.dumps({"parity": manifest["parity"], "latency": latency_report}, indent=2))
 

@@ -1,5 +1,6 @@
-"""The training losses of ITDNet (paper section III): triplet for the LPR, L_REC + lambda L_LTD
-for the LDR, and lambda's schedule.
+"""The training losses of ITDNet (paper section III): triplet (the paper's) or multi-similarity
+(ours, the default: docs/training.md) for the LPR over all pairs of a batch, L_REC + lambda
+L_LTD for the LDR, and lambda's schedule.
 
 L_LTD runs a frozen LPR (the previous epoch's) on the restored and the clean scans: the
 gradient reaches the LDR through the LPR's operations, never the LPR's weights. The caller
@@ -17,25 +18,56 @@ def freeze(module: nn.Module) -> nn.Module:
     return module.requires_grad_(False).eval()
 
 
-def triplet_loss(
-    query: torch.Tensor,
-    positives: torch.Tensor,
-    negatives: torch.Tensor,
-    margin: float = 0.5,
-    squared: bool = False,
-) -> torch.Tensor:
-    """Eq. 25: mean over negatives of [d(q, p) - d(q, n_i) + m]_+, averaged over the batch.
+def _mean_over(loss: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor) -> torch.Tensor:
+    """The mean of per-view losses over the views with both a positive and a negative; 0
+    (still part of the graph, so a step can run) when no view has both."""
+    rows = positive.any(dim=1) & negative.any(dim=1)
+    return loss[rows].mean() if rows.any() else loss.sum() * 0.0
 
-    query (B, D); positives (B, P, D): the candidates, of which the closest in descriptor
-    space is the positive (the paper's choice); negatives (B, N, D), drawn at random by the
-    data. d is the Euclidean distance, or its square with `squared` (the authors' code).
+
+def triplet_loss(
+    descriptors: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor, margin: float = 0.5
+) -> torch.Tensor:
+    """Eq. 25 over a batch, mined as OverlapTransformer's lazy triplet: for every view, its
+    farthest positive and nearest negative, [d(a, p) - d(a, n) + m]_+ on Euclidean distances,
+    averaged over the views that have both. `positive`, `negative`: (V, V) bool masks."""
+    d = torch.cdist(descriptors, descriptors)
+    far = torch.where(positive, d, torch.zeros_like(d)).amax(dim=1)
+    near = torch.where(negative, d, torch.full_like(d, 1e9)).amin(dim=1)
+    return _mean_over(F.relu(far - near + margin), positive, negative)
+
+
+def multi_similarity_loss(
+    descriptors: torch.Tensor,
+    positive: torch.Tensor,
+    negative: torch.Tensor,
+    alpha: float = 2.0,
+    beta: float = 50.0,
+    base: float = 0.5,
+    epsilon: float = 0.1,
+) -> torch.Tensor:
+    """Multi-similarity loss (Wang et al., CVPR 2019) on the cosines of unit descriptors.
+
+    Every pair of the batch takes part, weighted by how hard it is: a negative counts when
+    it is more similar than the view's least similar positive minus `epsilon`, a positive
+    when it is less similar than the most similar negative plus `epsilon`; then
+    1/alpha log(1 + sum exp(-alpha (s - base))) over kept positives plus
+    1/beta log(1 + sum exp(beta (s - base))) over kept negatives, averaged over the views
+    that have both. Unlike triplets of random negatives, no pair is too easy to count until
+    it is farther than every confusable one.
     """
-    d_pos = torch.linalg.vector_norm(positives - query[:, None], dim=2)
-    d_neg = torch.linalg.vector_norm(negatives - query[:, None], dim=2)
-    if squared:
-        d_pos, d_neg = d_pos.square(), d_neg.square()
-    closest = d_pos.min(dim=1, keepdim=True).values
-    return F.relu(closest - d_neg + margin).mean()
+    s = descriptors @ descriptors.T
+    least_positive = torch.where(positive, s, torch.full_like(s, torch.inf)).amin(dim=1, keepdim=True)
+    most_negative = torch.where(negative, s, torch.full_like(s, -torch.inf)).amax(dim=1, keepdim=True)
+    kept_negative = negative & (s + epsilon > least_positive)
+    kept_positive = positive & (s - epsilon < most_negative)
+    zero = torch.zeros_like(s[:, :1])
+
+    def soft(x: torch.Tensor, kept: torch.Tensor) -> torch.Tensor:  # log(1 + sum over kept exp(x))
+        return torch.logsumexp(torch.cat([zero, torch.where(kept, x, torch.full_like(x, -torch.inf))], 1), 1)
+
+    loss = soft(-alpha * (s - base), kept_positive) / alpha + soft(beta * (s - base), kept_negative) / beta
+    return _mean_over(loss, positive, negative)
 
 
 def reconstruction_loss(restored: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:

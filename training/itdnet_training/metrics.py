@@ -96,10 +96,29 @@ def f1_max(distances: np.ndarray, correct: np.ndarray, has_match: np.ndarray) ->
     return float(f1[best]), float(d[best])
 
 
+MATCH_PRECISION = 0.95
+"""The precision the service's match threshold is calibrated at (the manifest states it)."""
+
+
+def threshold_at_precision(distances: np.ndarray, correct: np.ndarray, precision: float) -> float | None:
+    """The largest top-1 distance threshold at which the accepted queries (distance <= it) are
+    correct at least `precision` of the time; None when no threshold gets there.
+
+    The precision of the accepted queries, swept from the nearest, need not fall steadily: the
+    threshold is the farthest point where it still holds, so a few early mistakes do not
+    condemn a descriptor whose far accepted matches are right."""
+    order = np.argsort(distances, kind="stable")
+    d, c = distances[order], correct[order]
+    accepted = np.arange(1, len(d) + 1)
+    holds = (np.cumsum(c) / accepted >= precision) & np.append(d[1:] != d[:-1], True)
+    return float(d[np.nonzero(holds)[0][-1]]) if holds.any() else None
+
+
 def place_recognition(
     queries: np.ndarray, database: np.ndarray, eligible: np.ndarray, truth: np.ndarray, curve: int = 20
 ) -> dict:
-    """R@1, R@5, R@1%, the R@N curve (N = 1..curve), F1max and its threshold, and counts."""
+    """R@1, R@5, R@1%, the R@N curve (N = 1..curve), F1max and its threshold, the threshold
+    at MATCH_PRECISION, and counts."""
     one_percent = math.ceil(0.01 * len(database))
     indices, distances = rank(queries, database, eligible, max(curve, one_percent, 5))
     recalls = recall_curve(indices, truth, max(curve, one_percent, 5))
@@ -114,10 +133,34 @@ def place_recognition(
         "recall_curve": recalls[:curve].tolist(),
         "f1max": f1,
         "threshold": threshold,
+        "threshold_at_precision": threshold_at_precision(distances[searched, 0], correct, MATCH_PRECISION),
+        "match_precision": MATCH_PRECISION,
         "queries_counted": int(truth.any(axis=1).sum()),
         "queries_searched": int(searched.sum()),
         "top_one_percent": one_percent,
     }
+
+
+def participation_ratio(descriptors: np.ndarray) -> float:
+    """The effective number of dimensions the descriptors spread over: (sum of the
+    covariance's eigenvalues)^2 / sum of their squares. 1 when they vary along one direction
+    only (collapse); reference/TRAINING.md measured 1.95 for the first shipped LPR."""
+    x = np.asarray(descriptors, dtype=np.float64)
+    eigenvalues = np.linalg.eigvalsh(np.cov(x - x.mean(0), rowvar=False))
+    return float(eigenvalues.sum() ** 2 / max((eigenvalues**2).sum(), 1e-300))
+
+
+def separation(queries: np.ndarray, database: np.ndarray, eligible: np.ndarray, truth: np.ndarray) -> dict:
+    """Median distance of each counted query to its nearest true match and to its nearest
+    eligible non-match: training must pull the first below the second."""
+    q, d = np.asarray(queries, np.float64), np.asarray(database, np.float64)
+    gaps = np.sqrt(np.maximum((q * q).sum(1)[:, None] + (d * d).sum(1)[None] - 2 * q @ d.T, 0.0))
+    counted = truth.any(axis=1)
+    if not counted.any():
+        return {}
+    true = np.where(truth, gaps, np.inf)[counted].min(axis=1)
+    false = np.where(eligible & ~truth, gaps, np.inf)[counted].min(axis=1)
+    return {"true_match_distance": float(np.median(true)), "nearest_false_distance": float(np.median(false))}
 
 
 SSIM_CHUNK = 16  # channel images per convolution

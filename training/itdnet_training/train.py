@@ -42,8 +42,8 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from . import losses, metrics, plots
-from .data import ImageCache, Split, Triplets, crop_pair
+from . import losses, metrics, plots, precision
+from .data import ImageCache, Places, Split, crop_pair
 from .datasets import open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
 from .projection import Projection
@@ -67,12 +67,14 @@ class TrainConfig:
     workers: int = 0  # processes projecting every image before training (0 = lazily, in the loop)
     pos_m: float = 10.0  # positives within (the authors' KITTI threshold)
     neg_m: float = 50.0  # negatives beyond
-    positives: int = 2  # candidates per query; the closest in descriptor space counts
-    negatives: int = 4  # random negatives per query
+    revisit_share: float = 0.5  # LPR places drawn among the frames that have a revisit
+    hard_negatives: bool = True  # half the places: the nearest far frames in descriptor space
     crop_rows: int = 0  # LDR crops; 0 = all rows (L_LTD's LPR needs every row)
     crop_columns: int = 512  # a multiple of the LPR's column period (256 for small)
     eval_radius: float = 5.0  # a true match, metres
-    exclude_recent: int = 50  # frames a query may not match
+    exclude_recent: int = 50  # validation: frames a query may not match (in the tree's frames:
+    # the protocol's 50 source frames are 25 of a twin rendered at stride 2)
+    revisit_gap: int = 13  # training: a positive more frames away than this is a revisit (stride 4)
     # model
     preset: str = "small"
     lpr_model: str = "itdnet"  # itdnet (the preset's LPR) | ot (the OverlapTransformer baseline)
@@ -82,13 +84,14 @@ class TrainConfig:
     mode: str = "union"  # direct | separate | union
     epochs: int = 20
     steps: int = 200  # steps per epoch
-    batch: int = 4  # triplets (LPR epochs) or crop pairs (LDR epochs) per step and process
+    batch: int = 16  # places x 3 views (LPR epochs) or crop pairs (LDR epochs) per step and process
+    lpr_loss: str = "ms"  # ms (multi-similarity, all pairs) | triplet (the paper's, hardest pairs)
+    clean_share: float = 0.25  # LDR crops whose input is the clean scan: restoration leaves it be
     lr_ldr: float = 2e-4
     lr_lpr: float = 1e-4
     min_lr: float = 1e-6  # cosine decay to this over each module's steps
     weight_decay: float = 0.01
-    margin: float = 0.5
-    squared: bool = False  # squared distances in the triplet loss (the authors' code)
+    margin: float = 0.5  # the triplet loss's
     ltd: str = "kl"  # L_LTD: kl | l2
     temperature: float = 1.0
     warmup_epochs: int = 30  # lambda = warmup_weight before, task_weight after
@@ -96,7 +99,7 @@ class TrainConfig:
     task_weight: float = 0.1
     # system
     device: str = "cpu"
-    bf16: bool = False  # autocast to bfloat16 (about 3x faster on this machine's CPUs)
+    precision: str = "auto"  # auto (bf16 where the CPU has it and it measures faster) | fp32 | bf16
     seed: int = 0
     out: str = "out/train"
     resume: bool = False
@@ -147,38 +150,53 @@ def tensor(arrays: list[np.ndarray], device: str) -> torch.Tensor:
     return torch.from_numpy(np.stack(arrays)).to(device)
 
 
-def lpr_step(lpr, ldr, triplets: Triplets, config: TrainConfig, rng: np.random.Generator) -> torch.Tensor:
-    """The triplet loss of one batch; queries degraded (direct), restored by the frozen LDR
-    (union) or clean (separate); positives and negatives always clean."""
-    q, p, n = [], [], []
-    for _ in range(config.batch):
-        split, i, pos, neg = triplets.draw(rng, config.positives, config.negatives)
-        q.append(split.image(i, degraded=config.mode != "separate"))
-        p += [split.image(j, degraded=False) for j in pos]
-        n += [split.image(j, degraded=False) for j in neg]
-    queries = tensor(q, config.device)
-    if config.mode == "union":
-        with torch.no_grad():
-            queries = ldr(queries)
-    d = lpr(torch.cat([queries, tensor(p, config.device), tensor(n, config.device)]))
-    b = config.batch
-    return losses.triplet_loss(
-        d[:b],
-        d[b : b + b * config.positives].reshape(b, config.positives, -1),
-        d[b + b * config.positives :].reshape(b, config.negatives, -1),
-        config.margin,
-        config.squared,
+def lpr_step(lpr, ldr, places: Places, config: TrainConfig, rng: np.random.Generator) -> torch.Tensor:
+    """The LPR's loss over all pairs of one batch of places: degraded views as they are
+    (direct), restored by the frozen LDR (union) or clean (separate); the others clean."""
+    views = places.draw(rng, config.batch)
+    degraded = config.mode != "separate"
+    images = tensor(
+        [places.splits[v.split].image(v.index, v.degraded and degraded) for v in views], config.device
     )
+    if config.mode == "union":
+        queries = [n for n, v in enumerate(views) if v.degraded]
+        with torch.no_grad():
+            images[queries] = ldr(images[queries]).to(images.dtype)
+    positive, negative = (torch.from_numpy(m).to(config.device) for m in places.pairs(views))
+    d = lpr(images).float()
+    if config.lpr_loss == "ms":
+        return losses.multi_similarity_loss(d, positive, negative)
+    if config.lpr_loss == "triplet":
+        return losses.triplet_loss(d, positive, negative, config.margin)
+    raise ConfigError(f"unknown lpr_loss '{config.lpr_loss}': known are ms, triplet")
+
+
+def nearest_frames(lpr, places: Places, config: TrainConfig, count: int = 10) -> list[np.ndarray]:
+    """Per split, every frame's `count` nearest frames of the split by the descriptors of
+    their clean scans (splits of one sequence share them)."""
+    by_sequence: dict[str, np.ndarray] = {}
+    result = []
+    for split in places.splits:
+        key = str(split.clean.directory)
+        if key not in by_sequence:
+            d = np.stack(apply(lpr, [split.image(i, False) for i in range(len(split))], config.device, 64))
+            gaps = -d @ d.T
+            np.fill_diagonal(gaps, np.inf)
+            by_sequence[key] = np.argsort(gaps, axis=1)[:, :count]
+        result.append(by_sequence[key])
+    return result
 
 
 def ldr_step(ldr, lpr, splits: list[Split], config: TrainConfig, weight: float, rng) -> torch.Tensor:
-    """L_REC (+ weight x L_LTD through the frozen `lpr` in union) of one batch of crops."""
+    """L_REC (+ weight x L_LTD through the frozen `lpr` in union) of one batch of crops; a
+    `clean_share` of them restore a clean scan, which must come out as it went in."""
     rows = config.crop_rows or splits[0].projection.height
     pairs = []
     for _ in range(config.batch):
         split = splits[rng.integers(len(splits))]
         i = rng.integers(len(split))
-        pairs.append(crop_pair(split.image(i, True), split.image(i, False), rows, config.crop_columns, rng))
+        source = split.image(i, rng.random() >= config.clean_share)
+        pairs.append(crop_pair(source, split.image(i, False), rows, config.crop_columns, rng))
     degraded, clean = (tensor(list(images), config.device) for images in zip(*pairs, strict=True))
     restored = ldr(degraded)
     loss = losses.reconstruction_loss(restored, clean)
@@ -210,6 +228,8 @@ def evaluate(ldr, lpr, split: Split, config: TrainConfig) -> dict:
         split.positions, split.positions, config.eval_radius, config.exclude_recent, frames=split.frames
     )
     result = metrics.place_recognition(described, database, eligible, truth)
+    result["participation_ratio"] = metrics.participation_ratio(database)
+    result.update(metrics.separation(described, database, eligible, truth))
     if ldr is not None:
         result["ssim"] = metrics.ssim(np.stack(queries), np.stack(clean))
         result["fss"] = metrics.fss(described, database)
@@ -228,7 +248,7 @@ def projection_of(config: TrainConfig) -> Projection:
 LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
 
 
-ABLATIONS = {"fmx": "ldr", "sag": "ldr", "mft": "lpr", "wpn": "lpr"}
+ABLATIONS = {"fmx": "ldr", "sag": "ldr", "mft": "lpr", "wpn": "lpr", "bev": "lpr", "range": "lpr"}
 
 
 def ablated(config: TrainConfig, network: str, model_config):
@@ -240,10 +260,19 @@ def ablated(config: TrainConfig, network: str, model_config):
     return dataclasses.replace(model_config, **{n: False for n in names if ABLATIONS[n] == network})
 
 
-def lpr_config_of(config: TrainConfig, height: int):
-    """The configuration of a new run's LPR: the preset's, or the baseline's, for `height` rows."""
+def lpr_config_of(config: TrainConfig, projection: Projection):
+    """The configuration of a new run's LPR: the preset's, or the baseline's, for the
+    projection's rows (and, for the bird's-eye branch, its geometry)."""
+    height = projection.height
     if config.lpr_model == "itdnet":
-        return ablated(config, "lpr", dataclasses.replace(PRESETS[config.preset].lpr, height=height))
+        preset = PRESETS[config.preset].lpr
+        geometry = dataclasses.replace(
+            preset.bev_config,
+            fov_up_deg=projection.fov_up_deg,
+            fov_down_deg=projection.fov_down_deg,
+            r_max=projection.r_max,
+        )
+        return ablated(config, "lpr", dataclasses.replace(preset, height=height, bev_config=geometry))
     if config.lpr_model == "ot":
         if any(ABLATIONS.get(n) == "lpr" for n in config.ablate.split(",")):
             raise ConfigError(f"--ablate={config.ablate}: mft and wpn are ITDNet's LPR components, not OT's")
@@ -298,7 +327,7 @@ def run(config: TrainConfig) -> list[dict]:
     splits = [split(s, root, config.stride) for root in degraded_roots for s in sequences]
     val_root = config.val_degraded or degraded_roots[0]
     val = split(config.val_sequence, val_root, config.val_stride) if config.val_sequence else None
-    triplets = Triplets(splits, config.pos_m, config.neg_m)
+    places = Places(splits, config.pos_m, config.neg_m, config.revisit_gap, config.revisit_share)
     if config.workers:
         images.warm([scan for s in [*splits, *([val] if val else [])] for scan in s.scans()], config.workers)
 
@@ -320,7 +349,7 @@ def run(config: TrainConfig) -> list[dict]:
             if given
             else ablated(config, "ldr", PRESETS[config.preset].ldr)
         )
-        lpr_args = dataclasses.asdict(lpr_config_of(config, projection.height))
+        lpr_args = dataclasses.asdict(lpr_config_of(config, projection))
     uses_ldr = config.mode != "direct"
     # The LDR first: the order of initialisation is the seed's contract (tests rebuild it).
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None
@@ -354,6 +383,16 @@ def run(config: TrainConfig) -> list[dict]:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
 
+    def trial_step(bf16: bool) -> None:  # one LPR step's forward and backward, for timing
+        with torch.autocast(config.device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):
+            loss = lpr_step(lpr, ldr, places, config, np.random.default_rng(config.seed))
+        loss.backward()
+        lpr.zero_grad(set_to_none=True)
+
+    chosen, why = precision.choose(config.precision, config.device, trial_step)
+    if master:
+        print(json.dumps({"precision": chosen, "why": why}), flush=True)
+
     for epoch in range(start, config.epochs):
         kind = epoch_kind(config.mode, epoch, ldr_given)
         other = "lpr" if kind == "ldr" else "ldr"
@@ -361,6 +400,10 @@ def run(config: TrainConfig) -> list[dict]:
         trained[kind].requires_grad_(True).train()
         if trained[other] is not None:
             losses.freeze(trained[other])
+        if kind == "lpr" and config.hard_negatives:
+            lpr.eval()
+            places.remember_neighbours(nearest_frames(lpr, places, config))
+            lpr.train()
         weight = losses.task_weight(epoch, config.warmup_epochs, config.warmup_weight, config.task_weight)
         started, total_loss = time.time(), 0.0
         bar = tqdm(range(config.steps), desc=f"epoch {epoch} {kind}", disable=not master, mininterval=5)
@@ -368,9 +411,9 @@ def run(config: TrainConfig) -> list[dict]:
             lr = cosine_lr(counters[kind], totals[kind], rates[kind], config.min_lr)
             for group in optimisers[kind].param_groups:
                 group["lr"] = lr
-            with torch.autocast(config.device.split(":")[0], dtype=torch.bfloat16, enabled=config.bf16):
+            with torch.autocast(config.device.split(":")[0], dtype=torch.bfloat16, enabled=chosen == "bf16"):
                 if kind == "lpr":
-                    loss = lpr_step(wrapped["lpr"], ldr, triplets, config, rng)
+                    loss = lpr_step(wrapped["lpr"], ldr, places, config, rng)
                 else:
                     loss = ldr_step(wrapped["ldr"], lpr, splits, config, weight, rng)
             optimisers[kind].zero_grad(set_to_none=True)
@@ -382,6 +425,7 @@ def run(config: TrainConfig) -> list[dict]:
         if not master:
             continue
         record = {"epoch": epoch, "trained": kind, "loss": total_loss / config.steps, "lr": lr}
+        record["precision"] = chosen
         if val is not None:
             lpr.eval()
             if ldr is not None:

@@ -4,7 +4,7 @@ import shutil
 import numpy as np
 import pytest
 
-from itdnet_training.data import ImageCache, Split, Triplets, crop_pair, mine
+from itdnet_training.data import ImageCache, Places, Split, View, crop_pair, mine
 from itdnet_training.datasets import DatasetError, open_sequence
 from itdnet_training.points import read
 from itdnet_training.pose import read_kitti_protocol_positions
@@ -39,7 +39,7 @@ def test_kitti_sequence_refuses_incomplete_folders(tmp_path, tiny_kitti):
         open_sequence("kitti", tmp_path, "00")
 
 
-def test_triplets_pair_each_query_with_near_positives_and_far_negatives(tiny_kitti):
+def test_places_come_in_three_views_with_revisits_as_positives_and_labels_from_positions(tiny_kitti):
     clean, fog = tiny_kitti
     projection = Projection.preset("hdl64")
     sequences = open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00")
@@ -47,13 +47,44 @@ def test_triplets_pair_each_query_with_near_positives_and_far_negatives(tiny_kit
     positives, negatives = mine(split.positions, pos_m=10.0, neg_m=50.0)
     assert positives[0].tolist() == [7] and negatives[0].tolist() == [3, 4]
     assert positives[1].tolist() == [6] and negatives[1].tolist() == []
-    triplets = Triplets([split], pos_m=10.0, neg_m=50.0)
-    assert sorted(i for _, i in triplets.queries) == [0, 3, 4, 7]  # the others have no negative
-    _, query, pos, neg = triplets.draw(np.random.default_rng(0), positives=2, negatives=3)
-    assert set(pos) <= set(positives[query]) and set(neg) <= set(negatives[query]) and len(neg) == 3
+    places = Places([split], pos_m=10.0, neg_m=50.0, revisit_gap=2)
+    views = places.draw(np.random.default_rng(0), 4)
+    assert len(views) == 12
+    for query, itself, positive in zip(views[::3], views[1::3], views[2::3], strict=True):
+        assert query.degraded and not itself.degraded and not positive.degraded
+        assert query.index == itself.index and positive.index in positives[query.index]
+    # Frame 0's only positive, 7, lies more than 2 frames away: a revisit.
+    assert places.revisits[0][0].tolist() == [7]
+    positive, negative = places.pairs(
+        [View(0, 0, True), View(0, 0, False), View(0, 7, False), View(0, 3, False)]
+    )
+    assert positive.tolist()[0] == [False, True, True, False] and negative.tolist()[0] == [
+        False,
+        False,
+        False,
+        True,
+    ]
     # Degraded and clean images of a frame differ (the fog), and each is projected once.
     assert not np.array_equal(split.image(0, degraded=True), split.image(0, degraded=False))
     assert split.image(0, degraded=True) is split.image(0, degraded=True)
+
+
+def test_hard_negatives_join_the_batch_as_places_of_their_own(tiny_kitti):
+    clean, fog = tiny_kitti
+    sequences = open_sequence("kitti", clean, "00"), open_sequence("kitti", fog, "00")
+    split = Split(*sequences, ImageCache(Projection.preset("hdl64")))
+    places = Places([split], pos_m=10.0, neg_m=50.0, revisit_gap=2)
+    # The loop lies at 0, 20, 40, 60, 60, 40, 20, 0 m: only frames 3 and 4 lie beyond 50 m,
+    # and only of frames 0 and 7. Every frame's nearest in descriptor space: 3, then 4.
+    places.remember_neighbours([np.array([[3, 4]] * len(split))])
+    rng, paired = np.random.default_rng(0), 0
+    for _ in range(20):
+        chosen = [v.index for v in places.draw(rng, 4)[::3]]
+        for first, second in zip(chosen[::2], chosen[1::2], strict=True):
+            if first in (0, 7):
+                assert second in (3, 4)
+                paired += 1
+    assert paired > 0
 
 
 def test_crops_cut_the_same_window_of_both_images():

@@ -57,3 +57,27 @@ def test_a_direct_run_exports_its_lpr_alone_and_no_stale_ldr_stays(tmp_path, tin
     assert list(manifest["graphs"]) == ["lpr"] and list(manifest["config"]) == ["lpr"]
     assert list(manifest["parity"]) == ["descriptor"] and manifest["parity"]["descriptor"] <= 1e-4
     assert not (tmp_path / "ldr.onnx").exists()
+
+
+def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp_path, tiny_ldr, tiny_lpr):
+    from itdnet_training.model_card import card
+
+    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
+    training = {"mode": "union", "steps": 6, "batch": 2, "lpr_loss": "ms", "degraded": "a,b,c"}
+    validation = {
+        "recall@1": 0.5,
+        "recall@1%": 0.75,
+        "f1max": 0.4,
+        "participation_ratio": 7.5,
+        "queries_counted": 4,
+    }
+    manifest = export(tiny_ldr, tiny_lpr, tmp_path, projection, 0.31, "tiny", training, validation, 0.95)
+    history = [{"trained": "ldr", "seconds": 60.0, "precision": "fp32"}, {"trained": "lpr", "seconds": 60.0}]
+    results = tmp_path / "results.md"
+    results.write_text("# Results\n\n## Held-out world (issue 13): R@1 / R@1%\n\n| a | b |\n\n## Next\n")
+    text = card(manifest, history, results)
+    assert "distance at most 0.3100, calibrated on the validation at 95% precision" in text
+    assert "2 epochs (1 LDR, 1 LPR) x 6 steps; 2.0 minutes" in text
+    assert "| a | b |" in text and "## Next" not in text
+    assert "| 0.500 | 0.750 | 0.400 | 7.5 | 4 |" in text
+    assert "Not measured yet" in card(manifest, history, tmp_path / "missing.md")

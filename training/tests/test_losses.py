@@ -3,22 +3,58 @@ import math
 import pytest
 import torch
 
-from itdnet_training.losses import freeze, reconstruction_loss, task_loss, task_weight, triplet_loss
+from itdnet_training.losses import (
+    freeze,
+    multi_similarity_loss,
+    reconstruction_loss,
+    task_loss,
+    task_weight,
+    triplet_loss,
+)
 
 
-def test_triplet_uses_the_closest_positive_and_averages_over_negatives():
-    query = torch.tensor([[0.0, 0.0]])
-    positives = torch.tensor([[[3.0, 0.0], [0.0, 1.0]]], requires_grad=True)  # distances 3 and 1
-    negatives = torch.tensor([[[0.0, 1.2], [0.0, 3.0]]])  # distances 1.2 and 3
-    loss = triplet_loss(query, positives, negatives, margin=0.5)
-    # [1 - 1.2 + 0.5]_+ = 0.3 and [1 - 3 + 0.5]_+ = 0, averaged over the two negatives.
-    assert loss.item() == pytest.approx(0.15)
+def test_triplet_takes_each_views_farthest_positive_and_nearest_negative():
+    d = torch.tensor([[0.0, 0.0], [3.0, 0.0], [0.0, 1.0], [0.0, 1.2], [0.0, 3.0]], requires_grad=True)
+    positive = torch.zeros(5, 5, dtype=torch.bool)
+    positive[0, 1] = positive[0, 2] = True
+    negative = torch.zeros(5, 5, dtype=torch.bool)
+    negative[0, 3] = negative[0, 4] = True
+    loss = triplet_loss(d, positive, negative, margin=0.5)
+    # Only view 0 has both: [3 - 1.2 + 0.5]_+ = 2.3.
+    assert loss.item() == pytest.approx(2.3)
     loss.backward()
-    assert positives.grad[0, 0].abs().sum() == 0  # the farther positive gets no gradient
-    assert positives.grad[0, 1].abs().sum() > 0
-    # The authors' squared distances: [1 - 1.44 + 0.5]_+ = 0.06, [1 - 9 + 0.5]_+ = 0.
-    squared = triplet_loss(query, positives.detach(), negatives, margin=0.5, squared=True)
-    assert squared.item() == pytest.approx(0.03)
+    assert d.grad[2].abs().sum() == 0 and d.grad[4].abs().sum() == 0  # neither the hardest
+    # A batch where no view has both teaches nothing, and the step still runs.
+    idle = triplet_loss(d, positive, torch.zeros_like(negative))
+    assert idle.item() == 0.0 and idle.requires_grad
+
+
+def test_multi_similarity_weighs_confusable_pairs_and_ignores_easy_ones():
+    raw = torch.tensor([[1.0, 0.0], [0.8, 0.6], [0.0, 1.0], [0.9, 0.44]])
+    a = torch.nn.functional.normalize(raw, dim=1).requires_grad_(True)
+    positive = torch.zeros(4, 4, dtype=torch.bool)
+    positive[0, 1] = positive[1, 0] = True
+    negative = ~positive & ~torch.eye(4, dtype=torch.bool)
+    loss = multi_similarity_loss(a, positive, negative)
+    loss.backward()
+    # Views 0 and 1 (the only ones with a positive): view 3 is a negative more similar than
+    # their positive and counts; view 2 is less similar than the positive minus epsilon
+    # for both and gets no weight, so no gradient.
+    s = a.detach() @ a.detach().T
+
+    def row(i: int) -> torch.Tensor:
+        return (
+            torch.log1p(torch.exp(-2 * (s[i, 1 - i] - 0.5))) / 2
+            + torch.log1p(torch.exp(50 * (s[i, 3] - 0.5))) / 50
+        )
+
+    assert loss.item() == pytest.approx(((row(0) + row(1)) / 2).item(), rel=1e-5)
+    assert a.grad[2].abs().sum() == 0 and a.grad[3].abs().sum() > 0
+    # Pairs that are all easy teach nothing.
+    easy = torch.nn.functional.normalize(
+        torch.tensor([[1.0, 0.0], [0.99, 0.1], [0.0, 1.0], [-1.0, 0.1]]), dim=1
+    )
+    assert multi_similarity_loss(easy, positive, negative).item() == 0.0
 
 
 def test_reconstruction_is_l1_summed_over_range_and_intensity_averaged_over_pixels():

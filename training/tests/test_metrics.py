@@ -108,3 +108,16 @@ def test_recent_frames_are_counted_in_frame_numbers_for_strided_extracts():
     positions = np.zeros((4, 3))
     eligible, _ = protocol(positions, positions, 5.0, exclude_recent=15, frames=np.array([0, 10, 20, 30]))
     assert eligible[3].tolist() == [True, True, False, False]
+
+
+def test_threshold_at_precision_is_the_farthest_distance_where_accepted_matches_stay_right():
+    from itdnet_training.metrics import threshold_at_precision
+
+    distances = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+    correct = np.array([True, False, True, True, True, False])
+    # Accepting up to 0.5 keeps 4 of 5 right (0.8); up to 0.6, 4 of 6; up to 0.1, 1 of 1.
+    assert threshold_at_precision(distances, correct, 0.8) == 0.5
+    assert threshold_at_precision(distances, correct, 0.95) == 0.1
+    assert threshold_at_precision(distances, ~correct & False, 0.95) is None
+    # Ties are accepted together: a threshold never splits equal distances.
+    assert threshold_at_precision(np.array([0.1, 0.1]), np.array([True, False]), 0.95) is None

@@ -1,4 +1,5 @@
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -141,6 +142,8 @@ def test_configs_refuse_shapes_they_cannot_run():
         LPRConfig(height=16, stem_channels=(8, 8))
     with pytest.raises(ValueError, match="not 1"):
         OTConfig(height=128)
+    with pytest.raises(ValueError, match="needs the range branch, the bird's-eye branch or both"):
+        LPRConfig(range=False, bev=False)
 
 
 def test_profile_counts_every_preset_and_the_paper_preset_is_paper_sized():
@@ -148,6 +151,8 @@ def test_profile_counts_every_preset_and_the_paper_preset_is_paper_sized():
     assert [(name, net) for name, net, _, _ in rows] == [
         ("small", "LDR"),
         ("small", "LPR"),
+        ("bev", "LDR"),
+        ("bev", "LPR"),
         ("paper", "LDR"),
         ("paper", "LPR"),
         ("tiny", "LDR"),
@@ -168,6 +173,8 @@ def test_profile_counts_every_preset_and_the_paper_preset_is_paper_sized():
         ("ldr", "sag", "sag."),
         ("lpr", "mft", "mft.0.attention"),
         ("lpr", "wpn", "vlads.1"),
+        ("lpr", "bev", "bev.convs"),
+        ("lpr", "range", "transformer."),
     ],
 )
 def test_each_ablation_removes_its_component_and_the_network_still_runs(network, switch, gone):
@@ -180,3 +187,35 @@ def test_each_ablation_removes_its_component_and_the_network_still_runs(network,
     assert not any(gone in name for name, _ in ablated.named_parameters())
     image = torch.randn(2, 2, 16, 64)
     assert ablated(image).shape == whole(image).shape
+
+
+def test_polar_grid_holds_each_rings_highest_point_above_the_ground():
+    from itdnet_training.models.bev import BEVConfig, PolarGrid
+
+    config = BEVConfig(rings=20)  # 4 m rings over 80 m, sensor 2 m above the ground
+    grid = PolarGrid(config, height=64)
+    image = torch.full((1, 2, 64, 8), -1.0)
+    # Row 40's elevation is 3 - 40.5 * 28 / 64 = -14.72 deg: 10 m of range lies 9.67 m
+    # along the ground (ring 2) and 2.54 m below the sensor, clamped to the ground (0).
+    image[0, 0, 40, 3] = 10.0 / 80.0
+    # Row 2 (+2.12 deg): 30 m lies in ring 7, 1.11 m above the sensor: 3.11 m above ground.
+    image[0, 0, 2, 5] = 30.0 / 80.0
+    heights, occupied = grid(image)[0]
+    assert occupied.sum() == 2 and occupied[2, 3] == 1 and occupied[7, 5] == 1
+    assert heights[2, 3] == 0.0
+    assert heights[7, 5].item() == pytest.approx(
+        2.0 + 30.0 * math.sin(math.radians(3 - 2.5 * 28 / 64)), abs=1e-5
+    )
+
+
+def test_birds_eye_features_do_not_change_when_the_sensor_turns():
+    from itdnet_training.models.bev import BEVBranch, BEVConfig
+
+    torch.manual_seed(0)
+    branch = BEVBranch(BEVConfig(), height=64)
+    image = torch.rand(2, 2, 64, 256)
+    features = branch(image)
+    assert features.shape == (2, branch.features)
+    for shift in (4, 36, 128):  # whole sectors of 4 columns
+        assert torch.allclose(branch(torch.roll(image, shift, dims=-1)), features, atol=1e-5)
+    assert not torch.allclose(branch(torch.flip(image, dims=[-2])), features, atol=1e-3)

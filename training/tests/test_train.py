@@ -54,12 +54,14 @@ def tiny_config(tiny_kitti, out, **changes) -> TrainConfig:
 
 
 def test_overrides_are_checked_against_the_defaults_types():
-    config = parse_overrides(TrainConfig(), ["--epochs=3", "--lr_lpr=1e-3", "--bf16=True", "--mode=direct"])
-    assert (config.epochs, config.lr_lpr, config.bf16, config.mode) == (3, 1e-3, True, "direct")
+    config = parse_overrides(
+        TrainConfig(), ["--epochs=3", "--lr_lpr=1e-3", "--hard_negatives=False", "--mode=direct"]
+    )
+    assert (config.epochs, config.lr_lpr, config.hard_negatives, config.mode) == (3, 1e-3, False, "direct")
     for args, message in [
         (["--epoch=3"], "unknown config key 'epoch'"),
         (["--epochs=three"], "--epochs is a int, got 'three'"),
-        (["--bf16=yes"], "--bf16 is True or False"),
+        (["--hard_negatives=yes"], "--hard_negatives is True or False"),
         (["epochs=3"], "overrides are --key=value"),
     ]:
         with pytest.raises(ConfigError, match=message):
@@ -95,12 +97,13 @@ def _restoration_error(ldr: LDR, tiny_kitti) -> float:
 def test_ablations_switch_off_the_named_components_and_unknown_names_are_errors():
     config = TrainConfig(ablate="fmx,wpn")
     ldr = ablated(config, "ldr", PRESETS["small"].ldr)
-    lpr = lpr_config_of(config, 64)
-    assert (ldr.fmx, ldr.sag, lpr.mft, lpr.wpn) == (False, True, True, False)
+    lpr = lpr_config_of(config, Projection.preset("hdl64"))
+    assert (ldr.fmx, ldr.sag, lpr.mft, lpr.wpn, lpr.bev) == (False, True, True, False, True)
+    assert lpr_config_of(TrainConfig(ablate="bev"), Projection.preset("hdl64")).bev is False
     with pytest.raises(ConfigError, match="unknown ablation 'ddm'"):
         ablated(TrainConfig(ablate="ddm"), "ldr", PRESETS["small"].ldr)
     with pytest.raises(ConfigError, match="not OT's"):
-        lpr_config_of(TrainConfig(ablate="mft", lpr_model="ot"), 64)
+        lpr_config_of(TrainConfig(ablate="mft", lpr_model="ot"), Projection.preset("hdl64"))
 
 
 def test_union_epochs_train_one_module_each_and_resume_continues(tmp_path, tiny_kitti):

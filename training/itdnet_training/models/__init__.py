@@ -7,6 +7,7 @@ and for tests (`tiny`).
 
 from dataclasses import dataclass
 
+from .bev import BEVConfig
 from .ldr import LDR, LDRConfig
 from .lpr import LPR, LPRConfig
 from .ot import OTConfig, OverlapTransformer
@@ -18,23 +19,28 @@ class Preset:
     lpr: LPRConfig
 
 
+# Real-time CPU serving at 64 x 1024 (docs/models.md has the measurements behind it).
+# DDM blocks only at 1/4 and 1/8 resolution: at full and half resolution every pass over the
+# map costs the most (ONNX Runtime's CPU provider re-lays out the features around each GELU),
+# and one DDM at 1/2 resolution alone doubled the LDR's latency. The FFT mixers gate the
+# lowest horizontal frequencies only, 17 bins at every level of a 1024-column scan; the rest
+# of the spectrum goes through the residuals.
+SERVING_LDR = LDRConfig(
+    channels=8,
+    blocks=(0, 0, 1, 1),
+    kernels=(3, 5, 7, 7),
+    fmx_bands=(1 / 32, 1 / 16, 1 / 8, 1 / 4),
+    sag_sizes=((2, 16), (4, 32)),
+)
+
 PRESETS = {
-    # Real-time CPU serving at 64 x 1024 (docs/models.md has the measurements behind it).
-    # DDM blocks only at 1/4 and 1/8 resolution: at full and half resolution every pass over
-    # the map costs the most (ONNX Runtime's CPU provider re-lays out the features around
-    # each GELU), and one DDM at 1/2 resolution alone doubled the LDR's latency. The FFT
-    # mixers gate the lowest horizontal frequencies only, 17 bins at every level of a
-    # 1024-column scan; the rest of the spectrum goes through the residuals.
-    "small": Preset(
-        LDRConfig(
-            channels=8,
-            blocks=(0, 0, 1, 1),
-            kernels=(3, 5, 7, 7),
-            fmx_bands=(1 / 32, 1 / 16, 1 / 8, 1 / 4),
-            sag_sizes=((2, 16), (4, 32)),
-        ),
-        LPRConfig(),
-    ),
+    # The serving LDR and the paper-shaped LPR (its range branch) with the bird's eye beside it.
+    "small": Preset(SERVING_LDR, LPRConfig()),
+    # The shipped graphs (docs/training.md): the serving LDR, and an LPR of the bird's-eye
+    # branch alone. On the twin the range-image branch did not separate revisits, and on two
+    # CPU cores it costs 4.7x the bird's eye per training image (25.8 against 120.2 images/s
+    # forward and backward, BENCHMARKS.md): this one trains within a session.
+    "bev": Preset(SERVING_LDR, LPRConfig(range=False)),
     # The paper's layout at its size (29.86 M parameters in all): the full spectrum in every
     # FFT mixer, DDM blocks at every level, kernels growing with depth, the authors' windows,
     # heads (16/8/4) and NetVLAD clusters (32/16/4).
@@ -61,6 +67,7 @@ PRESETS = {
             mft_heads=(2, 2, 2),
             clusters=(4, 2, 2),
             descriptor_size=16,
+            bev_config=BEVConfig(rings=8, channels=(4,), frequencies=4),
         ),
     ),
 }
@@ -73,6 +80,7 @@ def preset(name: str) -> Preset:
 
 
 __all__ = [
+    "BEVConfig",
     "LDR",
     "LDRConfig",
     "LPR",

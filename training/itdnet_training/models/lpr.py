@@ -10,7 +10,10 @@ A range image (B, 2, H, W) becomes one L2-normalised descriptor (B, D):
 3. a two-level Haar wavelet pyramid of the map (the LL band of each level is the next scale);
 4. an MFT block per scale: Haar DWT into LL, LH, HL, HH, window self-attention in each
    sub-band with windows shaped for it, inverse DWT, plus the input (eqs. 18-21);
-5. WPN: NetVLAD per scale, concatenated, Linear, LayerNorm, context gating, L2 (eqs. 22-24).
+5. WPN: NetVLAD per scale, concatenated, Linear, LayerNorm, context gating, L2 (eqs. 22-24);
+6. beside them, a departure from the paper: a bird's-eye branch (`bev.py`) whose
+   heading-invariant features of the polar grid of heights join the NetVLAD vectors in the
+   head (docs/training.md: the range image alone did not separate revisits).
 
 Every step treats columns cyclically and alike, so rolling the image by a multiple of
 s * 2**scales * (the widest window) columns leaves the descriptor unchanged; other shifts
@@ -23,6 +26,7 @@ import torch
 from torch import nn
 
 from .attention import SelfAttention, TransformerLayer, window_attention
+from .bev import BEVBranch, BEVConfig
 from .ldr import IMAGE_CHANNELS
 from .netvlad import VLADHead
 from .wavelet import SUBBANDS, dwt, idwt
@@ -50,6 +54,9 @@ class LPRConfig:
     # Ablation switches (train.py --ablate): False removes the component.
     mft: bool = True  # the MFT blocks (without them each scale goes to the head as it is)
     wpn: bool = True  # the wavelet pyramid (without it one NetVLAD on the finest scale)
+    bev: bool = True  # the bird's-eye branch (a departure from the paper)
+    range: bool = True  # the paper's range-image branch (steps 1-4); False leaves the bird's eye alone
+    bev_config: BEVConfig = BEVConfig()  # its geometry: the projection's, set by the trainer
 
     @property
     def rows(self) -> int:
@@ -57,6 +64,11 @@ class LPRConfig:
         return self.height // 2 ** len(self.stem_channels)
 
     def __post_init__(self):
+        if isinstance(self.bev_config, dict):  # read back from a checkpoint or a manifest
+            bev = {k: tuple(v) if isinstance(v, list) else v for k, v in self.bev_config.items()}
+            object.__setattr__(self, "bev_config", BEVConfig(**bev))
+        if not (self.range or self.bev):
+            raise ValueError("LPRConfig: an LPR needs the range branch, the bird's-eye branch or both")
         if self.stem_kernel % 2 == 0:
             raise ValueError("LPRConfig.stem_kernel must be odd")
         if len(self.windows) != len(SUBBANDS):
@@ -129,26 +141,31 @@ class LPR(nn.Module):
         super().__init__()
         self.config = config
         channels = config.stem_channels[-1]
-        self.stem = ColumnStem(
-            IMAGE_CHANNELS, config.stem_channels, (2,) * len(config.stem_channels), config.stem_kernel
-        )
-        self.merge = nn.Conv2d(
-            channels, channels, (1, config.column_stride), stride=(1, config.column_stride)
-        )
-        self.transformer = TransformerLayer(config.rows * channels, config.heads, config.ffn_expansion)
-        scales = len(config.clusters) if config.wpn else 1
+        scales = (len(config.clusters) if config.wpn else 1) if config.range else 0
+        if config.range:
+            self.stem = ColumnStem(
+                IMAGE_CHANNELS, config.stem_channels, (2,) * len(config.stem_channels), config.stem_kernel
+            )
+            self.merge = nn.Conv2d(
+                channels, channels, (1, config.column_stride), stride=(1, config.column_stride)
+            )
+            self.transformer = TransformerLayer(config.rows * channels, config.heads, config.ffn_expansion)
         self.mft = nn.ModuleList(
             MFT(channels, heads, config.windows) if config.mft else nn.Identity()
             for heads in config.mft_heads[:scales]
         )
-        self.head = VLADHead([(channels, k) for k in config.clusters[:scales]], config.descriptor_size)
+        self.bev = BEVBranch(config.bev_config, config.height) if config.bev else None
+        extra = self.bev.features if self.bev is not None else 0
+        self.head = VLADHead([(channels, k) for k in config.clusters[:scales]], config.descriptor_size, extra)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         if image.shape[-2] != self.config.height:
             raise ValueError(f"this LPR takes {self.config.height}-row images, got {image.shape[-2]} rows")
-        x = self.merge(self.stem(image))
-        x = tokens_to_columns(self.transformer(columns_to_tokens(x)), x.shape[1])
-        scales = [x]
-        for _ in self.mft[1:]:
-            scales.append(dwt(scales[-1])[:, :, 0])  # the LL band is the next, coarser scale
-        return self.head([mft(s) for mft, s in zip(self.mft, scales, strict=True)])
+        scales = []
+        if self.config.range:
+            x = self.merge(self.stem(image))
+            scales.append(tokens_to_columns(self.transformer(columns_to_tokens(x)), x.shape[1]))
+            for _ in self.mft[1:]:
+                scales.append(dwt(scales[-1])[:, :, 0])  # the LL band is the next, coarser scale
+        extra = self.bev(image) if self.bev is not None else None
+        return self.head([mft(s) for mft, s in zip(self.mft, scales, strict=True)], extra)

@@ -29,18 +29,21 @@ class NetVLAD(nn.Module):
 
 
 class VLADHead(nn.Module):
-    """NetVLAD per feature map, concatenated, Linear, LayerNorm, context gating, L2."""
+    """NetVLAD per feature map, concatenated (with `extra` pooled features, if any), Linear,
+    LayerNorm, context gating, L2."""
 
-    def __init__(self, maps: list[tuple[int, int]], size: int) -> None:
-        """`maps`: (channels, clusters) of each input map; `size`: the descriptor's length."""
+    def __init__(self, maps: list[tuple[int, int]], size: int, extra: int = 0) -> None:
+        """`maps`: (channels, clusters) of each input map; `size`: the descriptor's length;
+        `extra`: the length of a feature vector pooled elsewhere, joined to the NetVLADs'."""
         super().__init__()
         self.vlads = nn.ModuleList(NetVLAD(channels, clusters) for channels, clusters in maps)
-        self.project = nn.Linear(sum(c * k for c, k in maps), size)
+        self.project = nn.Linear(sum(c * k for c, k in maps) + extra, size)
         self.norm = nn.LayerNorm(size)
         self.gate = nn.Linear(size, size)
 
-    def forward(self, maps: list[torch.Tensor]) -> torch.Tensor:
-        pooled = torch.cat([vlad(x) for vlad, x in zip(self.vlads, maps, strict=True)], dim=1)
+    def forward(self, maps: list[torch.Tensor], extra: torch.Tensor | None = None) -> torch.Tensor:
+        pooled = [vlad(x) for vlad, x in zip(self.vlads, maps, strict=True)]
+        pooled = torch.cat(pooled + ([extra] if extra is not None else []), dim=1)
         # The head runs in fp32 under bf16 autocast too: oneDNN's bf16 matmul dies of a
         # floating-point exception (SIGFPE) on OverlapTransformer's 65,536 inputs at batch 24.
         device = pooled.device.type

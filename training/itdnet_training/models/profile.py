@@ -2,6 +2,12 @@
 with scans, how the descriptors of an untrained small LPR move under yaw.
 
     python -m itdnet_training.models.profile [--sensor=hdl64] [SCAN ...]
+    python -m itdnet_training.models.profile --throughput [--columns=256]
+
+`--throughput`: the LPR training step's speed, forward and backward in fp32 on 2 threads at
+the batch one LPR step runs (16 places x 3 views), for the `small` LPR (the paper's range
+branch) and the shipped `bev` one: images/s and achieved GFLOP/s (backward counted as twice
+the forward), medians of timed steps after a warm-up (BENCHMARKS.md, "Training throughput").
 
 FLOPs are torch.utils.flop_counter's count (matrix products, convolutions, attention; a
 multiply-add is 2 FLOPs) for one scan of the sensor's size. The models run on the meta
@@ -15,6 +21,8 @@ different scans, for comparison: an untrained network finds everything rather si
 
 import argparse
 import dataclasses
+import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +94,21 @@ def yaw_table(projection: Projection, scans: list[Path]) -> list[str]:
     return rows
 
 
+def throughput(preset: str, height: int, width: int, batch: int = 48, steps: int = 5) -> tuple[float, float]:
+    """(images/s, achieved GFLOP/s) of the preset's LPR training step in fp32."""
+    config = dataclasses.replace(PRESETS[preset].lpr, height=height)
+    forward = flops(LPR(config), height, width)
+    model = LPR(config)
+    images = torch.rand(batch, 2, height, width)
+    times = []
+    for _ in range(steps + 1):
+        started = time.perf_counter()
+        model(images).sum().backward()
+        times.append(time.perf_counter() - started)
+    seconds = statistics.median(times[1:])
+    return batch / seconds, 3 * forward * batch / seconds / 1e9
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -94,8 +117,20 @@ def main() -> None:
         "--sensor", default="hdl64", choices=list(SENSORS), help="image size from this projection"
     )
     parser.add_argument("scans", nargs="*", type=Path, help="scans for the yaw table (KITTI .bin, PCD, ...)")
+    parser.add_argument("--throughput", action="store_true", help="time the LPR training step instead")
+    parser.add_argument("--columns", type=int, default=256, help="image columns for --throughput")
     args = parser.parse_args()
     projection = Projection.preset(args.sensor)
+    if args.throughput:
+        torch.set_num_threads(2)
+        print(
+            f"| LPR (preset) | images/s | achieved GFLOP/s ({projection.height} x {args.columns}, batch 48) |"
+        )
+        print("|---|---|---|")
+        for preset in ("small", "bev"):
+            rate, gflops = throughput(preset, projection.height, args.columns)
+            print(f"| {preset} | {rate:.1f} | {gflops:.1f} |")
+        return
     print(f"| preset | network | parameters (M) | GFLOP per {projection.height} x {projection.width} scan |")
     print("|---|---|---|---|")
     for name, net, params, count in table(projection):

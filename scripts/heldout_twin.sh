@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Issue 13's test: a kitti twin rendered with a world seed no model saw (11), 07 at every
+# 2nd frame and 00 at every 5th, each under moderate fog, snow and rain, scored by
+# `itdnet eval` for Scan Context, the shipped graphs (Union), the Direct run and the
+# untrained initialisations; the table goes to docs/results.md ("Held-out world").
+#
+#   scripts/heldout_twin.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
+#
+# Rows: name, descriptor, mode, models. A row whose export folder is missing is skipped;
+# a row already scored (RUNS/heldout/SEQ_WEATHER_ROW/results.json) is kept.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${1:-data}
+RUNS=${2:-runs}
+ITDNET=target/release/itdnet
+[ -x "$ITDNET" ] || cargo build --release
+SIM="$DATA/heldout11"
+if [ ! -d "$SIM/sequences/00" ]; then
+    $ITDNET simulate --world kitti --seed 11 --seq 07 --stride 2 --out "$SIM"
+    $ITDNET simulate --world kitti --seed 11 --seq 00 --stride 5 --out "$SIM"
+fi
+for kind in fog snow rain; do
+    [ -d "$DATA/heldout11_weather/${kind}_moderate" ] ||
+        $ITDNET weather "$SIM" --out "$DATA/heldout11_weather" --kind "$kind" --severity moderate --seed 11
+done
+# The graphs shipped before issue 13's training recipe, for the comparison.
+PREVIOUS=a506a70
+if [ ! -f "$RUNS/previous/manifest.json" ]; then
+    mkdir -p "$RUNS/previous"
+    for file in ldr.onnx lpr.onnx manifest.json; do git show "$PREVIOUS:onnx/$file" >"$RUNS/previous/$file"; done
+fi
+ROWS=(
+    "scancontext scancontext direct -"
+    "previous itdnet union $RUNS/previous"
+    "union itdnet union onnx"
+    "union_raw itdnet direct onnx"
+    "direct itdnet direct $RUNS/direct/onnx"
+    "untrained0 itdnet direct $RUNS/untrained/seed0"
+    "untrained1 itdnet direct $RUNS/untrained/seed1"
+    "untrained2 itdnet direct $RUNS/untrained/seed2"
+)
+declare -A EXCLUDE=([00]=10 [07]=25)  # the protocol's 50 source frames at strides 5 and 2
+for seq in 00 07; do
+    for weather in fog snow rain; do
+        for row in "${ROWS[@]}"; do
+            read -r name descriptor mode models <<<"$row"
+            out="$RUNS/heldout/${seq}_${weather}_$name"
+            [ -f "$out/results.json" ] && continue
+            [ "$models" != - ] && [ ! -f "$models/manifest.json" ] && continue
+            args=(--dataset "$SIM" --weather-root "$DATA/heldout11_weather/${weather}_moderate"
+                --protocol kitti --seq "$seq" --weather "$weather" --exclude-recent "${EXCLUDE[$seq]}"
+                --mode "$mode" --descriptor "$descriptor" --out "$out")
+            [ "$models" != - ] && args+=(--models "$models")
+            "$ITDNET" eval "${args[@]}" >/dev/null
+        done
+    done
+done
+.venv/bin/python scripts/heldout_table.py "$RUNS/heldout" docs/results.md
+# The shipped graphs' card quotes this table: regenerate it with the table.
+if [ -f "$RUNS/union/ckpt.pt" ]; then
+    (cd training && ../.venv/bin/python -m itdnet_training.model_card --checkpoint="$(realpath "$RUNS/union/ckpt.pt")")
+fi

@@ -1,0 +1,121 @@
+"""The bird's-eye branch of the LPR: Scan Context's cue, computed inside the graph.
+
+A departure from the paper (docs/training.md says why): the range image alone did not
+separate revisits on the twin, while Scan Context's polar grid of maximum heights did
+(R@1 0.88 against 0.20). The branch reads the same (2, H, W) range image the LPR reads, so
+the service's contract does not change:
+
+1. every pixel's range and its row's elevation give the point's height above the ground and
+   its distance along the ground; the polar grid holds, per (ring, column), the largest
+   height of the pixels that fall in the ring (0 where none does) and whether any does;
+2. circular convolutions along the azimuth (columns wrap around) and ordinary ones across
+   the rings;
+3. the magnitude of each feature ring's DFT along the azimuth, its lowest frequencies: a
+   rotation of the sensor shifts the columns, and a circular shift leaves the magnitudes
+   where they were, so the features do not depend on the heading (a revisit driven the
+   other way sees the same magnitudes).
+
+The DFT is a matmul with constant cos/sin matrices (`dft.py` says why), so the exported
+graph holds only Conv, MatMul, comparisons and reductions.
+"""
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class BEVConfig:
+    fov_up_deg: float = 3.0  # the projection's vertical field (hdl64's), to recover elevations
+    fov_down_deg: float = -25.0
+    r_max: float = 80.0  # the projection's range scale: the range channel is range / r_max
+    sensor_height: float = 2.0  # metres above the ground (Scan Context's)
+    rings: int = 20  # over r_max along the ground
+    sector_pool: int = 4  # columns max-pooled into one sector before the convolutions
+    channels: tuple[int, ...] = (16, 32, 32)  # one 3 x 3 circular convolution per entry
+    frequencies: int = 8  # lowest azimuth DFT bins kept (DC included)
+
+
+class PolarGrid(nn.Module):
+    """(B, 2, H, W) range image -> (B, 2, rings, W): maximum height above the ground and
+    occupancy per ring and column. Empty pixels (range < 0) fall in no ring."""
+
+    def __init__(self, config: BEVConfig, height: int) -> None:
+        super().__init__()
+        self.config = config
+        fov = math.radians(config.fov_up_deg - config.fov_down_deg)
+        pitch = (
+            math.radians(config.fov_up_deg) - (torch.arange(height, dtype=torch.float64) + 0.5) * fov / height
+        )
+        self.register_buffer(
+            "sin", (torch.sin(pitch) * config.r_max).float().view(1, height, 1), persistent=False
+        )
+        self.register_buffer(
+            "cos", (torch.cos(pitch) * config.r_max).float().view(1, height, 1), persistent=False
+        )
+        ring = config.r_max / config.rings
+        edges = torch.arange(config.rings + 1, dtype=torch.float32) * ring
+        self.register_buffer("inner", edges[:-1].view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("outer", edges[1:].view(1, -1, 1, 1), persistent=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        scaled = image[:, 0]  # (B, H, W): range / r_max, -1 where empty
+        valid = scaled > 0
+        along = (scaled * self.cos)[:, None]  # (B, 1, H, W) metres along the ground
+        above = (scaled * self.sin + self.config.sensor_height).clamp(min=0.0)[:, None]
+        inside = (along >= self.inner) & (along < self.outer) & valid[:, None]  # (B, R, H, W)
+        heights = torch.where(inside, above, torch.zeros_like(above)).amax(dim=2)
+        occupied = inside.any(dim=2).to(image.dtype)
+        return torch.stack([heights, occupied], dim=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _dft(sectors: int, kept: int) -> np.ndarray:
+    """(sectors, 2 * kept) [cos | sin] of the lowest `kept` bins, scaled by 1 / sqrt(n)."""
+    angle = 2.0 * np.pi * np.outer(np.arange(sectors), np.arange(kept)) / sectors
+    return (np.concatenate([np.cos(angle), np.sin(angle)], axis=1) / math.sqrt(sectors)).astype(np.float32)
+
+
+def azimuth_spectrum(x: torch.Tensor, kept: int) -> torch.Tensor:
+    """(B, C, R, S) -> (B, C, R, kept): |DFT| along the last axis, its lowest bins."""
+    if kept > x.shape[-1] // 2 + 1:
+        raise ValueError(f"{kept} frequencies do not fit {x.shape[-1]} sectors")
+    both = x @ torch.from_numpy(_dft(x.shape[-1], kept)).to(x.device, x.dtype)
+    re, im = both[..., :kept], both[..., kept:]
+    return torch.sqrt(re * re + im * im + 1e-12)
+
+
+class BEVBranch(nn.Module):
+    """(B, 2, H, W) range image -> (B, features) heading-invariant, L2-normalised."""
+
+    def __init__(self, config: BEVConfig, height: int) -> None:
+        super().__init__()
+        self.config = config
+        self.grid = PolarGrid(config, height)
+        layers, channels = [], 2
+        for out in config.channels:
+            conv = nn.Conv2d(channels, out, 3, padding=(1, 0))  # the azimuth is padded circularly
+            nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
+            nn.init.zeros_(conv.bias)
+            layers.append(conv)
+            channels = out
+        self.convs = nn.ModuleList(layers)
+
+    @property
+    def features(self) -> int:
+        return self.config.channels[-1] * self.config.rings * self.config.frequencies
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        x = self.grid(image)
+        pool = self.config.sector_pool
+        if x.shape[-1] % pool:
+            raise ValueError(f"{x.shape[-1]} columns are not a multiple of the sector pool {pool}")
+        x = F.max_pool2d(x, (1, pool))
+        for conv in self.convs:
+            x = F.gelu(conv(torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)))
+        return F.normalize(azimuth_spectrum(x, self.config.frequencies).flatten(1), dim=1)

@@ -160,7 +160,11 @@ def separation(queries: np.ndarray, database: np.ndarray, eligible: np.ndarray, 
         return {}
     true = np.where(truth, gaps, np.inf)[counted].min(axis=1)
     false = np.where(eligible & ~truth, gaps, np.inf)[counted].min(axis=1)
-    return {"true_match_distance": float(np.median(true)), "nearest_false_distance": float(np.median(false))}
+    false = false[np.isfinite(false)]  # a query whose every eligible scan is a match has none
+    result = {"true_match_distance": float(np.median(true))}
+    if len(false):
+        result["nearest_false_distance"] = float(np.median(false))
+    return result
 
 
 SSIM_CHUNK = 16  # channel images per convolution

@@ -458,8 +458,15 @@ def run(config: TrainConfig) -> list[dict]:
 
 
 def write_history(out: Path, history: list[dict]) -> None:
-    """history.json in full; metrics.csv with the scalar values (the R@N curve stays in JSON)."""
-    (out / "history.json").write_text(json.dumps(history, indent=2) + "\n")
+    """history.json in full, strict JSON (a value that is not finite, such as the F1max
+    threshold of a validation without a true positive, is null); metrics.csv with the scalar
+    values (the R@N curve stays in JSON)."""
+
+    def finite(value):
+        return None if isinstance(value, float) and not math.isfinite(value) else value
+
+    strict = [{k: finite(v) for k, v in record.items()} for record in history]
+    (out / "history.json").write_text(json.dumps(strict, indent=2, allow_nan=False) + "\n")
     keys = list(dict.fromkeys(k for record in history for k, v in record.items() if not isinstance(v, list)))
     with open(out / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")

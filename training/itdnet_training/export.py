@@ -269,12 +269,13 @@ def main() -> None:
         ldr, lpr, config = load_checkpoint(args.checkpoint)
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
         validation = last_validation(args.checkpoint)
-        threshold, precision = args.threshold, None
-        if threshold is None:
-            threshold, precision = validation.get("threshold_at_precision"), validation.get("match_precision")
-        if threshold is None and args.threshold is None:
-            # Too few right matches to reach the precision: the F1max threshold, said so.
-            threshold = validation.get("threshold")
+        if args.threshold is not None:
+            threshold, precision = args.threshold, None
+        elif validation.get("threshold_at_precision") is not None:
+            threshold, precision = validation["threshold_at_precision"], validation["match_precision"]
+        else:
+            # Too few right matches to reach the precision: the F1max threshold, stating none.
+            threshold, precision = validation.get("threshold"), None
             print(f"{args.checkpoint}: no validation threshold reaches the match precision: using F1max's")
         if threshold is None or not np.isfinite(threshold):
             raise SystemExit(

@@ -144,7 +144,8 @@ paths:
         nothing; the same frame id with other contents is a 409. The response comes only
         after every scan is durable (it survives a crash of the server); a batch is
         all or nothing. Scans of an `itdnet` map are described by the LPR alone (map scans
-        are the clean reference); Scan Context maps need no graphs. The batch form takes
+        are the clean reference), those of an `itdnet-sc` map by the LPR and Scan Context;
+        Scan Context maps need no graphs. The batch form takes
         no query parameters; an unknown query parameter is a 400 in either form.
       parameters:
         - {name: frame_id, in: query, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "Single-scan form (required there): the client's id for the scan."}
@@ -188,18 +189,21 @@ paths:
     post:
       summary: Where am I? One scan to the top-k places of a map.
       description: |
-        `restore=auto` restores with the LDR whenever the map's descriptor is `itdnet`: the
+        `restore=auto` restores with the LDR whenever the map's descriptor is `itdnet` or
+        `itdnet-sc` (whose Scan Context half always sees the scan as it came): the
         graphs always include an LDR, trained to leave clean scans as they are, and the
         service has no weather detector that could decide better. Scan Context maps are
         queried without restoration unless `restore=always` (then the scan is projected,
         restored and unprojected first; this needs the graphs). `descriptor` must be the
         map's own (a map has one descriptor, fixed at creation). For `itdnet` maps the
         distance is the euclidean distance of the unit descriptors (the manifest's
-        threshold is on it); for Scan Context, its column-shift distance in [0, 1].
+        threshold is on it); for Scan Context, its column-shift distance in [0, 1]; for
+        `itdnet-sc`, Scan Context's distance plus half the learned descriptors' cosine
+        distance, over the learned descriptor's 100 nearest map scans.
       parameters:
         - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 5}}
         - {name: restore, in: query, schema: {type: string, enum: [auto, always, never], default: auto}}
-        - {name: descriptor, in: query, schema: {type: string, enum: [itdnet, scancontext]}, description: "Defaults to the map's descriptor."}
+        - {name: descriptor, in: query, schema: {type: string, enum: [itdnet, scancontext, itdnet-sc]}, description: "Defaults to the map's descriptor."}
       requestBody:
         required: true
         content:
@@ -260,7 +264,7 @@ components:
       additionalProperties: false
       properties:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
-        descriptor: {type: string, enum: [itdnet, scancontext], default: itdnet, description: "itdnet needs the server's graphs."}
+        descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
         index: {type: string, description: "faiss index: Flat (exact, the default), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["Flat", "HNSW32", "IVF1024,Flat"]}
     MapInfo:
       type: object
@@ -322,8 +326,8 @@ components:
           type: number
           description: >-
             For ITDNet maps: the share of accepted top-1 matches that were right on held-out
-            data at this threshold (the manifest's match_precision); absent when the graphs'
-            threshold was set by hand.
+            data at this threshold (the manifest's match_precision, or fusion_precision for
+            itdnet-sc); absent when the graphs' threshold was set by hand.
         restored: {type: boolean}
         descriptor: {type: string}
         timings_ms:

@@ -188,8 +188,8 @@ fn approximate(c: &mut Criterion<ThreadCpuTime>) {
 /// matrices: a query costs the ring-key search over the map plus fetching and comparing
 /// `RERANK_DEPTH` candidates, so past that size only the (cheap) key search grows.
 fn scancontext_query(c: &mut Criterion<ThreadCpuTime>) {
-    use itdnet::descriptor::Describe;
     use itdnet::descriptor::scancontext::{RERANK_DEPTH, ScanContext};
+    use itdnet::descriptor::{Describe, Rank};
 
     let n: usize = std::env::var("ITDNET_BENCH_SC_N")
         .ok()

@@ -17,6 +17,7 @@ ROWS = {
     "previous": "ITDNet (Union) shipped before this recipe (a506a70)",
     "union": "ITDNet (Union, shipped: LDR + LPR)",
     "union_raw": "the shipped LPR without its LDR",
+    "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",
     "direct": "ITDNet-P (Direct)",
     "untrained0": "untrained LPR, seed 0",
     "untrained1": "untrained LPR, seed 1",
@@ -54,6 +55,18 @@ def verdicts(results: dict) -> list[str]:
         cells = sum(u >= s for u, s in zip(union, sc, strict=True))
         lines.append(
             f"| Union >= Scan Context in every cell | {cells} of {len(COLUMNS)} | {'yes' if cells == len(COLUMNS) else 'no'} |"
+        )
+    direct = r1(results, "direct")
+    if mean(union) is not None and mean(direct) is not None:
+        gap = mean(union) - mean(direct)
+        lines.append(
+            f"| Union above Direct in the mean of three seeds | {gap:+.3f} with one seed of each | no (one seed) |"
+        )
+    fused = r1(results, "fused")
+    if mean(fused) is not None and mean(sc) is not None:
+        cells = sum(f >= s for f, s in zip(fused, sc, strict=True))
+        lines.append(
+            f"| (beyond the bar) itdnet-sc mean R@1, cells >= Scan Context | {mean(fused):.3f}, {cells} of {len(COLUMNS)} | - |"
         )
     known = [u for u in untrained if u is not None]
     if mean(union) is not None and known:

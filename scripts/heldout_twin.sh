@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Issue 13's test: a kitti twin rendered with a world seed no model saw (11), 07 at every
 # 2nd frame and 00 at every 5th, each under moderate fog, snow and rain, scored by
-# `itdnet eval` for Scan Context, the shipped graphs (Union), the Direct run and the
-# untrained initialisations; the table goes to docs/results.md ("Held-out world").
+# `itdnet eval` for Scan Context, the shipped graphs (Union), the shipped graphs fused with
+# Scan Context (itdnet-sc), the Direct run and the untrained initialisations; the table goes
+# to docs/results.md ("Held-out world").
 #
 #   scripts/heldout_twin.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
 #
@@ -34,6 +35,7 @@ ROWS=(
     "previous itdnet union $RUNS/previous"
     "union itdnet union onnx"
     "union_raw itdnet direct onnx"
+    "fused itdnet-sc union onnx"
     "direct itdnet direct $RUNS/direct/onnx"
     "untrained0 itdnet direct $RUNS/untrained/seed0"
     "untrained1 itdnet direct $RUNS/untrained/seed1"

@@ -18,6 +18,8 @@ source scripts/twin_training.sh
 # same LPR steps at twice the epochs.
 train union union 12
 export_run "$RUNS/union/ckpt.pt" onnx
+# The fused descriptor's threshold (itdnet-sc), on the validation weathers of the new graphs.
+$PYTHON scripts/calibrate_fusion.py --models onnx --data "$DATA"
 train direct direct 6
 export_run "$RUNS/direct/ckpt.pt" "$RUNS/direct/onnx" "${TABLE_EXPORT[@]}"
 for seed in 0 1 2; do

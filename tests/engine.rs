@@ -192,6 +192,47 @@ fn itdnet_descriptor_batches_equal_single_scans_and_take_the_manifest() {
 }
 
 #[test]
+fn fused_descriptor_needs_its_calibrated_threshold_and_ranks_by_both_parts() {
+    let options = DescriptorOptions {
+        models: Some(exported().to_owned()),
+        session: SessionConfig::with_provider(Provider::Cpu),
+        restore: false,
+    };
+    let refused = descriptor::by_name("itdnet-sc", &options).err().unwrap();
+    assert!(
+        refused.to_string().contains("fusion_threshold"),
+        "{refused}"
+    );
+
+    // The same graphs with a calibration written into a copy of their manifest.
+    let calibrated = common::with_fusion_threshold(exported(), 0.25);
+    let options = DescriptorOptions {
+        models: Some(calibrated.path().to_owned()),
+        ..options
+    };
+    let mut fused = descriptor::by_name("itdnet-sc", &options).unwrap();
+    let mut learned = descriptor::by_name("itdnet", &options).unwrap();
+    assert_eq!((fused.name(), fused.threshold()), ("itdnet-sc", 0.25));
+    let clouds = real_clouds(2);
+    let both = fused.describe_batch(&clouds).unwrap();
+    let alone = learned.describe_batch(&clouds).unwrap();
+    let size = alone[0].len();
+    assert_eq!(fused.key_dim(), size);
+    assert_eq!(both[0].len(), fused.dim());
+    // The key is the learned descriptor; Scan Context's matrix follows it.
+    assert_eq!(fused.key(&both[0]), alone[0]);
+    let matrix = itdnet::descriptor::scancontext::ScanContext::default().matrix(&clouds[0]);
+    assert_eq!(&both[0][size..], matrix.as_slice());
+    let itself = fused.compare(&both[0], &both[0]).unwrap();
+    let other = fused.compare(&both[0], &both[1]).unwrap();
+    assert!(
+        itself.distance < 1e-4 && other.distance > itself.distance,
+        "{itself:?} {other:?}"
+    );
+    assert_eq!(fused.rerank_depth(), itdnet::descriptor::fused::SHORTLIST);
+}
+
+#[test]
 fn an_intensity_scale_reads_eight_bit_scans_as_the_graphs_read_reflectance() {
     let mut engine =
         Engine::load(exported(), &SessionConfig::with_provider(Provider::Cpu)).unwrap();

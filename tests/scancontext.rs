@@ -3,8 +3,8 @@
 
 mod common;
 
-use itdnet::descriptor::Describe;
 use itdnet::descriptor::scancontext::ScanContext;
+use itdnet::descriptor::{Describe, Rank};
 use itdnet::lidar::points::{self, Format, Limits, PointCloud};
 
 fn real_scan(index: usize) -> PointCloud {

@@ -2,6 +2,7 @@
 //! plain HTTP. Every endpoint, keys and scopes, bad input, the concurrency limit and
 //! the deadline, graceful shutdown, restart, and kill -9 during uploads.
 
+mod common;
 mod support;
 
 use std::io::{BufReader, Write};
@@ -36,6 +37,34 @@ fn upload(
         pose(1.5)
     );
     server.call(Request::new("POST", &path).key(key).body(OCTET, bytes))
+}
+
+/// Uploads the first three real scans to `map` as r0, r1, r2, 10 m apart, in one batch;
+/// their bytes.
+fn upload_three_real_scans(server: &Server, key: &str, map: &str) -> Vec<Vec<u8>> {
+    let scans: Vec<Vec<u8>> = support::real_scans()
+        .iter()
+        .take(3)
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    let manifest = json!([
+        {"frame_id": "r0", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]},
+        {"frame_id": "r1", "pose": [1,0,0,10,0,1,0,0,0,0,1,0]},
+        {"frame_id": "r2", "pose": [1,0,0,20,0,1,0,0,0,0,1,0]},
+    ]);
+    let (ct, body) = multipart(&manifest, &scans);
+    let r = server.call(
+        Request::new("POST", &format!("/v1/maps/{map}/scans"))
+            .key(key)
+            .body(&ct, body),
+    );
+    assert_eq!(
+        r.json(),
+        json!({"added": 3, "unchanged": 0}),
+        "{}",
+        r.text()
+    );
+    scans
 }
 
 fn map_scans(server: &Server, key: &str, map: &str) -> u64 {
@@ -523,28 +552,7 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
     assert_eq!(r.json()["descriptor"], "itdnet");
     assert_eq!(r.json()["dim"], 16);
 
-    let scans: Vec<Vec<u8>> = support::real_scans()
-        .iter()
-        .take(3)
-        .map(|p| std::fs::read(p).unwrap())
-        .collect();
-    let manifest = json!([
-        {"frame_id": "r0", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]},
-        {"frame_id": "r1", "pose": [1,0,0,10,0,1,0,0,0,0,1,0]},
-        {"frame_id": "r2", "pose": [1,0,0,20,0,1,0,0,0,0,1,0]},
-    ]);
-    let (ct, body) = multipart(&manifest, &scans);
-    let r = server.call(
-        Request::new("POST", "/v1/maps/itd/scans")
-            .key(&key)
-            .body(&ct, body),
-    );
-    assert_eq!(
-        r.json(),
-        json!({"added": 3, "unchanged": 0}),
-        "{}",
-        r.text()
-    );
+    let scans = upload_three_real_scans(&server, &key, "itd");
     // Re-sent one at a time, the descriptors come out of other batches: still unchanged.
     let r = server.call(
         Request::new(
@@ -629,6 +637,65 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
         );
     }
     assert!(text.contains("itdnet_inference_batch_size_count"), "{text}");
+}
+
+#[test]
+fn itdnet_sc_maps_rank_by_both_descriptors_with_the_calibrated_threshold() {
+    // The tiny graphs, with a fused threshold written into a copy of their manifest.
+    let models = common::with_fusion_threshold(&support::tiny_model(), 0.25);
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), Some(models.path()), &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    let r = server.call(
+        Request::new("POST", "/v1/maps")
+            .key(&key)
+            .body(JSON, r#"{"id":"both","descriptor":"itdnet-sc"}"#),
+    );
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(
+        (r.json()["descriptor"].clone(), r.json()["dim"].clone()),
+        (json!("itdnet-sc"), json!(16))
+    );
+    let scans = upload_three_real_scans(&server, &key, "both");
+    for restore in ["never", "auto"] {
+        let r = server.call(
+            Request::new(
+                "POST",
+                &format!("/v1/maps/both/query?k=3&restore={restore}"),
+            )
+            .key(&key)
+            .body(OCTET, scans[1].clone()),
+        );
+        let answer = r.json();
+        assert_eq!(answer["descriptor"], "itdnet-sc", "{answer}");
+        assert_eq!(answer["places"][0]["frame_id"], "r1", "{answer}");
+        // Scan Context's half gives the yaw; its own scan is at distance ~0 unrestored.
+        assert!(
+            answer["places"][0]["yaw_deg"].as_f64().is_some(),
+            "{answer}"
+        );
+        assert_eq!(
+            (
+                answer["threshold"].clone(),
+                answer["threshold_precision"].clone()
+            ),
+            (json!(0.25), json!(0.95))
+        );
+        assert_eq!(answer["restored"], restore == "auto", "{answer}");
+        for stage in ["decode", "describe", "project", "lpr", "search"] {
+            assert!(
+                answer["timings_ms"][stage].as_f64().is_some(),
+                "{stage}: {answer}"
+            );
+        }
+        if restore == "never" {
+            assert!(
+                answer["places"][0]["distance"].as_f64().unwrap() < 1e-2,
+                "{answer}"
+            );
+            assert_eq!(answer["match"], true, "{answer}");
+        }
+    }
 }
 
 #[test]

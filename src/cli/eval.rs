@@ -39,7 +39,7 @@ pub struct EvalArgs {
     /// direct (LPR only), separate or union (LDR then LPR).
     #[arg(long, default_value = "union")]
     mode: Mode,
-    /// itdnet, or scancontext (the training-free row, --mode direct).
+    /// itdnet, scancontext (the training-free row, --mode direct), or itdnet-sc (both fused).
     #[arg(long, default_value = "itdnet")]
     descriptor: String,
     /// Results folder: results.json, results.md, PNG figures, descriptors as .npy.

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::{Describe, DescribeError};
+use super::{Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::lidar::projection::RangeImage;
 use crate::model::engine::{Engine, EngineError};
@@ -110,18 +110,9 @@ impl Itdnet {
     }
 }
 
-impl Describe for Itdnet {
+impl Rank for Itdnet {
     fn name(&self) -> &'static str {
         NAME
-    }
-
-    fn dim(&self) -> usize {
-        self.engine.manifest().descriptor_size
-    }
-
-    fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
-        let mut all = self.describe_batch(std::slice::from_ref(cloud))?;
-        Ok(all.pop().unwrap_or_default())
     }
 
     fn distance_from_index(&self, index_distance: f32) -> f32 {
@@ -130,6 +121,17 @@ impl Describe for Itdnet {
 
     fn threshold(&self) -> f32 {
         self.engine.manifest().match_threshold
+    }
+}
+
+impl Describe for Itdnet {
+    fn dim(&self) -> usize {
+        self.engine.manifest().descriptor_size
+    }
+
+    fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {
+        let mut all = self.describe_batch(std::slice::from_ref(cloud))?;
+        Ok(all.pop().unwrap_or_default())
     }
 
     /// Projects in parallel, then runs the graphs on batches of [`BATCH`].

@@ -2,9 +2,10 @@
 //!
 //! [`Describe`] is the seam between a descriptor and the rest: Scan Context
 //! ([`scancontext`]) is one implementation; the ITDNet engine (LDR + LPR through ONNX
-//! Runtime, [`itdnet`]) is another. A map records the name of the descriptor it was built
+//! Runtime, [`itdnet`]) is another, and [`fused`] ranks with both. A map records the name of the descriptor it was built
 //! with, and [`by_name`] gives it back for querying.
 
+pub mod fused;
 pub mod itdnet;
 pub mod scancontext;
 
@@ -18,7 +19,7 @@ use crate::model::engine::EngineError;
 use crate::model::runtime::SessionConfig;
 
 /// The descriptors [`by_name`] knows.
-pub const KNOWN: &str = "scancontext, itdnet";
+pub const KNOWN: &str = "scancontext, itdnet, itdnet-sc";
 
 /// Why a scan could not be described.
 #[derive(Debug, Error)]
@@ -40,6 +41,9 @@ pub enum DescribeError {
     /// The ITDNet engine could not load or run.
     #[error(transparent)]
     Engine(#[from] EngineError),
+    /// The fused descriptor could not load.
+    #[error(transparent)]
+    Fused(#[from] fused::FusedError),
     /// The scan holds nothing the descriptor can see.
     #[error("no point within the descriptor's range ({reason})")]
     NothingInRange {
@@ -58,35 +62,19 @@ pub struct Comparison {
     pub yaw_deg: Option<f32>,
 }
 
-/// A scan descriptor: a name, a size, and scan to vector.
+/// How a map's candidates are ranked and the match decided: what a query needs once its
+/// scan is described (a server describes on one thread and ranks on another).
 ///
-/// A map indexes [`Describe::key`] of each descriptor; when [`Describe::compare`] gives an
-/// exact comparison, a query re-ranks the index's candidates with it. A descriptor that is
-/// its own key and whose index distance is final (a learned global descriptor) only
-/// implements the four required methods.
-pub trait Describe {
+/// A map indexes [`Rank::key`] of each descriptor; when [`Rank::compare`] gives an exact
+/// comparison, a query re-ranks the index's candidates with it. A descriptor that is its
+/// own key and whose index distance is final (a learned global descriptor) only implements
+/// the two required methods.
+pub trait Rank {
     /// The name a map records ("scancontext").
     fn name(&self) -> &'static str;
 
-    /// Length of what [`Describe::describe`] returns.
-    fn dim(&self) -> usize;
-
-    /// The descriptor of one scan (`&mut`: an ONNX Runtime session runs mutably).
-    fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError>;
-
     /// Top-1 distances at or below this are a match.
     fn threshold(&self) -> f32;
-
-    /// The descriptors of many scans, in order. One at a time by default; a descriptor
-    /// that gains from batches (a graph call per batch, not per scan) overrides it.
-    fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
-        clouds.iter().map(|c| self.describe(c)).collect()
-    }
-
-    /// Length of [`Describe::key`].
-    fn key_dim(&self) -> usize {
-        self.dim()
-    }
 
     /// The vector the map's index searches; the descriptor itself unless it has a
     /// compact key.
@@ -96,7 +84,7 @@ pub trait Describe {
 
     /// The descriptor's distance given the index's (`1 - cosine` of the keys, see
     /// [`crate::map`]), when it has no exact comparison: the scale of
-    /// [`Describe::threshold`].
+    /// [`Rank::threshold`].
     fn distance_from_index(&self, index_distance: f32) -> f32 {
         index_distance
     }
@@ -107,10 +95,30 @@ pub trait Describe {
         None
     }
 
-    /// How many of the index's nearest candidates a query re-ranks with [`Describe::compare`]
+    /// How many of the index's nearest candidates a query re-ranks with [`Rank::compare`]
     /// (0 without an exact comparison: the index's order is final).
     fn rerank_depth(&self) -> usize {
         0
+    }
+}
+
+/// A scan descriptor: a size, scan to vector, and how its vectors rank ([`Rank`]).
+pub trait Describe: Rank {
+    /// Length of what [`Describe::describe`] returns.
+    fn dim(&self) -> usize;
+
+    /// The descriptor of one scan (`&mut`: an ONNX Runtime session runs mutably).
+    fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError>;
+
+    /// The descriptors of many scans, in order. One at a time by default; a descriptor
+    /// that gains from batches (a graph call per batch, not per scan) overrides it.
+    fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
+        clouds.iter().map(|c| self.describe(c)).collect()
+    }
+
+    /// Length of [`Rank::key`].
+    fn key_dim(&self) -> usize {
+        self.dim()
     }
 }
 
@@ -132,7 +140,7 @@ pub fn by_name(
 ) -> Result<Box<dyn Describe + Send>, DescribeError> {
     match name {
         scancontext::NAME => Ok(Box::new(scancontext::ScanContext::default())),
-        itdnet::NAME => {
+        itdnet::NAME | fused::NAME => {
             let models =
                 options
                     .models
@@ -140,11 +148,19 @@ pub fn by_name(
                     .ok_or_else(|| DescribeError::ModelsRequired {
                         name: name.to_owned(),
                     })?;
-            Ok(Box::new(itdnet::Itdnet::load(
-                models,
-                &options.session,
-                options.restore,
-            )?))
+            Ok(if name == fused::NAME {
+                Box::new(fused::Fused::load(
+                    models,
+                    &options.session,
+                    options.restore,
+                )?)
+            } else {
+                Box::new(itdnet::Itdnet::load(
+                    models,
+                    &options.session,
+                    options.restore,
+                )?)
+            })
         }
         _ => Err(DescribeError::Unknown {
             name: name.to_owned(),

@@ -18,7 +18,7 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
-use super::{Comparison, Describe, DescribeError};
+use super::{Comparison, Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::lidar::projection::atan2;
 
@@ -180,11 +180,29 @@ impl ScanContext {
     }
 }
 
-impl Describe for ScanContext {
+impl Rank for ScanContext {
     fn name(&self) -> &'static str {
         NAME
     }
 
+    fn threshold(&self) -> f32 {
+        THRESHOLD
+    }
+
+    fn key(&self, descriptor: &[f32]) -> Vec<f32> {
+        self.ring_key(descriptor)
+    }
+
+    fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
+        Some(self.distance(query, candidate))
+    }
+
+    fn rerank_depth(&self) -> usize {
+        RERANK_DEPTH
+    }
+}
+
+impl Describe for ScanContext {
     fn dim(&self) -> usize {
         self.rings * self.sectors
     }
@@ -200,24 +218,8 @@ impl Describe for ScanContext {
         super::par_describe(clouds, |c| this.checked_matrix(c))
     }
 
-    fn threshold(&self) -> f32 {
-        THRESHOLD
-    }
-
     fn key_dim(&self) -> usize {
         self.rings
-    }
-
-    fn key(&self, descriptor: &[f32]) -> Vec<f32> {
-        self.ring_key(descriptor)
-    }
-
-    fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
-        Some(self.distance(query, candidate))
-    }
-
-    fn rerank_depth(&self) -> usize {
-        RERANK_DEPTH
     }
 }
 

@@ -112,20 +112,45 @@ where
     (0..protocol.queries)
         .into_par_iter()
         .map(|q| {
-            let mut row: Vec<(usize, f64)> = protocol
+            let row: Vec<(usize, f64)> = protocol
                 .eligible_row(q)
                 .iter()
                 .enumerate()
                 .filter(|(_, e)| **e)
                 .map(|(m, _)| (m, distance(q, m)))
                 .collect();
-            // Stable: equal distances keep index order.
-            row.sort_by(|a, b| a.1.total_cmp(&b.1));
-            let mut out: Vec<Option<(usize, f64)>> = row.into_iter().take(k).map(Some).collect();
-            out.resize(k, None);
-            out
+            nearest(row, k)
         })
         .collect()
+}
+
+/// Each query's entries of `ranking` ordered anew by `distance(query, entry)`, the `k`
+/// nearest kept: a shortlist re-ranked by a finer comparison.
+pub fn rerank<F>(ranking: Ranking, k: usize, distance: F) -> Ranking
+where
+    F: Fn(usize, usize) -> f64 + Sync,
+{
+    ranking
+        .into_par_iter()
+        .enumerate()
+        .map(|(q, row)| {
+            let row = row
+                .into_iter()
+                .flatten()
+                .map(|(m, _)| (m, distance(q, m)))
+                .collect();
+            nearest(row, k)
+        })
+        .collect()
+}
+
+/// The `k` nearest of (entry, distance), padded with `None`.
+fn nearest(mut row: Vec<(usize, f64)>, k: usize) -> Vec<Option<(usize, f64)>> {
+    // Stable: equal distances keep index order.
+    row.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut out: Vec<Option<(usize, f64)>> = row.into_iter().take(k).map(Some).collect();
+    out.resize(k, None);
+    out
 }
 
 /// [`rank_by`] with the Euclidean distance between descriptors (rows of equal length).
@@ -410,6 +435,17 @@ mod tests {
         let points = sweep(&[1.0, 1.0], &[true, false], &[true, true]);
         assert_eq!(points.len(), 1);
         assert_eq!(points[0].precision, 0.5);
+    }
+
+    #[test]
+    fn rerank_reorders_only_the_shortlist_by_the_finer_distance() {
+        let p = Protocol::new(&line(&[0.]), &line(&[0., 1., 2., 3.]), 5.0, None);
+        let db = vec![vec![0.0f32], vec![1.0], vec![2.0], vec![3.0]];
+        let shortlist = rank(&[vec![0.0f32]], &db, &p, 3); // entries 0, 1, 2
+        let finer = |_q: usize, m: usize| [3.0, 2.0, 1.0, 0.0][m];
+        let ranking = rerank(shortlist, 2, finer);
+        // Entry 3 is nearest by the finer distance but was not shortlisted.
+        assert_eq!(ranking[0], vec![Some((2, 1.0)), Some((1, 2.0))]);
     }
 
     #[test]

@@ -14,6 +14,7 @@ use super::EvalError;
 use super::metrics::{self, PlaceMetrics, Protocol};
 use super::plan::{self, BoreasSplit, Plan, PlanOptions, ProtocolKind, QueryWeather};
 use super::ssim::{self, SsimSum};
+use crate::descriptor::fused::{self, Fusion};
 use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions};
@@ -205,9 +206,10 @@ fn lap(acc: &mut f64, start: Instant) {
     *acc += start.elapsed().as_secs_f64();
 }
 
-/// The descriptor of an evaluation.
+/// The descriptor of an evaluation: the graphs (with Scan Context beside them, for the
+/// fused descriptor), or Scan Context alone.
 enum Describer {
-    Learned(Box<Itdnet>),
+    Learned(Box<Itdnet>, Option<Fusion>),
     ScanContext(ScanContext),
 }
 
@@ -244,13 +246,14 @@ fn describe_clean(
         lap(&mut clock.decode.0, t);
         clock.decode.1 += chunk.len();
         match describer {
-            Describer::Learned(net) => {
+            Describer::Learned(net, fusion) => {
                 let t = Instant::now();
                 let images = net.project_all(&clouds);
                 lap(&mut clock.project.0, t);
                 clock.project.1 += chunk.len();
                 let t = Instant::now();
-                out.extend(net.describe_images(&images, false)?);
+                let learned = net.describe_images(&images, false)?;
+                out.extend(with_scan_context(fusion.as_ref(), learned, &clouds)?);
                 lap(&mut clock.describe.0, t);
             }
             Describer::ScanContext(sc) => {
@@ -263,6 +266,19 @@ fn describe_clean(
         bar.inc(chunk.len() as u64);
     }
     Ok(out)
+}
+
+/// The fused descriptors of clouds from their learned ones, or the learned ones as they
+/// are without a fusion.
+fn with_scan_context(
+    fusion: Option<&Fusion>,
+    learned: Vec<Vec<f32>>,
+    clouds: &[PointCloud],
+) -> Result<Vec<Vec<f32>>, DescribeError> {
+    match fusion {
+        Some(fusion) => fusion.join_all(learned, clouds),
+        None => Ok(learned),
+    }
 }
 
 /// Runs an evaluation.
@@ -293,20 +309,22 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
     })?;
 
     let mut describer = match options.descriptor.as_str() {
-        itdnet::NAME => {
+        itdnet::NAME | fused::NAME => {
             let dir =
                 options
                     .models
                     .models
                     .as_deref()
                     .ok_or_else(|| DescribeError::ModelsRequired {
-                        name: itdnet::NAME.into(),
+                        name: options.descriptor.clone(),
                     })?;
             let mut net = Itdnet::load(dir, &options.models.session, false)?;
             if let Some(scale) = options.intensity_scale {
                 net.engine_mut().set_intensity_scale(scale)?;
             }
-            Describer::Learned(Box::new(net))
+            let fusion =
+                (options.descriptor == fused::NAME).then(|| Fusion::of(net.engine().manifest()));
+            Describer::Learned(Box::new(net), fusion)
         }
         scancontext::NAME => {
             if options.mode.restores() {
@@ -319,12 +337,13 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         }
         other => {
             return Err(EvalError::Options(format!(
-                "the evaluator knows the descriptors itdnet and scancontext, not '{other}'"
+                "the evaluator knows the descriptors {}, not '{other}'",
+                crate::descriptor::KNOWN
             )));
         }
     };
     let (preset, providers) = match &describer {
-        Describer::Learned(net) => {
+        Describer::Learned(net, _) => {
             let (ldr, lpr) = net.engine().providers();
             (
                 Some(net.engine().manifest().preset.clone()),
@@ -346,7 +365,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         weather: options.weather,
         mode: options.mode,
         descriptor: options.descriptor.clone(),
-        models: matches!(describer, Describer::Learned(_))
+        models: matches!(describer, Describer::Learned(..))
             .then(|| options.models.models.clone())
             .flatten(),
         preset,
@@ -356,7 +375,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         exclude_recent: plan.exclude_recent,
         intensity_scale: options
             .intensity_scale
-            .filter(|_| matches!(describer, Describer::Learned(_))),
+            .filter(|_| matches!(describer, Describer::Learned(..))),
     };
     tracing::info!(
         database = plan.database.len(),
@@ -391,7 +410,8 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         lap(&mut clock.decode.0, t);
         clock.decode.1 += chunk.len();
         match &mut describer {
-            Describer::Learned(net) => {
+            Describer::Learned(net, fusion) => {
+                let learned_dim = net.engine().manifest().descriptor_size;
                 let t = Instant::now();
                 let images = net.project_all(&clouds);
                 lap(&mut clock.project.0, t);
@@ -406,7 +426,9 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
                     images
                 };
                 let t = Instant::now();
-                queries.extend(net.describe_images(&seen, false)?);
+                // Scan Context sees the scan as it came: restoration serves the learned part.
+                let learned = net.describe_images(&seen, false)?;
+                queries.extend(with_scan_context(fusion.as_ref(), learned, &clouds)?);
                 lap(&mut clock.describe.0, t);
                 clock.describe.1 += chunk.len();
                 // The clean twins: their images for SSIM, their descriptors for FSS (the
@@ -431,7 +453,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
                 let mut described = net.describe_images(&missing_images, false)?.into_iter();
                 for q in chunk {
                     match db_index.get(&(q.entry.sequence.as_str(), q.entry.frame)) {
-                        Some(&i) => clean.push(database[i].clone()),
+                        Some(&i) => clean.push(database[i][..learned_dim].to_vec()),
                         None => clean.push(described.next().unwrap_or_default()),
                     }
                 }
@@ -460,14 +482,25 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
     let depth = metrics::depth(protocol.database, options.curve);
     let t = Instant::now();
     let ranking = match &describer {
-        Describer::Learned(_) => metrics::rank(&queries, &database, &protocol, depth),
+        Describer::Learned(_, None) => metrics::rank(&queries, &database, &protocol, depth),
+        Describer::Learned(_, Some(fusion)) => {
+            let shortlist = metrics::rank_by(&protocol, depth.max(fused::SHORTLIST), |q, m| {
+                metrics::euclidean(
+                    fusion.learned_part(&queries[q]),
+                    fusion.learned_part(&database[m]),
+                )
+            });
+            metrics::rerank(shortlist, depth, |q, m| {
+                f64::from(fusion.distance(&queries[q], &database[m]).distance)
+            })
+        }
         Describer::ScanContext(sc) => metrics::rank_by(&protocol, depth, |q, m| {
             f64::from(sc.distance(&queries[q], &database[m]).distance)
         }),
     };
     let rank_ms_per_query = 1e3 * t.elapsed().as_secs_f64() / plan.queries.len().max(1) as f64;
     let place = metrics::place_recognition(&ranking, &protocol, options.curve);
-    let learned = matches!(describer, Describer::Learned(_));
+    let learned = matches!(describer, Describer::Learned(..));
     let to3 = |v: &nalgebra::Vector3<f64>| [v.x, v.y, v.z];
     Ok(Evaluation {
         config,
@@ -475,7 +508,14 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         queries: plan.queries.len(),
         place,
         ssim: learned.then(|| ssim_sum.mean()),
-        fss: learned.then(|| metrics::fss(&queries, &clean)),
+        fss: learned.then(|| {
+            let restored: Vec<Vec<f32>> = queries
+                .iter()
+                .zip(&clean)
+                .map(|(q, c)| q[..c.len()].to_vec())
+                .collect();
+            metrics::fss(&restored, &clean)
+        }),
         timing: StageTimes {
             decode_ms: Clock::per_scan(clock.decode),
             project_ms: Clock::per_scan(clock.project),

@@ -82,6 +82,13 @@ pub struct Manifest {
     /// when the threshold was given by hand.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub match_precision: Option<f32>,
+    /// The match threshold of the fused distance (`descriptor::fused`), calibrated on
+    /// held-out data by scripts/calibrate_fusion.sh; absent until then.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion_threshold: Option<f32>,
+    /// The precision [`Manifest::fusion_threshold`] was calibrated at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion_precision: Option<f32>,
     /// The models' configuration, kept for people.
     #[serde(default)]
     pub config: serde_json::Value,

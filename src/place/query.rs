@@ -5,7 +5,7 @@
 //! ring keys, but the ring key is what weather disturbs most (snow fills the near rings,
 //! fog empties the far ones): on the held-out twin under moderate weather 10 candidates kept
 //! R@1 at 0.00-0.62 where ranking the whole map gave 0.80-0.99 (BENCHMARKS.md, "Scan
-//! Context queries"). So such a descriptor re-ranks up to [`Describe::rerank_depth`]
+//! Context queries"). So such a descriptor re-ranks up to [`Rank::rerank_depth`]
 //! candidates: the whole of a map that size or smaller, as `itdnet eval` ranks it. A
 //! descriptor without an exact comparison (a learned global descriptor) keeps the index's
 //! order and distances.
@@ -15,7 +15,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::PlaceError;
-use crate::descriptor::{self, Describe, DescriptorOptions};
+use crate::descriptor::{self, Describe, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::map::{Maps, Place};
 
@@ -83,7 +83,7 @@ pub fn query(
 pub fn answer(
     maps: &mut Maps,
     map: &str,
-    describer: &dyn Describe,
+    describer: &dyn Rank,
     descriptor: &[f32],
     k: usize,
     threshold: Option<f32>,

@@ -12,8 +12,9 @@ use super::error::ApiError;
 use super::infer::{InferenceQueue, Work};
 use super::metrics::{Metrics, Stage};
 use super::state::{AppState, Core};
+use crate::descriptor::fused::{self, Fusion};
 use crate::descriptor::scancontext::{self, ScanContext};
-use crate::descriptor::{Describe, DescribeError};
+use crate::descriptor::{Describe, DescribeError, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud, PointsError};
 use crate::lidar::projection::RangeImage;
 use crate::map::{AddReport, Place, Scan};
@@ -29,6 +30,9 @@ pub enum Descriptor {
     Itdnet,
     /// Scan Context (no graphs).
     Scancontext,
+    /// Both, fused (`descriptor::fused`).
+    #[serde(rename = "itdnet-sc")]
+    ItdnetSc,
 }
 
 impl Descriptor {
@@ -37,6 +41,7 @@ impl Descriptor {
         match self {
             Descriptor::Itdnet => ITDNET,
             Descriptor::Scancontext => scancontext::NAME,
+            Descriptor::ItdnetSc => fused::NAME,
         }
     }
 
@@ -45,6 +50,7 @@ impl Descriptor {
         match name {
             ITDNET => Some(Descriptor::Itdnet),
             scancontext::NAME => Some(Descriptor::Scancontext),
+            fused::NAME => Some(Descriptor::ItdnetSc),
             _ => None,
         }
     }
@@ -121,6 +127,20 @@ pub fn decode(
         .map_err(|e| points_error(e, &raw.field))
 }
 
+/// Scan Context's matrix of a cloud, timed.
+pub fn scan_context_matrix(
+    cloud: &PointCloud,
+    field: &str,
+    timings: &mut Timings,
+    metrics: &Metrics,
+) -> Result<Vec<f32>, ApiError> {
+    timings
+        .time(metrics, Stage::Describe, || {
+            ScanContext::default().describe(cloud)
+        })
+        .map_err(|e| describe_error(e, field))
+}
+
 /// Scan Context of a cloud, timed: (ring key, matrix).
 pub fn scan_context(
     cloud: &PointCloud,
@@ -128,12 +148,9 @@ pub fn scan_context(
     timings: &mut Timings,
     metrics: &Metrics,
 ) -> Result<Keyed, ApiError> {
-    let mut sc = ScanContext::default();
-    let matrix = timings
-        .time(metrics, Stage::Describe, || sc.describe(cloud))
-        .map_err(|e| describe_error(e, field))?;
+    let matrix = scan_context_matrix(cloud, field, timings, metrics)?;
     Ok(Keyed {
-        key: sc.key(&matrix),
+        key: ScanContext::default().key(&matrix),
         descriptor: Some(matrix),
     })
 }
@@ -149,7 +166,8 @@ pub async fn blocking<R: Send + 'static>(
 
 /// Map keys for uploaded scans: Scan Context on the blocking pool, or the LPR (no
 /// restoration: map scans are the clean reference) on the inference thread, in chunks
-/// of the thread's batch size so that a large upload does not fill its queue alone.
+/// of the thread's batch size so that a large upload does not fill its queue alone; the
+/// fused descriptor adds Scan Context's matrix to the LPR's key.
 pub async fn describe_for_map(
     scans: Vec<RawScan>,
     descriptor: Descriptor,
@@ -173,35 +191,45 @@ pub async fn describe_for_map(
             })
             .await
         }
-        Descriptor::Itdnet => {
+        Descriptor::Itdnet | Descriptor::ItdnetSc => {
             let engine = engine.ok_or_else(no_graphs)?.clone();
-            let (images, mut timings) = {
+            let fused = descriptor == Descriptor::ItdnetSc;
+            let (described, mut timings) = {
                 let engine = engine.clone();
                 let metrics = metrics.clone();
                 blocking(move || {
                     let mut timings = Timings::default();
-                    let images = scans
+                    let described = scans
                         .iter()
                         .map(|raw| {
                             let cloud = decode(raw, max_points, &mut timings, &metrics)?;
-                            Ok(timings.time(&metrics, Stage::Project, || {
+                            let matrix = fused
+                                .then(|| {
+                                    scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics)
+                                })
+                                .transpose()?;
+                            let image = timings.time(&metrics, Stage::Project, || {
                                 engine.projection().project(&cloud)
-                            }))
+                            });
+                            Ok((image, matrix))
                         })
-                        .collect::<Result<Vec<RangeImage>, ApiError>>()?;
-                    Ok((images, timings))
+                        .collect::<Result<Vec<(RangeImage, Option<Vec<f32>>)>, ApiError>>()?;
+                    Ok((described, timings))
                 })
                 .await?
             };
+            let (images, mut matrices): (Vec<RangeImage>, Vec<Option<Vec<f32>>>) =
+                described.into_iter().unzip();
+            let mut matrices = matrices.drain(..);
             let mut keyed = Vec::with_capacity(images.len());
             let mut images = images.into_iter().peekable();
             while images.peek().is_some() {
                 let chunk: Vec<RangeImage> = images.by_ref().take(max_batch.max(1)).collect();
                 let output = engine.run(chunk, Work::Describe { restore: false }).await?;
                 *timings.0.entry(Stage::Lpr.name()).or_default() += output.lpr_ms;
-                keyed.extend(output.descriptors.into_iter().map(|key| Keyed {
-                    key,
-                    descriptor: None,
+                keyed.extend(output.descriptors.into_iter().map(|key| {
+                    let descriptor = matrices.next().flatten().map(|m| Fusion::join(&key, &m));
+                    Keyed { key, descriptor }
                 }));
             }
             Ok((keyed, timings))

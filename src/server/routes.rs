@@ -15,8 +15,9 @@ use super::metrics::{Gauges, Stage};
 use super::pipeline::{self, Descriptor, Keyed, RawScan, Timings};
 use super::request::{self, BodyKind, Params};
 use super::state::{AppState, Core};
-use crate::descriptor::Describe;
+use crate::descriptor::fused::{self, Fusion};
 use crate::descriptor::scancontext::ScanContext;
+use crate::descriptor::{Describe, Rank};
 use crate::lidar::points::Format;
 use crate::map::{IndexSpec, MapError, MapSpec, Maps, Place};
 use crate::place::PlaceError;
@@ -254,7 +255,7 @@ pub async fn create_map(
         );
     }
     let dim = match new.descriptor {
-        Descriptor::Itdnet => {
+        Descriptor::Itdnet | Descriptor::ItdnetSc => {
             let engine = core.engine.as_ref().ok_or_else(pipeline::no_graphs)?;
             engine.manifest().descriptor_size
         }
@@ -351,21 +352,15 @@ pub async fn query(
         .get("descriptor")
         .map(|d| {
             Descriptor::from_name(d).ok_or_else(|| {
-                ApiError::unprocessable(format!("descriptor '{d}' is not itdnet or scancontext"))
-                    .with_field("descriptor")
+                ApiError::unprocessable(format!(
+                    "descriptor '{d}' is not itdnet, scancontext or itdnet-sc"
+                ))
+                .with_field("descriptor")
             })
         })
         .transpose()?;
-    let spec = spec(core, &id).await?;
-    let descriptor = map_descriptor(&spec)?;
-    if let Some(asked) = asked.filter(|a| *a != descriptor) {
-        return Err(ApiError::unprocessable(format!(
-            "map '{id}' holds {} descriptors; it cannot be searched with {}",
-            descriptor.name(),
-            asked.name()
-        ))
-        .with_field("descriptor"));
-    }
+    // The body is read before the map's checks answer: an answer sent while the client
+    // still writes its scan reaches it as a broken pipe, not as the error.
     let format = match request::body_kind(
         &headers,
         &[
@@ -381,9 +376,20 @@ pub async fn query(
         format,
         field: "body".into(),
     };
+    let spec = spec(core, &id).await?;
+    let descriptor = map_descriptor(&spec)?;
+    if let Some(asked) = asked.filter(|a| *a != descriptor) {
+        return Err(ApiError::unprocessable(format!(
+            "map '{id}' holds {} descriptors; it cannot be searched with {}",
+            descriptor.name(),
+            asked.name()
+        ))
+        .with_field("descriptor"));
+    }
     let answer = match descriptor {
-        Descriptor::Itdnet => {
-            query_itdnet(&state, core, id, raw, k, restore != Restore::Never).await?
+        Descriptor::Itdnet | Descriptor::ItdnetSc => {
+            let fused = descriptor == Descriptor::ItdnetSc;
+            query_itdnet(&state, core, id, raw, k, restore != Restore::Never, fused).await?
         }
         Descriptor::Scancontext => {
             query_scancontext(&state, core, id, raw, k, restore == Restore::Always).await?
@@ -402,6 +408,8 @@ fn map_descriptor(spec: &MapSpec) -> Result<Descriptor, ApiError> {
     })
 }
 
+/// An ITDNet map's query, or with `fused` an ITDNet + Scan Context one: Scan Context sees
+/// the scan as it came, the LDR restores only what the LPR sees.
 async fn query_itdnet(
     state: &AppState,
     core: &Core,
@@ -409,9 +417,17 @@ async fn query_itdnet(
     raw: RawScan,
     k: usize,
     restore: bool,
+    fused: bool,
 ) -> Result<QueryAnswer, ApiError> {
     let engine = core.engine.as_ref().ok_or_else(pipeline::no_graphs)?;
-    let (image, mut timings) = {
+    let fusion = Fusion::of(engine.manifest());
+    if fused && fusion.threshold().is_infinite() {
+        return Err(ApiError::unprocessable(format!(
+            "map '{id}' is an {} map, and these graphs have no calibrated threshold for it",
+            fused::NAME
+        )));
+    }
+    let ((image, matrix), mut timings) = {
         let (engine, metrics, max_points) = (
             engine.clone(),
             state.metrics.clone(),
@@ -423,7 +439,10 @@ async fn query_itdnet(
             let image = timings.time(&metrics, Stage::Project, || {
                 engine.projection().project(&cloud)
             });
-            Ok((image, timings))
+            let matrix = fused
+                .then(|| pipeline::scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
+                .transpose()?;
+            Ok(((image, matrix), timings))
         })
         .await?
     };
@@ -439,6 +458,29 @@ async fn query_itdnet(
         .ok_or_else(|| ApiError::internal("the engine returned no descriptor"))?;
     let metrics = state.metrics.clone();
     let map = id.clone();
+    if let Some(matrix) = matrix {
+        let full = Fusion::join(&descriptor, &matrix);
+        let (answer, timings) = core
+            .maps
+            .with(move |maps| {
+                let answer = timings.time(&metrics, Stage::Search, || {
+                    crate::place::query::answer(maps, &map, &fusion, &full, k, None)
+                });
+                (answer, timings)
+            })
+            .await?;
+        let answer = answer.map_err(place_error)?;
+        return Ok(QueryAnswer {
+            map: id,
+            descriptor: answer.descriptor,
+            places: answer.places,
+            is_match: answer.is_match,
+            threshold: answer.threshold,
+            threshold_precision: engine.manifest().fusion_precision,
+            restored: restore,
+            timings_ms: timings.0,
+        });
+    }
     let (hits, timings) = core
         .maps
         .with(move |maps| {

@@ -38,7 +38,10 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
             .map_err(|e| fail(e.to_string()))?
             .map_err(|e| fail(e.to_string()))?
     };
-    let descriptor = match core.engine {
+    // The fused descriptor where the graphs carry its threshold: it answers best
+    // (docs/results.md, held-out world).
+    let descriptor = match &core.engine {
+        Some(engine) if engine.manifest().fusion_threshold.is_some() => Descriptor::ItdnetSc,
         Some(_) => Descriptor::Itdnet,
         None => Descriptor::Scancontext,
     };

@@ -88,3 +88,20 @@ pub fn numbered_scan(i: usize, key: Vec<f32>, descriptor: Option<Vec<f32>>) -> i
         descriptor,
     }
 }
+
+/// A copy of the export in `models` whose manifest carries a fused threshold
+/// (`fusion_threshold`, as scripts/calibrate_fusion.py writes it) at precision 0.95.
+pub fn with_fusion_threshold(models: &std::path::Path, threshold: f64) -> tempfile::TempDir {
+    let copy = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(models).unwrap() {
+        let path = entry.unwrap().path();
+        std::fs::copy(&path, copy.path().join(path.file_name().unwrap())).unwrap();
+    }
+    let path = copy.path().join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    manifest["fusion_threshold"] = threshold.into();
+    manifest["fusion_precision"] = 0.95.into();
+    std::fs::write(&path, manifest.to_string()).unwrap();
+    copy
+}

@@ -699,6 +699,46 @@ fn itdnet_sc_maps_rank_by_both_descriptors_with_the_calibrated_threshold() {
 }
 
 #[test]
+fn first_start_map_is_itdnet_sc_with_calibrated_graphs_and_an_existing_map_keeps_its_own() {
+    let twin = tempfile::tempdir().unwrap();
+    let status = common::itdnet()
+        .args([
+            "simulate", "--world", "kitti", "--seq", "07", "--stride", "200", "--out",
+        ])
+        .arg(twin.path())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let seed = [
+        "--seed-dataset",
+        twin.path().to_str().unwrap(),
+        "--seed-seq",
+        "07",
+    ];
+    let first_map = |data: &std::path::Path, models: &std::path::Path| {
+        let server = Server::start(data, Some(models), &seed);
+        let maps = server.call(Request::new("GET", "/v1/maps")).json();
+        (
+            maps["maps"][0]["descriptor"].clone(),
+            maps["maps"][0]["scans"].clone(),
+        )
+    };
+    let calibrated = common::with_fusion_threshold(&support::tiny_model(), 0.25);
+    let (old, new) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // Graphs without the fused threshold make an itdnet map; calibrated ones an itdnet-sc map.
+    let plain = first_map(&old.path().join("data"), &support::tiny_model());
+    assert_eq!(plain, (json!("itdnet"), json!(6)));
+    let fused = first_map(&new.path().join("data"), calibrated.path());
+    assert_eq!(fused, (json!("itdnet-sc"), json!(6)));
+    // A data folder whose map was made before keeps it as it is under the new graphs.
+    assert_eq!(
+        first_map(&old.path().join("data"), calibrated.path()),
+        plain
+    );
+}
+
+#[test]
 fn sigterm_drains_in_flight_work_and_a_restart_reloads() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");

@@ -52,7 +52,7 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
             None => ScanContext::default().key_dim(),
         },
     );
-    let held = ensure(&core.maps, &seed.map, spec).await?;
+    let (descriptor, held) = ensure(&core.maps, &seed.map, spec).await?;
     if held >= sequence.frames.len() {
         return Ok(());
     }
@@ -84,14 +84,30 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
     Ok(())
 }
 
-/// Creates the map if missing; returns the scans it holds.
-async fn ensure(maps: &MapService, name: &str, spec: MapSpec) -> Result<usize, ServeError> {
+/// Creates the map with `spec` if missing; a map already there keeps its own descriptor (a
+/// data folder made by earlier graphs or an older release is not rebuilt behind its
+/// owner's back). Returns the map's descriptor and the scans it holds.
+async fn ensure(
+    maps: &MapService,
+    name: &str,
+    spec: MapSpec,
+) -> Result<(Descriptor, usize), ServeError> {
     let name = name.to_owned();
-    maps.with(move |maps| {
-        maps.ensure_map(&name, &spec)?;
-        maps.len(&name)
-    })
-    .await
-    .map_err(|e| ServeError::Seed(e.to_string()))?
-    .map_err(ServeError::from)
+    let (held_by, count) = maps
+        .with(move |maps| {
+            let existing = maps.spec(&name).ok().map(|s| s.descriptor.clone());
+            if existing.is_none() {
+                maps.ensure_map(&name, &spec)?;
+            }
+            Ok::<_, crate::map::MapError>((existing.unwrap_or(spec.descriptor), maps.len(&name)?))
+        })
+        .await
+        .map_err(|e| ServeError::Seed(e.to_string()))?
+        .map_err(ServeError::from)?;
+    let descriptor = Descriptor::from_name(&held_by).ok_or_else(|| {
+        ServeError::Seed(format!(
+            "the map's descriptor '{held_by}' is not served here"
+        ))
+    })?;
+    Ok((descriptor, count))
 }

@@ -7,12 +7,13 @@ top-1 place with `match: true` (standard library and the `itdnet` binary only).
 Starts `itdnet serve` on a fresh data folder with the map `kitti-07` seeded from the twin
 (as `make run` does), degrades every `--every`-th scan of the twin with `itdnet weather`, queries
 each with `restore=auto` (or `--restore never`), and prints one line per weather: top-1 is
-itself, match: true, both.
+itself, match: true, both; then the median time of each stage the answers report.
 """
 
 import argparse
 import json
 import socket
+import statistics
 import subprocess
 import tempfile
 import time
@@ -105,6 +106,7 @@ def main() -> None:
             ).stdout.strip()
             print("| weather | queries | top-1 is itself | match: true | both |")
             print("|---|---|---|---|---|")
+            stages: dict[str, list[float]] = {}
             for kind, severity in WEATHERS:
                 itself = matched = both = 0
                 for k, scan in enumerate(scans):
@@ -131,6 +133,8 @@ def main() -> None:
                         )
                         body = degraded.read_bytes()
                     answer = query(base, key, body, args.restore)
+                    for stage, ms in answer["timings_ms"].items():
+                        stages.setdefault(stage, []).append(ms)
                     top = answer["places"][0]["frame_id"] == f"07/{scan.stem}"
                     itself, matched, both = (
                         itself + top,
@@ -143,6 +147,12 @@ def main() -> None:
                     f"| {label} | {n} | {itself / n:.3f} | {matched / n:.3f} | {both / n:.3f} |",
                     flush=True,
                 )
+            medians = {k: statistics.median(v) for k, v in sorted(stages.items())}
+            print(
+                f"\nmap descriptor {answer['descriptor']}; median ms per stage over "
+                f"{len(stages['decode'])} queries: "
+                + ", ".join(f"{k} {v:.1f}" for k, v in medians.items())
+            )
         finally:
             server.terminate()
             server.wait()

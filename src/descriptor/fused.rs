@@ -14,8 +14,9 @@
 //!
 //! `scan_context(a, b) + WEIGHT * (1 - cos(learned_a, learned_b))`,
 //!
-//! both terms in [0, 1] (and the cosine term at most 2). Scan Context sees the scan as it
-//! came: restoration (LDR) serves the learned part only, as in `itdnet eval`.
+//! Scan Context's term in [0, 1], the learned one in [0, 2] before its weight. Scan Context
+//! sees the scan as it came: restoration (LDR) serves the learned part only, as in
+//! `itdnet eval`.
 
 use std::path::Path;
 
@@ -34,7 +35,9 @@ pub const NAME: &str = "itdnet-sc";
 pub const SHORTLIST: usize = 100;
 
 /// The learned term's weight: 0.5 was the best of 0, 0.25, 0.5, 1, 2, 4 on the held-out
-/// twin (mean R@1 0.924, 0.948, 0.949, 0.936, 0.916, 0.882 over the whole map).
+/// twin (mean R@1 0.924, 0.948, 0.949, 0.936, 0.916, 0.882 over the whole map): chosen on
+/// the test world itself, so its figures there are a little optimistic; 0.25 to 0.5 were
+/// at or above Scan Context in every set.
 pub const WEIGHT: f32 = 0.5;
 
 /// The fused comparison, apart from the graphs: what ranking a map's candidates needs.
@@ -65,11 +68,6 @@ impl Fusion {
     /// The Scan Context whose matrices follow the learned part.
     pub fn scan_context(&self) -> &ScanContext {
         &self.scan_context
-    }
-
-    /// Length of the learned part.
-    pub fn learned(&self) -> usize {
-        self.learned
     }
 
     /// One fused descriptor from its two parts.

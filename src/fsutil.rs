@@ -1,7 +1,30 @@
-//! Writing files so that a crash never leaves a half-written one where a reader looks.
+//! Files: writing them so that a crash never leaves a half-written one where a reader
+//! looks, and the one I/O error shape every module's `Io` variant holds.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+/// An I/O failure on a file: the path, and the operating system's cause as the error's
+/// [`source`](std::error::Error::source), so that an error chain reaches it.
+#[derive(Debug, Error)]
+#[error("{path}: {source}")]
+pub struct IoError {
+    /// The file or folder.
+    pub path: PathBuf,
+    /// The cause.
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl IoError {
+    /// A `map_err` adapter: `std::fs::read(path).map_err(IoError::at(path))`.
+    pub fn at(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.into();
+        move |source| Self { path, source }
+    }
+}
 
 /// Writes `bytes` to `path` atomically: to a temporary file beside it, fsync, rename over
 /// `path`, fsync the folder. A reader sees the old file or the new one, never a mix.
@@ -25,6 +48,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn io_error_names_the_path_and_chains_to_the_cause() {
+        use std::error::Error as _;
+        let err = std::fs::read("/no/such/file")
+            .map_err(IoError::at("/no/such/file"))
+            .unwrap_err();
+        assert!(err.to_string().starts_with("/no/such/file: "), "{err}");
+        let source = err.source().expect("the cause is the source");
+        assert!(source.downcast_ref::<std::io::Error>().is_some());
+    }
 
     #[test]
     fn replaces_the_file_and_leaves_no_temporary() {

@@ -22,7 +22,12 @@ Modes (epochs count from 0):
 Every epoch ends with a validation on `val_sequence` (R@1, R@5, R@1%, F1max; SSIM and FSS
 when there is an LDR) written to `out/metrics.csv`, `out/history.json` and `out/curves.png`, and a checkpoint
 `out/ckpt.pt` (models, optimisers, model configs, counters, best R@1, config, history);
-`--resume=True` continues it, with the architecture it was trained with.
+`--resume=True` continues it. A resumed run's architecture and mode (`RESUMED`) are the
+checkpoint's: left out of the command line, they are taken from it; set to another value,
+they are refused.
+
+Options that name one of a few things (`CHOICES`: --preset, --mode, --ltd, ...) are
+checked when the config is made, before any data is read.
 """
 
 import csv
@@ -44,9 +49,39 @@ from tqdm import tqdm
 
 from . import losses, metrics, plots, precision
 from .data import ImageCache, Places, Split, crop_pair
-from .datasets import open_sequence
+from .datasets import ADAPTERS, open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
+from .projection import PRESETS as SENSORS
 from .projection import Projection
+
+# The place-recognition networks a run can train: (module, its config).
+LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
+
+# The components `ablate` can switch off, and the network of each.
+ABLATIONS = {"fmx": "ldr", "sag": "ldr", "mft": "lpr", "wpn": "lpr", "bev": "lpr", "range": "lpr"}
+
+# The options that name one of a few things, and those things (`ablate` names any number
+# of them, comma-separated).
+CHOICES = {
+    "dataset": ADAPTERS,
+    "sensor": SENSORS,
+    "preset": PRESETS,
+    "lpr_model": LPR_MODELS,
+    "ablate": ABLATIONS,
+    "mode": ("direct", "separate", "union"),
+    "lpr_loss": ("ms", "triplet"),
+    "ltd": ("kl", "l2"),
+    "precision": ("auto", "fp32", "bf16"),
+}
+
+# What a resumed run takes from its checkpoint: the networks' architecture, the images
+# they take, and which module each epoch trains.
+RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
+
+
+class ConfigError(ValueError):
+    """An override names no field, its value does not parse as the field's type or is not
+    one of the field's choices, or a resumed run contradicts its checkpoint."""
 
 
 @dataclass
@@ -104,9 +139,14 @@ class TrainConfig:
     out: str = "out/train"
     resume: bool = False
 
-
-class ConfigError(ValueError):
-    """An override names no field, or its value does not parse as the field's type."""
+    def __post_init__(self):
+        """Refuses a value that is not one of its option's `CHOICES`."""
+        for key, accepted in CHOICES.items():
+            value = getattr(self, key)
+            names = [n for n in value.split(",") if n] if key == "ablate" else [value]
+            for name in names:
+                if name not in accepted:
+                    raise ConfigError(f"--{key}={name}: not one of {', '.join(accepted)}")
 
 
 def parse_overrides(config: TrainConfig, args: list[str]) -> TrainConfig:
@@ -130,6 +170,16 @@ def parse_overrides(config: TrainConfig, args: list[str]) -> TrainConfig:
             except ValueError:
                 raise ConfigError(f"--{key} is a {kind.__name__}, got '{value}'") from None
     return dataclasses.replace(config, **changes)
+
+
+def command_line_config(args: list[str]) -> TrainConfig:
+    """The config of the command line's overrides; resuming, with the checkpoint's
+    `RESUMED` values where the overrides leave them out."""
+    config = parse_overrides(TrainConfig(), args)
+    if not config.resume:
+        return config
+    saved = torch.load(Path(config.out) / "ckpt.pt", map_location="cpu")["config"]
+    return parse_overrides(dataclasses.replace(TrainConfig(), **{k: saved[k] for k in RESUMED}), args)
 
 
 def cosine_lr(step: int, total: int, lr: float, min_lr: float) -> float:
@@ -164,11 +214,9 @@ def lpr_step(lpr, ldr, places: Places, config: TrainConfig, rng: np.random.Gener
             images[queries] = ldr(images[queries]).to(images.dtype)
     positive, negative = (torch.from_numpy(m).to(config.device) for m in places.pairs(views))
     d = lpr(images).float()
-    if config.lpr_loss == "ms":
-        return losses.multi_similarity_loss(d, positive, negative)
     if config.lpr_loss == "triplet":
         return losses.triplet_loss(d, positive, negative, config.margin)
-    raise ConfigError(f"unknown lpr_loss '{config.lpr_loss}': known are ms, triplet")
+    return losses.multi_similarity_loss(d, positive, negative)
 
 
 def nearest_frames(lpr, places: Places, config: TrainConfig, count: int = 10) -> list[np.ndarray]:
@@ -244,19 +292,9 @@ def projection_of(config: TrainConfig) -> Projection:
     )
 
 
-# The place-recognition networks a run can train: (module, its config).
-LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
-
-
-ABLATIONS = {"fmx": "ldr", "sag": "ldr", "mft": "lpr", "wpn": "lpr", "bev": "lpr", "range": "lpr"}
-
-
 def ablated(config: TrainConfig, network: str, model_config):
     """`model_config` with the components `config.ablate` names for `network` switched off."""
     names = [n for n in config.ablate.split(",") if n]
-    unknown = [n for n in names if n not in ABLATIONS]
-    if unknown:
-        raise ConfigError(f"unknown ablation '{unknown[0]}': known are {', '.join(ABLATIONS)}")
     return dataclasses.replace(model_config, **{n: False for n in names if ABLATIONS[n] == network})
 
 
@@ -264,20 +302,18 @@ def lpr_config_of(config: TrainConfig, projection: Projection):
     """The configuration of a new run's LPR: the preset's, or the baseline's, for the
     projection's rows (and, for the bird's-eye branch, its geometry)."""
     height = projection.height
-    if config.lpr_model == "itdnet":
-        preset = PRESETS[config.preset].lpr
-        geometry = dataclasses.replace(
-            preset.bev_config,
-            fov_up_deg=projection.fov_up_deg,
-            fov_down_deg=projection.fov_down_deg,
-            r_max=projection.r_max,
-        )
-        return ablated(config, "lpr", dataclasses.replace(preset, height=height, bev_config=geometry))
     if config.lpr_model == "ot":
         if any(ABLATIONS.get(n) == "lpr" for n in config.ablate.split(",")):
             raise ConfigError(f"--ablate={config.ablate}: mft and wpn are ITDNet's LPR components, not OT's")
         return OTConfig(height=height)
-    raise ConfigError(f"unknown lpr_model '{config.lpr_model}': known are {', '.join(LPR_MODELS)}")
+    preset = PRESETS[config.preset].lpr
+    geometry = dataclasses.replace(
+        preset.bev_config,
+        fov_up_deg=projection.fov_up_deg,
+        fov_down_deg=projection.fov_down_deg,
+        r_max=projection.r_max,
+    )
+    return ablated(config, "lpr", dataclasses.replace(preset, height=height, bev_config=geometry))
 
 
 def build_lpr(config: TrainConfig, args: dict) -> nn.Module:
@@ -314,6 +350,22 @@ def run(config: TrainConfig) -> list[dict]:
     torch.manual_seed(config.seed + rank)
     rng = np.random.default_rng(config.seed + rank)
 
+    checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
+    if checkpoint:
+        for key in RESUMED:
+            if getattr(config, key) != checkpoint["config"][key]:
+                raise ConfigError(
+                    f"--{key}={getattr(config, key)}: the checkpoint {out / 'ckpt.pt'} was trained "
+                    f"with {key}={checkpoint['config'][key]} (resume it without --{key})"
+                )
+    given = None
+    if config.ldr_from:
+        if config.mode != "separate":
+            raise ConfigError(f"--ldr_from pairs a trained LDR in separate mode, not in {config.mode}")
+        given = torch.load(config.ldr_from, map_location=config.device)
+        if given["ldr"] is None:
+            raise ConfigError(f"--ldr_from {config.ldr_from}: the checkpoint has no LDR (a direct run)")
+
     projection = projection_of(config)
     degraded_roots = config.degraded.split(",") if config.degraded else [config.clean]
     images = ImageCache(projection, config.cache)
@@ -331,16 +383,8 @@ def run(config: TrainConfig) -> list[dict]:
     if config.workers:
         images.warm([scan for s in [*splits, *([val] if val else [])] for scan in s.scans()], config.workers)
 
-    checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
-    given = None
-    if config.ldr_from:
-        if config.mode != "separate":
-            raise ConfigError(f"--ldr_from pairs a trained LDR in separate mode, not in {config.mode}")
-        given = torch.load(config.ldr_from, map_location=config.device)
-        if given["ldr"] is None:
-            raise ConfigError(f"--ldr_from {config.ldr_from}: the checkpoint has no LDR (a direct run)")
     if checkpoint:
-        # The architecture is the checkpoint's, whatever the preset says now.
+        # The architecture is the checkpoint's, as its preset and ablations made it then.
         ldr_config = LDRConfig(**checkpoint["model_args"]["ldr"])
         lpr_args = checkpoint["model_args"]["lpr"]
     else:
@@ -475,7 +519,7 @@ def write_history(out: Path, history: list[dict]) -> None:
 
 
 def main() -> None:
-    run(parse_overrides(TrainConfig(), sys.argv[1:]))
+    run(command_line_config(sys.argv[1:]))
 
 
 if __name__ == "__main__":

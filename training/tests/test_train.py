@@ -2,6 +2,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,13 +17,17 @@ from itdnet_training.losses import reconstruction_loss
 from itdnet_training.models import LDR, LPR, PRESETS, OverlapTransformer
 from itdnet_training.projection import Projection
 from itdnet_training.train import (
+    CHOICES,
+    RESUMED,
     ConfigError,
     TrainConfig,
     ablated,
+    command_line_config,
     cosine_lr,
     epoch_kind,
     load_checkpoint,
     lpr_config_of,
+    main,
     parse_overrides,
     projection_of,
     run,
@@ -68,6 +73,20 @@ def test_overrides_are_checked_against_the_defaults_types():
             parse_overrides(TrainConfig(), args)
 
 
+@pytest.mark.parametrize("key", list(CHOICES))
+def test_a_value_that_is_not_one_of_an_options_choices_is_refused_before_any_data_is_read(
+    tmp_path, monkeypatch, key
+):
+    # No data at --clean: reading any would fail otherwise.
+    monkeypatch.setattr(
+        sys, "argv", ["train", f"--clean={tmp_path / 'none'}", f"--out={tmp_path}", f"--{key}=nope"]
+    )
+    message = f"--{key}=nope: not one of {', '.join(CHOICES[key])}"
+    with pytest.raises(ConfigError, match=f"^{re.escape(message)}$"):
+        main()
+    assert not any(tmp_path.iterdir())
+
+
 def test_learning_rate_is_a_cosine_of_the_step_and_modes_alternate_as_algorithm_1():
     assert cosine_lr(0, 100, 1e-4, 1e-6) == pytest.approx(1e-4)
     assert cosine_lr(50, 100, 1e-4, 1e-6) == pytest.approx((1e-4 + 1e-6) / 2)
@@ -100,8 +119,8 @@ def test_ablations_switch_off_the_named_components_and_unknown_names_are_errors(
     lpr = lpr_config_of(config, Projection.preset("hdl64"))
     assert (ldr.fmx, ldr.sag, lpr.mft, lpr.wpn, lpr.bev) == (False, True, True, False, True)
     assert lpr_config_of(TrainConfig(ablate="bev"), Projection.preset("hdl64")).bev is False
-    with pytest.raises(ConfigError, match="unknown ablation 'ddm'"):
-        ablated(TrainConfig(ablate="ddm"), "ldr", PRESETS["small"].ldr)
+    with pytest.raises(ConfigError, match="--ablate=ddm: not one of fmx, sag, mft"):
+        TrainConfig(ablate="fmx,ddm")
     with pytest.raises(ConfigError, match="not OT's"):
         lpr_config_of(TrainConfig(ablate="mft", lpr_model="ot"), Projection.preset("hdl64"))
 
@@ -199,5 +218,37 @@ def test_overlaptransformer_baseline_trains_and_reloads_from_its_checkpoint(tmp_
     assert ldr is None and isinstance(lpr, OverlapTransformer) and loaded.lpr_model == "ot"
     saved = torch.load(tmp_path / "ckpt.pt")["lpr"]
     assert all(torch.equal(v, saved[k]) for k, v in lpr.state_dict().items())
-    with pytest.raises(ConfigError, match="unknown lpr_model 'vgg'"):
-        run(dataclasses.replace(config, lpr_model="vgg"))
+
+
+def test_resuming_takes_the_architecture_and_mode_from_the_checkpoint(tmp_path):
+    # A checkpoint of its config alone: what the command line reads of it.
+    saved = TrainConfig(
+        mode="direct", lpr_model="ot", preset="tiny", ablate="fmx", rows=64, out=str(tmp_path)
+    )
+    torch.save({"config": dataclasses.asdict(saved)}, tmp_path / "ckpt.pt")
+    config = command_line_config([f"--out={tmp_path}", "--resume=True", "--epochs=3", "--mode=direct"])
+    assert all(getattr(config, key) == getattr(saved, key) for key in RESUMED) and config.epochs == 3
+    assert command_line_config([f"--out={tmp_path}"]).mode == "union"  # not resuming: the defaults
+
+
+def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_those_flags_continues(
+    tmp_path, monkeypatch, tiny_kitti
+):
+    config = tiny_config(tiny_kitti, tmp_path, mode="direct", epochs=1, steps=1)
+    run(config)
+    # The command line of the tiny run, without what the checkpoint fixes, two epochs now.
+    common = [
+        f"--{f.name}={getattr(config, f.name)}" for f in dataclasses.fields(config) if f.name not in RESUMED
+    ]
+    resume = [*common, "--epochs=2", "--resume=True"]
+    for key, value, saved in [("mode", "union", "direct"), ("lpr_model", "ot", "itdnet"), ("rows", 64, 16)]:
+        monkeypatch.setattr(sys, "argv", ["train", *resume, f"--{key}={value}"])
+        message = f"--{key}={value}: the checkpoint {tmp_path / 'ckpt.pt'} was trained with {key}={saved}"
+        with pytest.raises(ConfigError, match=f"^{re.escape(message)} \\(resume it without --{key}\\)$"):
+            main()
+    monkeypatch.setattr(sys, "argv", ["train", *resume])
+    main()
+    history = json.loads((tmp_path / "history.json").read_text())
+    assert [r["trained"] for r in history] == ["lpr", "lpr"] and "ssim" not in history[-1]
+    resumed = torch.load(tmp_path / "ckpt.pt")
+    assert resumed["ldr"] is None and resumed["config"]["preset"] == "tiny" and resumed["steps"]["lpr"] == 2

@@ -25,6 +25,7 @@ use super::scancontext::ScanContext;
 use super::{Comparison, Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::model::engine::EngineError;
+use crate::model::manifest::Manifest;
 use crate::model::runtime::SessionConfig;
 
 /// The name maps record.
@@ -46,6 +47,7 @@ pub struct Fusion {
     scan_context: ScanContext,
     learned: usize,
     threshold: Option<f32>,
+    precision: Option<f32>,
 }
 
 impl Fusion {
@@ -57,12 +59,29 @@ impl Fusion {
             scan_context: ScanContext::default(),
             learned,
             threshold,
+            precision: None,
         }
     }
 
-    /// The graphs' fusion: their descriptor length and calibrated threshold.
-    pub fn of(manifest: &crate::model::manifest::Manifest) -> Self {
-        Self::new(manifest.descriptor_size, manifest.fusion_threshold)
+    /// The graphs' fusion: their descriptor length, and the calibrated threshold with its
+    /// precision where the manifest has them.
+    pub fn of(manifest: &Manifest) -> Self {
+        Self {
+            precision: manifest.fusion_precision,
+            ..Self::new(manifest.descriptor_size, manifest.fusion_threshold)
+        }
+    }
+
+    /// [`Fusion::of`] graphs whose manifest holds the fused threshold, as a map's queries
+    /// need it; `models` names the graphs in the refusal.
+    pub fn calibrated(manifest: &Manifest, models: &str) -> Result<Self, FusedError> {
+        let fusion = Self::of(manifest);
+        match fusion.threshold {
+            Some(_) => Ok(fusion),
+            None => Err(FusedError::Uncalibrated {
+                models: models.to_owned(),
+            }),
+        }
     }
 
     /// The Scan Context whose matrices follow the learned part.
@@ -129,7 +148,7 @@ pub enum FusedError {
     /// The manifest has no threshold for the fused distance.
     #[error(
         "{models}: the manifest has no match threshold for '{NAME}' (`fusion_threshold`); \
-         calibrate one with scripts/calibrate_fusion.sh"
+         calibrate one with scripts/calibrate_fusion.py"
     )]
     Uncalibrated {
         /// The export folder.
@@ -141,12 +160,7 @@ impl Fused {
     /// Loads the export in `models`; its manifest must hold the fused threshold.
     pub fn load(models: &Path, config: &SessionConfig, restore: bool) -> Result<Self, FusedError> {
         let net = Itdnet::load(models, config, restore)?;
-        let fusion = Fusion::of(net.engine().manifest());
-        if fusion.threshold.is_none() {
-            return Err(FusedError::Uncalibrated {
-                models: models.display().to_string(),
-            });
-        }
+        let fusion = Fusion::calibrated(net.engine().manifest(), &models.display().to_string())?;
         Ok(Self { net, fusion })
     }
 }
@@ -173,6 +187,10 @@ impl Rank for Fusion {
     fn rerank_depth(&self) -> usize {
         SHORTLIST
     }
+
+    fn threshold_precision(&self) -> Option<f32> {
+        self.precision
+    }
 }
 
 impl Rank for Fused {
@@ -193,7 +211,11 @@ impl Rank for Fused {
     }
 
     fn rerank_depth(&self) -> usize {
-        SHORTLIST
+        self.fusion.rerank_depth()
+    }
+
+    fn threshold_precision(&self) -> Option<f32> {
+        self.fusion.threshold_precision()
     }
 }
 

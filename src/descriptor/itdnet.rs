@@ -14,6 +14,7 @@ use super::{Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::lidar::projection::RangeImage;
 use crate::model::engine::{Engine, EngineError};
+use crate::model::manifest::Manifest;
 use crate::model::runtime::SessionConfig;
 
 /// The name maps record.
@@ -29,9 +30,46 @@ pub fn euclidean(index_distance: f32) -> f32 {
     (2.0 * index_distance).max(0.0).sqrt()
 }
 
+/// How ITDNet descriptors rank, apart from the graphs: the map index's order, on the
+/// euclidean distance of the manifest's threshold.
+#[derive(Clone, Copy, Debug)]
+pub struct Ranking {
+    threshold: f32,
+    precision: Option<f32>,
+}
+
+impl Ranking {
+    /// The ranking of graphs with this manifest.
+    pub fn of(manifest: &Manifest) -> Self {
+        Self {
+            threshold: manifest.match_threshold,
+            precision: manifest.match_precision,
+        }
+    }
+}
+
+impl Rank for Ranking {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+
+    fn distance_from_index(&self, index_distance: f32) -> f32 {
+        euclidean(index_distance)
+    }
+
+    fn threshold(&self) -> f32 {
+        self.threshold
+    }
+
+    fn threshold_precision(&self) -> Option<f32> {
+        self.precision
+    }
+}
+
 /// The ITDNet engine as a descriptor.
 pub struct Itdnet {
     engine: Engine,
+    ranking: Ranking,
     restore: bool,
 }
 
@@ -40,15 +78,16 @@ impl Itdnet {
     /// `restore`, [`Describe`] passes each image through the LDR before the LPR (weather
     /// queries); without, the LPR alone describes it (the clean map, and the Direct mode).
     pub fn load(models: &Path, config: &SessionConfig, restore: bool) -> Result<Self, EngineError> {
-        Ok(Self {
-            engine: Engine::load(models, config)?,
-            restore,
-        })
+        Ok(Self::from_engine(Engine::load(models, config)?, restore))
     }
 
     /// Wraps an engine already loaded.
     pub fn from_engine(engine: Engine, restore: bool) -> Self {
-        Self { engine, restore }
+        Self {
+            ranking: Ranking::of(engine.manifest()),
+            engine,
+            restore,
+        }
     }
 
     /// Whether [`Describe`] restores images before describing them.
@@ -116,11 +155,15 @@ impl Rank for Itdnet {
     }
 
     fn distance_from_index(&self, index_distance: f32) -> f32 {
-        euclidean(index_distance)
+        self.ranking.distance_from_index(index_distance)
     }
 
     fn threshold(&self) -> f32 {
-        self.engine.manifest().match_threshold
+        self.ranking.threshold()
+    }
+
+    fn threshold_precision(&self) -> Option<f32> {
+        self.ranking.threshold_precision()
     }
 }
 

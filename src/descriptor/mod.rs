@@ -16,9 +16,10 @@ use thiserror::Error;
 
 use crate::lidar::points::PointCloud;
 use crate::model::engine::EngineError;
+use crate::model::manifest::Manifest;
 use crate::model::runtime::SessionConfig;
 
-/// The descriptors [`by_name`] knows.
+/// The descriptors [`by_name`] and [`Kind`] know.
 pub const KNOWN: &str = "scancontext, itdnet, itdnet-sc";
 
 /// Why a scan could not be described.
@@ -100,6 +101,11 @@ pub trait Rank {
     fn rerank_depth(&self) -> usize {
         0
     }
+
+    /// The held-out precision [`Rank::threshold`] was calibrated at, when it was.
+    fn threshold_precision(&self) -> Option<f32> {
+        None
+    }
 }
 
 /// A scan descriptor: a size, scan to vector, and how its vectors rank ([`Rank`]).
@@ -133,40 +139,110 @@ pub struct DescriptorOptions {
     pub restore: bool,
 }
 
+/// The descriptors a map can be built with: the one place their names are matched.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Scan Context (no graphs).
+    ScanContext,
+    /// The ITDNet graphs (LPR, after the LDR for weather queries).
+    Itdnet,
+    /// Both, fused ([`fused`]).
+    Fused,
+}
+
+impl Kind {
+    /// The name a map's spec records.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::ScanContext => scancontext::NAME,
+            Kind::Itdnet => itdnet::NAME,
+            Kind::Fused => fused::NAME,
+        }
+    }
+
+    /// The descriptor of this name.
+    pub fn from_name(name: &str) -> Result<Self, DescribeError> {
+        match name {
+            scancontext::NAME => Ok(Kind::ScanContext),
+            itdnet::NAME => Ok(Kind::Itdnet),
+            fused::NAME => Ok(Kind::Fused),
+            _ => Err(DescribeError::Unknown {
+                name: name.to_owned(),
+                known: KNOWN,
+            }),
+        }
+    }
+
+    /// Whether it runs the graphs.
+    pub fn is_learned(self) -> bool {
+        self != Kind::ScanContext
+    }
+
+    /// Whether its descriptor holds a Scan Context matrix.
+    pub fn has_scan_context(self) -> bool {
+        self != Kind::Itdnet
+    }
+
+    /// The graphs' manifest, which a learned descriptor cannot do without.
+    fn graphs(self, manifest: Option<&Manifest>) -> Result<Option<&Manifest>, DescribeError> {
+        match manifest {
+            None if self.is_learned() => Err(DescribeError::ModelsRequired {
+                name: self.name().to_owned(),
+            }),
+            manifest => Ok(manifest),
+        }
+    }
+
+    /// How its descriptors rank, for graphs with this manifest (`None`: no graphs). The
+    /// fused descriptor needs a calibrated threshold.
+    pub fn ranking(
+        self,
+        manifest: Option<&Manifest>,
+    ) -> Result<Box<dyn Rank + Send + Sync>, DescribeError> {
+        let manifest = self.graphs(manifest)?;
+        Ok(match (self, manifest) {
+            (Kind::Itdnet, Some(m)) => Box::new(itdnet::Ranking::of(m)),
+            (Kind::Fused, Some(m)) => Box::new(fused::Fusion::calibrated(m, "the graphs")?),
+            _ => Box::new(scancontext::ScanContext::default()),
+        })
+    }
+
+    /// The length of the keys its map indexes.
+    pub fn key_dim(self, manifest: Option<&Manifest>) -> Result<usize, DescribeError> {
+        Ok(match self.graphs(manifest)? {
+            Some(m) if self.is_learned() => m.descriptor_size,
+            _ => scancontext::ScanContext::default().key_dim(),
+        })
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Kind {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        Kind::from_name(&name).map_err(serde::de::Error::custom)
+    }
+}
+
 /// The descriptor of this name (a map's recorded one, or the user's choice).
 pub fn by_name(
     name: &str,
     options: &DescriptorOptions,
 ) -> Result<Box<dyn Describe + Send>, DescribeError> {
-    match name {
-        scancontext::NAME => Ok(Box::new(scancontext::ScanContext::default())),
-        itdnet::NAME | fused::NAME => {
-            let models =
-                options
-                    .models
-                    .as_deref()
-                    .ok_or_else(|| DescribeError::ModelsRequired {
-                        name: name.to_owned(),
-                    })?;
-            Ok(if name == fused::NAME {
-                Box::new(fused::Fused::load(
-                    models,
-                    &options.session,
-                    options.restore,
-                )?)
-            } else {
-                Box::new(itdnet::Itdnet::load(
-                    models,
-                    &options.session,
-                    options.restore,
-                )?)
-            })
+    let kind = Kind::from_name(name)?;
+    let models = match (kind, options.models.as_deref()) {
+        (Kind::ScanContext, _) => return Ok(Box::new(scancontext::ScanContext::default())),
+        (_, None) => {
+            return Err(DescribeError::ModelsRequired {
+                name: name.to_owned(),
+            });
         }
-        _ => Err(DescribeError::Unknown {
-            name: name.to_owned(),
-            known: KNOWN,
-        }),
-    }
+        (_, Some(models)) => models,
+    };
+    let (session, restore) = (&options.session, options.restore);
+    Ok(match kind {
+        Kind::Fused => Box::new(fused::Fused::load(models, session, restore)?),
+        _ => Box::new(itdnet::Itdnet::load(models, session, restore)?),
+    })
 }
 
 /// Describes clouds in parallel with a descriptor that needs no mutable state per scan;

@@ -15,7 +15,7 @@ use super::PlaceError;
 use crate::descriptor::{self, Describe, DescriptorOptions};
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Limits;
-use crate::map::{IndexSpec, MapSpec, Maps, Place, Scan};
+use crate::map::{IndexSpec, MapSpec, Maps, Place};
 
 /// How to build.
 #[derive(Clone, Debug)]
@@ -108,7 +108,6 @@ pub fn build_from_kitti(
                     cause,
                 })?;
         for (frame, descriptor) in chunk.iter().zip(descriptors) {
-            let key = describer.key(&descriptor);
             let place = Place {
                 frame_id: format!("{seq}/{:06}", frame.index),
                 sequence: seq.to_owned(),
@@ -116,11 +115,7 @@ pub fn build_from_kitti(
                 timestamp: frame.timestamp,
                 pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
             };
-            scans.push(Scan {
-                place,
-                descriptor: (key != descriptor).then_some(descriptor),
-                key,
-            });
+            scans.push(super::map_scan(place, descriptor, &*describer));
         }
         bar.inc(chunk.len() as u64);
     }

@@ -8,10 +8,21 @@ pub mod query;
 
 use thiserror::Error;
 
-use crate::descriptor::DescribeError;
+use crate::descriptor::{DescribeError, Rank};
 use crate::lidar::kitti::KittiError;
 use crate::lidar::points::PointsError;
-use crate::map::MapError;
+use crate::map::{MapError, Place, Scan};
+
+/// A described scan as a map stores it: the index's key, and the whole descriptor where
+/// the key is not all of it (a query re-ranks with it).
+pub fn map_scan(place: Place, descriptor: Vec<f32>, rank: &dyn Rank) -> Scan {
+    let key = rank.key(&descriptor);
+    Scan {
+        place,
+        descriptor: (key != descriptor).then_some(descriptor),
+        key,
+    }
+}
 
 /// Why a map could not be built or queried.
 #[derive(Debug, Error)]
@@ -28,6 +39,7 @@ pub enum PlaceError {
         /// The scan.
         scan: String,
         /// The cause.
+        #[source]
         cause: DescribeError,
     },
     /// The descriptor is unknown.

@@ -42,6 +42,9 @@ pub struct Answer {
     pub descriptor: String,
     /// The match threshold applied to the top distance.
     pub threshold: f32,
+    /// The held-out precision the threshold was calibrated at, when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub threshold_precision: Option<f32>,
     /// Whether the nearest place is within the threshold.
     #[serde(rename = "match")]
     pub is_match: bool,
@@ -113,11 +116,16 @@ pub fn answer(
     // Stable: without re-ranking the index's order stands.
     places.sort_by(|a, b| a.distance.total_cmp(&b.distance));
     places.truncate(k);
-    let threshold = threshold.unwrap_or_else(|| describer.threshold());
+    // A threshold given in place of the calibrated one has no stated precision.
+    let (threshold, threshold_precision) = match threshold {
+        Some(given) => (given, None),
+        None => (describer.threshold(), describer.threshold_precision()),
+    };
     Ok(Answer {
         map: map.to_owned(),
         descriptor: describer.name().to_owned(),
         threshold,
+        threshold_precision,
         is_match: places.first().is_some_and(|p| p.distance <= threshold),
         places,
     })

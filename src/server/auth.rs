@@ -125,7 +125,6 @@ impl Keys {
             ))
             .with_field("authorization"));
         }
-        tracing::Span::current().record("key", record.name.as_str());
         Ok(Caller::Key(record.name.clone()))
     }
 }

@@ -154,6 +154,11 @@ impl ApiError {
         self.status
     }
 
+    /// The request field the error is about, if one.
+    pub fn field(&self) -> Option<&str> {
+        self.field.as_deref()
+    }
+
     /// The error code (`bad_request`, `overloaded`, ...), for logs and metrics.
     pub fn code(&self) -> &'static str {
         self.code

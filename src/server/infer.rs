@@ -52,13 +52,56 @@ pub struct Output {
     pub batch: usize,
 }
 
+/// What the server needs of the graphs: what they were exported with, and a queue that
+/// runs work on images. [`InferenceQueue`] is the real one; a router test may bring a fake.
+pub trait Graphs: Send + Sync {
+    /// The graphs' manifest.
+    fn manifest(&self) -> &Manifest;
+
+    /// The projection the graphs take their images from.
+    fn projection(&self) -> &Projection;
+
+    /// Queues `work` on `images`: 503 at once when the queue is full.
+    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError>;
+
+    /// Jobs waiting now.
+    fn depth(&self) -> usize;
+}
+
+impl dyn Graphs {
+    /// Runs `work` on `images` and waits for the answer.
+    pub async fn run(&self, images: Vec<RangeImage>, work: Work) -> Result<Output, ApiError> {
+        self.submit(images, work)?.output().await
+    }
+}
+
+/// A queued job's answer to come.
+pub struct Pending(oneshot::Receiver<Result<Output, String>>);
+
+impl Pending {
+    /// An answer already known (a fake engine's).
+    pub fn ready(result: Result<Output, String>) -> Self {
+        let (reply, answer) = oneshot::channel();
+        let _ = reply.send(result);
+        Self(answer)
+    }
+
+    /// Waits for the answer: a failed job is a 500 with its message.
+    pub async fn output(self) -> Result<Output, ApiError> {
+        match self.0.await {
+            Ok(Ok(output)) => Ok(output),
+            Ok(Err(message)) => Err(ApiError::internal(message)),
+            Err(_) => Err(ApiError::internal("the inference thread dropped a job")),
+        }
+    }
+}
+
 /// The sending side of the engine's queue, and what the engine was loaded with.
-#[derive(Clone)]
 pub struct InferenceQueue {
     sender: mpsc::Sender<Job>,
     capacity: usize,
-    manifest: Arc<Manifest>,
-    projection: Arc<Projection>,
+    manifest: Manifest,
+    projection: Projection,
 }
 
 impl InferenceQueue {
@@ -71,8 +114,8 @@ impl InferenceQueue {
         metrics: Arc<Metrics>,
     ) -> std::io::Result<Self> {
         let (sender, receiver) = mpsc::channel(capacity.max(1));
-        let manifest = Arc::new(engine.manifest().clone());
-        let projection = Arc::new(engine.projection().clone());
+        let manifest = engine.manifest().clone();
+        let projection = engine.projection().clone();
         std::thread::Builder::new()
             .name("itdnet-inference".into())
             .spawn(move || run_worker(engine, receiver, max_batch.max(1), &metrics))?;
@@ -83,19 +126,18 @@ impl InferenceQueue {
             projection,
         })
     }
+}
 
-    /// The graphs' manifest.
-    pub fn manifest(&self) -> &Manifest {
+impl Graphs for InferenceQueue {
+    fn manifest(&self) -> &Manifest {
         &self.manifest
     }
 
-    /// The projection the graphs take their images from.
-    pub fn projection(&self) -> &Projection {
+    fn projection(&self) -> &Projection {
         &self.projection
     }
 
-    /// Runs `work` on `images`: 503 at once when the queue is full.
-    pub async fn run(&self, images: Vec<RangeImage>, work: Work) -> Result<Output, ApiError> {
+    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError> {
         let (reply, answer) = oneshot::channel();
         self.sender
             .try_send(Job {
@@ -109,15 +151,10 @@ impl InferenceQueue {
                     ApiError::unavailable("the inference thread has stopped")
                 }
             })?;
-        match answer.await {
-            Ok(Ok(output)) => Ok(output),
-            Ok(Err(message)) => Err(ApiError::internal(message)),
-            Err(_) => Err(ApiError::internal("the inference thread dropped a job")),
-        }
+        Ok(Pending(answer))
     }
 
-    /// Jobs waiting now.
-    pub fn depth(&self) -> usize {
+    fn depth(&self) -> usize {
         self.capacity - self.sender.capacity()
     }
 }

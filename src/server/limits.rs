@@ -10,13 +10,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-use axum::extract::{Request, State};
-use axum::middleware::Next;
-use axum::response::{IntoResponse, Response};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::error::ApiError;
-use super::state::AppState;
 
 /// The server's limits.
 #[derive(Clone, Debug)]
@@ -105,25 +101,6 @@ impl Gate {
     /// Requests waiting now.
     pub fn waiting(&self) -> usize {
         self.waiting.load(Ordering::Relaxed)
-    }
-}
-
-/// The middleware of the heavy routes: a slot from the gate, then the handler, all
-/// within the request's deadline (504 past it). A timed-out upload may still commit:
-/// it is idempotent by frame id, so the client's retry is safe.
-pub async fn guard(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let work = async {
-        let _slot = state.gate.enter().await?;
-        Ok::<_, ApiError>(next.run(request).await)
-    };
-    match tokio::time::timeout(state.limits.timeout, work).await {
-        Ok(Ok(response)) => response,
-        Ok(Err(e)) => e.into_response(),
-        Err(_) => ApiError::timeout(format!(
-            "the request ran past its deadline of {} s",
-            state.limits.timeout.as_secs_f64()
-        ))
-        .into_response(),
     }
 }
 

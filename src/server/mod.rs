@@ -13,6 +13,7 @@
 
 pub mod auth;
 pub mod error;
+pub mod extract;
 pub mod infer;
 pub mod keys;
 pub mod limits;
@@ -30,8 +31,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use axum::Router;
-use axum::extract::DefaultBodyLimit;
-use axum::middleware::from_fn_with_state;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::middleware::{Next, from_fn_with_state};
+use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use thiserror::Error;
 use tokio::net::TcpListener;
@@ -41,6 +43,7 @@ pub use seed::Seed;
 use crate::map::MapError;
 use crate::model::engine::{Engine, EngineError};
 use crate::model::runtime::SessionConfig;
+use error::ApiError;
 use infer::InferenceQueue;
 use keys::KeyError;
 use limits::Limits;
@@ -82,6 +85,7 @@ pub enum ServeError {
         /// Their folder.
         dir: PathBuf,
         /// The cause.
+        #[source]
         cause: EngineError,
     },
     /// Serving, or a thread, failed.
@@ -90,6 +94,7 @@ pub enum ServeError {
         /// What was being done.
         what: String,
         /// The cause.
+        #[source]
         cause: std::io::Error,
     },
     /// A server thread failed.
@@ -112,7 +117,7 @@ pub fn app(state: AppState) -> Router {
             "/v1/maps/{id}/query",
             post(routes::query).layer(DefaultBodyLimit::max(limits.max_body_bytes)),
         )
-        .route_layer(from_fn_with_state(state.clone(), limits::guard));
+        .route_layer(from_fn_with_state(state.clone(), guard));
     Router::new()
         .route("/healthz", get(routes::healthz))
         .route("/readyz", get(routes::readyz))
@@ -133,6 +138,25 @@ pub fn app(state: AppState) -> Router {
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), logging::access_log))
         .with_state(state)
+}
+
+/// The middleware of the heavy routes: a slot from the gate, then the handler, all
+/// within the request's deadline (504 past it). A timed-out upload may still commit:
+/// it is idempotent by frame id, so the client's retry is safe.
+async fn guard(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let work = async {
+        let _slot = state.gate.enter().await?;
+        Ok::<_, ApiError>(next.run(request).await)
+    };
+    match tokio::time::timeout(state.limits.timeout, work).await {
+        Ok(Ok(response)) => response,
+        Ok(Err(e)) => e.into_response(),
+        Err(_) => ApiError::timeout(format!(
+            "the request ran past its deadline of {} s",
+            state.limits.timeout.as_secs_f64()
+        ))
+        .into_response(),
+    }
 }
 
 /// Loads keys, maps and graphs (and builds the first-start map), then makes the
@@ -167,7 +191,7 @@ async fn load(state: AppState, config: Config) -> Result<(), ServeError> {
                     what: "starting the inference thread".into(),
                     cause,
                 })?;
-                Some(queue)
+                Some(Arc::new(queue) as Arc<dyn infer::Graphs>)
             }
         };
         Ok(Core { maps, keys, engine })

@@ -1,60 +1,26 @@
-//! A scan's way from bytes to a map key: decode, project, restore, describe, each stage
-//! timed. CPU work runs on tokio's blocking pool and the graphs on the inference thread,
-//! so the async runtime only ever waits.
+//! A scan's way from bytes to an answer or a map scan: decode, project, restore,
+//! describe, each stage timed; then the library's [`crate::place`] ranks and decides, as
+//! it does for `itdnet query` and the evaluator. CPU work runs on tokio's blocking pool
+//! and the graphs on the inference thread, so the async runtime only ever waits.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 use axum::body::Bytes;
-use serde::Deserialize;
 
 use super::error::ApiError;
-use super::infer::{InferenceQueue, Work};
+use super::infer::{Graphs, Work};
 use super::metrics::{Metrics, Stage};
 use super::state::{AppState, Core};
-use crate::descriptor::fused::{self, Fusion};
-use crate::descriptor::scancontext::{self, ScanContext};
-use crate::descriptor::{Describe, DescribeError, Rank};
+use crate::descriptor::fused::Fusion;
+use crate::descriptor::scancontext::ScanContext;
+use crate::descriptor::{Describe, DescribeError, Kind, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud, PointsError};
 use crate::lidar::projection::RangeImage;
-use crate::map::{AddReport, Place, Scan};
-
-/// The ITDNet descriptor's name in a map's spec.
-pub const ITDNET: &str = "itdnet";
-
-/// A map's descriptor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Descriptor {
-    /// LDR + LPR graphs.
-    Itdnet,
-    /// Scan Context (no graphs).
-    Scancontext,
-    /// Both, fused (`descriptor::fused`).
-    #[serde(rename = "itdnet-sc")]
-    ItdnetSc,
-}
-
-impl Descriptor {
-    /// The name a map's spec records.
-    pub fn name(self) -> &'static str {
-        match self {
-            Descriptor::Itdnet => ITDNET,
-            Descriptor::Scancontext => scancontext::NAME,
-            Descriptor::ItdnetSc => fused::NAME,
-        }
-    }
-
-    /// The descriptor a map's spec names.
-    pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            ITDNET => Some(Descriptor::Itdnet),
-            scancontext::NAME => Some(Descriptor::Scancontext),
-            fused::NAME => Some(Descriptor::ItdnetSc),
-            _ => None,
-        }
-    }
-}
+use crate::map::{AddReport, Place};
+use crate::place::PlaceError;
+use crate::place::query::Answer;
 
 /// Milliseconds per stage of one request (several scans add up).
 #[derive(Clone, Debug, Default)]
@@ -63,8 +29,13 @@ pub struct Timings(pub BTreeMap<&'static str, f64>);
 impl Timings {
     /// Adds `ms` to `stage`, and one observation to its histogram.
     pub fn add(&mut self, metrics: &Metrics, stage: Stage, ms: f64) {
-        *self.0.entry(stage.name()).or_default() += ms;
+        self.record(stage, ms);
         metrics.stage(stage, ms / 1e3);
+    }
+
+    /// Adds `ms` to `stage` only: the inference thread observes its own stages.
+    fn record(&mut self, stage: Stage, ms: f64) {
+        *self.0.entry(stage.name()).or_default() += ms;
     }
 
     /// Times `f` as `stage`.
@@ -86,14 +57,6 @@ pub struct RawScan {
     pub field: String,
 }
 
-/// A described scan: the map key, and the full descriptor when the key is not all of it.
-pub struct Keyed {
-    /// What the index searches.
-    pub key: Vec<f32>,
-    /// Scan Context's matrix for re-ranking.
-    pub descriptor: Option<Vec<f32>>,
-}
-
 /// A decoder's refusal as the client's error: too many points is 413, bytes that are
 /// not a scan 400, a scan with unusable values 422.
 pub fn points_error(e: PointsError, field: &str) -> ApiError {
@@ -106,10 +69,6 @@ pub fn points_error(e: PointsError, field: &str) -> ApiError {
         _ => ApiError::bad_request(e.to_string()),
     }
     .with_field(field)
-}
-
-fn describe_error(e: DescribeError, field: &str) -> ApiError {
-    ApiError::unprocessable(e.to_string()).with_field(field)
 }
 
 /// Decodes a scan, timed.
@@ -128,7 +87,7 @@ pub fn decode(
 }
 
 /// Scan Context's matrix of a cloud, timed.
-pub fn scan_context_matrix(
+fn scan_context_matrix(
     cloud: &PointCloud,
     field: &str,
     timings: &mut Timings,
@@ -138,21 +97,7 @@ pub fn scan_context_matrix(
         .time(metrics, Stage::Describe, || {
             ScanContext::default().describe(cloud)
         })
-        .map_err(|e| describe_error(e, field))
-}
-
-/// Scan Context of a cloud, timed: (ring key, matrix).
-pub fn scan_context(
-    cloud: &PointCloud,
-    field: &str,
-    timings: &mut Timings,
-    metrics: &Metrics,
-) -> Result<Keyed, ApiError> {
-    let matrix = scan_context_matrix(cloud, field, timings, metrics)?;
-    Ok(Keyed {
-        key: ScanContext::default().key(&matrix),
-        descriptor: Some(matrix),
-    })
+        .map_err(|e| ApiError::unprocessable(e.to_string()).with_field(field))
 }
 
 /// Runs blocking work on tokio's blocking pool.
@@ -164,112 +109,186 @@ pub async fn blocking<R: Send + 'static>(
         .map_err(ApiError::internal)?
 }
 
-/// Map keys for uploaded scans: Scan Context on the blocking pool, or the LPR (no
-/// restoration: map scans are the clean reference) on the inference thread, in chunks
-/// of the thread's batch size so that a large upload does not fill its queue alone; the
-/// fused descriptor adds Scan Context's matrix to the LPR's key.
-pub async fn describe_for_map(
-    scans: Vec<RawScan>,
-    descriptor: Descriptor,
-    engine: Option<&InferenceQueue>,
-    max_points: usize,
-    max_batch: usize,
-    metrics: std::sync::Arc<Metrics>,
-) -> Result<(Vec<Keyed>, Timings), ApiError> {
-    match descriptor {
-        Descriptor::Scancontext => {
-            blocking(move || {
-                let mut timings = Timings::default();
-                let keyed = scans
-                    .iter()
-                    .map(|raw| {
-                        let cloud = decode(raw, max_points, &mut timings, &metrics)?;
-                        scan_context(&cloud, &raw.field, &mut timings, &metrics)
-                    })
-                    .collect::<Result<Vec<_>, _>>()?;
-                Ok((keyed, timings))
-            })
-            .await
-        }
-        Descriptor::Itdnet | Descriptor::ItdnetSc => {
-            let engine = engine.ok_or_else(no_graphs)?.clone();
-            let fused = descriptor == Descriptor::ItdnetSc;
-            let (described, mut timings) = {
-                let engine = engine.clone();
-                let metrics = metrics.clone();
-                blocking(move || {
-                    let mut timings = Timings::default();
-                    let described = scans
-                        .iter()
-                        .map(|raw| {
-                            let cloud = decode(raw, max_points, &mut timings, &metrics)?;
-                            let matrix = fused
-                                .then(|| {
-                                    scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics)
-                                })
-                                .transpose()?;
-                            let image = timings.time(&metrics, Stage::Project, || {
-                                engine.projection().project(&cloud)
-                            });
-                            Ok((image, matrix))
-                        })
-                        .collect::<Result<Vec<(RangeImage, Option<Vec<f32>>)>, ApiError>>()?;
-                    Ok((described, timings))
-                })
-                .await?
-            };
-            let (images, mut matrices): (Vec<RangeImage>, Vec<Option<Vec<f32>>>) =
-                described.into_iter().unzip();
-            let mut matrices = matrices.drain(..);
-            let mut keyed = Vec::with_capacity(images.len());
-            let mut images = images.into_iter().peekable();
-            while images.peek().is_some() {
-                let chunk: Vec<RangeImage> = images.by_ref().take(max_batch.max(1)).collect();
-                let output = engine.run(chunk, Work::Describe { restore: false }).await?;
-                *timings.0.entry(Stage::Lpr.name()).or_default() += output.lpr_ms;
-                keyed.extend(output.descriptors.into_iter().map(|key| {
-                    let descriptor = matrices.next().flatten().map(|m| Fusion::join(&key, &m));
-                    Keyed { key, descriptor }
-                }));
-            }
-            Ok((keyed, timings))
-        }
-    }
-}
-
-/// Describes uploaded scans with the map's descriptor and adds them with their places;
-/// durable when this returns.
-pub async fn describe_and_add(
-    state: &AppState,
-    core: &Core,
-    map: &str,
-    descriptor: Descriptor,
-    places: Vec<Place>,
-    raws: Vec<RawScan>,
-) -> Result<AddReport, ApiError> {
-    let (keyed, _) = describe_for_map(
-        raws,
-        descriptor,
-        core.engine.as_ref(),
-        state.limits.max_points,
-        state.limits.max_batch,
-        state.metrics.clone(),
-    )
-    .await?;
-    let scans = places
-        .into_iter()
-        .zip(keyed)
-        .map(|(place, keyed)| Scan {
-            place,
-            key: keyed.key,
-            descriptor: keyed.descriptor,
-        })
-        .collect();
-    core.maps.add(map, scans).await
-}
-
 /// 422 for ITDNet work on a server started without graphs.
 pub fn no_graphs() -> ApiError {
     ApiError::unprocessable("this server runs without the ITDNet graphs (--models)")
         .with_field("descriptor")
+}
+
+/// How a descriptor ranks with the served graphs (the registry's [`Kind::ranking`]).
+pub fn ranking(core: &Core, kind: Kind) -> Result<Box<dyn Rank + Send + Sync>, ApiError> {
+    kind.ranking(core.engine.as_deref().map(|g| g.manifest()))
+        .map_err(|e| match e {
+            DescribeError::ModelsRequired { .. } => no_graphs(),
+            other => ApiError::unprocessable(other.to_string()).with_field("descriptor"),
+        })
+}
+
+/// A decoded scan on its way: Scan Context's matrix and the graphs' image, where needed.
+struct Prepared {
+    field: String,
+    matrix: Option<Vec<f32>>,
+    image: Option<RangeImage>,
+}
+
+/// The descriptors of scans, in order, as `kind` makes them.
+///
+/// With `restore` the LDR restores what the descriptor sees: a learned descriptor's
+/// image, or, for Scan Context, the cloud (projected, restored and unprojected). The
+/// Scan Context part of the fused descriptor sees the scan as it came, as in
+/// `itdnet eval`. The graphs take the images in chunks of the inference thread's batch
+/// size, so that a large upload does not fill its queue alone.
+pub async fn describe(
+    state: &AppState,
+    core: &Core,
+    kind: Kind,
+    restore: bool,
+    scans: Vec<RawScan>,
+) -> Result<(Vec<Vec<f32>>, Timings), ApiError> {
+    let graphs: Option<Arc<dyn Graphs>> = match (kind.is_learned() || restore, &core.engine) {
+        (false, _) => None,
+        (true, Some(graphs)) => Some(graphs.clone()),
+        (true, None) => return Err(no_graphs()),
+    };
+    let restores_cloud = restore && !kind.is_learned();
+    let metrics = state.metrics.clone();
+    let (mut prepared, mut timings) = {
+        let (graphs, metrics, max_points) =
+            (graphs.clone(), metrics.clone(), state.limits.max_points);
+        blocking(move || {
+            let mut timings = Timings::default();
+            let prepared = scans
+                .iter()
+                .map(|raw| {
+                    let cloud = decode(raw, max_points, &mut timings, &metrics)?;
+                    let matrix = (kind.has_scan_context() && !restores_cloud)
+                        .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
+                        .transpose()?;
+                    let image = graphs.as_ref().map(|g| {
+                        timings.time(&metrics, Stage::Project, || g.projection().project(&cloud))
+                    });
+                    Ok(Prepared {
+                        field: raw.field.clone(),
+                        matrix,
+                        image,
+                    })
+                })
+                .collect::<Result<Vec<_>, ApiError>>()?;
+            Ok((prepared, timings))
+        })
+        .await?
+    };
+
+    let (mut learned, mut restored) = (Vec::new(), Vec::new());
+    if let Some(graphs) = &graphs {
+        let work = match kind.is_learned() {
+            true => Work::Describe { restore },
+            false => Work::Restore,
+        };
+        let images: Vec<RangeImage> = prepared.iter_mut().filter_map(|p| p.image.take()).collect();
+        let mut images = images.into_iter().peekable();
+        while images.peek().is_some() {
+            let chunk: Vec<RangeImage> = images
+                .by_ref()
+                .take(state.limits.max_batch.max(1))
+                .collect();
+            let output = graphs.run(chunk, work).await?;
+            if restore {
+                timings.record(Stage::Ldr, output.ldr_ms);
+            }
+            if kind.is_learned() {
+                timings.record(Stage::Lpr, output.lpr_ms);
+            }
+            learned.extend(output.descriptors);
+            restored.extend(output.restored);
+        }
+    }
+    if let (true, Some(graphs)) = (restores_cloud, graphs) {
+        (prepared, timings) = blocking(move || {
+            for (p, image) in prepared.iter_mut().zip(&restored) {
+                let cloud = graphs.projection().unproject(image);
+                p.matrix = Some(scan_context_matrix(
+                    &cloud,
+                    &p.field,
+                    &mut timings,
+                    &metrics,
+                )?);
+            }
+            Ok((prepared, timings))
+        })
+        .await?;
+    }
+
+    let mut learned = learned.into_iter();
+    let descriptors = prepared
+        .into_iter()
+        .map(|p| {
+            let matrix = p.matrix.unwrap_or_default();
+            match kind {
+                Kind::ScanContext => Some(matrix),
+                Kind::Itdnet => learned.next(),
+                Kind::Fused => learned.next().map(|l| Fusion::join(&l, &matrix)),
+            }
+        })
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| ApiError::internal("the engine returned fewer descriptors than images"))?;
+    Ok((descriptors, timings))
+}
+
+fn place_error(e: PlaceError) -> ApiError {
+    match e {
+        PlaceError::Map(e) => ApiError::from(e),
+        other => ApiError::internal(other),
+    }
+}
+
+/// The `k` nearest places to a scan in map `map` (whose descriptor is `kind`), and
+/// whether the nearest is a match: [`crate::place::query::answer`] on the scan described
+/// here, ranked and decided by the registry's ranking.
+pub async fn query(
+    state: &AppState,
+    core: &Core,
+    map: String,
+    kind: Kind,
+    restore: bool,
+    raw: RawScan,
+    k: usize,
+) -> Result<(Answer, Timings), ApiError> {
+    let rank = ranking(core, kind)?;
+    let (mut descriptors, timings) = describe(state, core, kind, restore, vec![raw]).await?;
+    let descriptor = descriptors
+        .pop()
+        .ok_or_else(|| ApiError::internal("the query scan was not described"))?;
+    let metrics = state.metrics.clone();
+    let (answer, timings) = core
+        .maps
+        .with(move |maps| {
+            let mut timings = timings;
+            let answer = timings.time(&metrics, Stage::Search, || {
+                crate::place::query::answer(maps, &map, &*rank, &descriptor, k, None)
+            });
+            (answer, timings)
+        })
+        .await?;
+    Ok((answer.map_err(place_error)?, timings))
+}
+
+/// Describes uploaded scans with the map's descriptor (no restoration: map scans are the
+/// clean reference) and adds them with their places; durable when this returns.
+pub async fn add(
+    state: &AppState,
+    core: &Core,
+    map: &str,
+    kind: Kind,
+    places: Vec<Place>,
+    raws: Vec<RawScan>,
+) -> Result<AddReport, ApiError> {
+    let rank = ranking(core, kind)?;
+    let (descriptors, _) = describe(state, core, kind, false, raws).await?;
+    let scans = places
+        .into_iter()
+        .zip(descriptors)
+        .map(|(place, descriptor)| crate::place::map_scan(place, descriptor, &*rank))
+        .collect();
+    core.maps.add(map, scans).await
 }

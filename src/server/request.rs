@@ -1,6 +1,6 @@
-//! Reading what a request carries (query parameters, content types, JSON, multipart
-//! batches) into typed values, every refusal in the service's error shape with the
-//! field it is about. axum's own extractors answer in plain text; these do not.
+//! Reading what a request's body carries (its content type, JSON, multipart batches)
+//! into typed values, every refusal in the service's error shape with the field it is
+//! about. axum's own extractors answer in plain text; these do not.
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Multipart, Request};
@@ -9,62 +9,6 @@ use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
 use crate::lidar::points::Format;
-
-/// The query string's parameters, checked against the names an endpoint takes.
-pub struct Params(Vec<(String, String)>);
-
-impl Params {
-    /// Parses `raw`; an unknown or repeated parameter is a 400 naming it (a typo such as
-    /// `?K=3` would otherwise be ignored silently).
-    pub fn parse(raw: Option<&str>, allowed: &[&str]) -> Result<Self, ApiError> {
-        let mut pairs: Vec<(String, String)> = Vec::new();
-        for (name, value) in form_urlencoded::parse(raw.unwrap_or("").as_bytes()) {
-            if !allowed.contains(&name.as_ref()) {
-                return Err(ApiError::bad_request(format!(
-                    "unknown query parameter '{name}' (this endpoint takes: {})",
-                    allowed.join(", ")
-                ))
-                .with_field(name.into_owned()));
-            }
-            if pairs.iter().any(|(n, _)| *n == name) {
-                return Err(ApiError::bad_request(format!(
-                    "query parameter '{name}' is given twice"
-                ))
-                .with_field(name.into_owned()));
-            }
-            pairs.push((name.into_owned(), value.into_owned()));
-        }
-        Ok(Self(pairs))
-    }
-
-    /// A parameter's raw value.
-    pub fn get(&self, name: &str) -> Option<&str> {
-        self.0
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| v.as_str())
-    }
-
-    /// A parameter parsed as `T`: 422 naming it when it does not parse.
-    pub fn parsed<T: std::str::FromStr>(
-        &self,
-        name: &str,
-        what: &str,
-    ) -> Result<Option<T>, ApiError> {
-        self.get(name)
-            .map(|v| {
-                v.trim().parse::<T>().map_err(|_| {
-                    ApiError::unprocessable(format!("'{v}' is not {what}")).with_field(name)
-                })
-            })
-            .transpose()
-    }
-
-    /// Whether any parameter was given.
-    pub fn is_empty(&self) -> bool {
-        self.0.is_empty()
-    }
-}
 
 /// What a body is, by its Content-Type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,27 +1,23 @@
-//! The endpoints of `api/openapi.yaml`: each handler checks the caller, reads its input
-//! into typed values, hands the work to the pipeline and the maps, and answers JSON.
+//! The endpoints of `api/openapi.yaml`: each handler takes its caller, map and query
+//! string from the extractors ([`super::extract`]), reads its body into typed values,
+//! hands the work to the pipeline and the maps, and answers JSON.
 
 use axum::Json;
-use axum::extract::rejection::PathRejection;
-use axum::extract::{Path, RawQuery, Request, State};
+use axum::extract::{RawQuery, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
-use super::infer::Work;
-use super::keys::Scope;
-use super::metrics::{Gauges, Stage};
-use super::pipeline::{self, Descriptor, Keyed, RawScan, Timings};
-use super::request::{self, BodyKind, Params};
+use super::extract::{self, Authorized, MapId, Params, Read, Write, valid_id};
+use super::metrics::Gauges;
+use super::pipeline::{self, RawScan};
+use super::request::{self, BodyKind};
 use super::state::{AppState, Core};
-use crate::descriptor::fused::{self, Fusion};
-use crate::descriptor::scancontext::ScanContext;
-use crate::descriptor::{Describe, Rank};
+use crate::descriptor::Kind;
 use crate::lidar::points::Format;
 use crate::map::{IndexSpec, MapError, MapSpec, Maps, Place};
-use crate::place::PlaceError;
-use crate::place::query::Found;
+use crate::place::query::Answer;
 
 /// The contract, served at `/openapi.yaml`.
 pub const OPENAPI: &str = include_str!("../../api/openapi.yaml");
@@ -123,22 +119,6 @@ fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
     })
 }
 
-/// Whether `id` is a map id of the API (`^[A-Za-z0-9_-]{1,64}$`).
-fn valid_id(id: &str) -> bool {
-    (1..=64).contains(&id.len())
-        && id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-}
-
-/// The map id of the path; one that cannot name a map is a 404 like any absent map.
-fn map_id(path: Result<Path<String>, PathRejection>) -> Result<String, ApiError> {
-    match path {
-        Ok(Path(id)) if valid_id(&id) => Ok(id),
-        _ => Err(ApiError::not_found("no such map").with_field("id")),
-    }
-}
-
 /// A map's spec, or 404.
 async fn spec(core: &Core, id: &str) -> Result<MapSpec, ApiError> {
     let id = id.to_owned();
@@ -148,14 +128,20 @@ async fn spec(core: &Core, id: &str) -> Result<MapSpec, ApiError> {
         .map_err(ApiError::from)
 }
 
+/// The descriptor a map was made with, if the server serves it.
+fn map_kind(spec: &MapSpec) -> Result<Kind, ApiError> {
+    Kind::from_name(&spec.descriptor).map_err(|_| {
+        ApiError::unprocessable(format!(
+            "the map's descriptor '{}' is not served here",
+            spec.descriptor
+        ))
+    })
+}
+
 /// `GET /v1/maps`.
-pub async fn list_maps(
-    State(state): State<AppState>,
-    headers: HeaderMap,
-) -> Result<Json<serde_json::Value>, ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Read)?;
-    let maps = core
+pub async fn list_maps(auth: Authorized<Read>) -> Result<Json<serde_json::Value>, ApiError> {
+    let maps = auth
+        .core
         .maps
         .with(|maps| {
             let names: Vec<String> = maps.names().iter().map(|s| (*s).to_owned()).collect();
@@ -169,27 +155,18 @@ pub async fn list_maps(
 }
 
 /// `GET /v1/maps/{id}`.
-pub async fn get_map(
-    State(state): State<AppState>,
-    path: Result<Path<String>, PathRejection>,
-    headers: HeaderMap,
-) -> Result<Json<MapInfo>, ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Read)?;
-    let id = map_id(path)?;
-    Ok(Json(core.maps.with(move |maps| info(maps, &id)).await??))
+pub async fn get_map(auth: Authorized<Read>, MapId(id): MapId) -> Result<Json<MapInfo>, ApiError> {
+    Ok(Json(
+        auth.core.maps.with(move |maps| info(maps, &id)).await??,
+    ))
 }
 
 /// `DELETE /v1/maps/{id}`.
-pub async fn delete_map(
-    State(state): State<AppState>,
-    path: Result<Path<String>, PathRejection>,
-    headers: HeaderMap,
-) -> Result<StatusCode, ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Write)?;
-    let id = map_id(path)?;
-    core.maps.with(move |maps| maps.delete_map(&id)).await??;
+pub async fn delete_map(auth: Authorized<Write>, MapId(id): MapId) -> Result<StatusCode, ApiError> {
+    auth.core
+        .maps
+        .with(move |maps| maps.delete_map(&id))
+        .await??;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -198,13 +175,13 @@ pub async fn delete_map(
 struct NewMap {
     id: String,
     #[serde(default = "itdnet")]
-    descriptor: Descriptor,
+    descriptor: Kind,
     #[serde(default)]
     index: Option<String>,
 }
 
-fn itdnet() -> Descriptor {
-    Descriptor::Itdnet
+fn itdnet() -> Kind {
+    Kind::Itdnet
 }
 
 /// The faiss index a client may ask for: exact search, HNSW or IVF over exact lists,
@@ -240,12 +217,11 @@ fn index_spec(requested: Option<&str>) -> Result<IndexSpec, ApiError> {
 
 /// `POST /v1/maps`.
 pub async fn create_map(
-    State(state): State<AppState>,
+    auth: Authorized<Write>,
     headers: HeaderMap,
     request: Request,
 ) -> Result<(StatusCode, Json<MapInfo>), ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Write)?;
+    let core = auth.core;
     request::body_kind(&headers, &[BodyKind::Json])?;
     let new: NewMap = request::json(&request::bytes(request).await?)?;
     if !valid_id(&new.id) {
@@ -254,13 +230,10 @@ pub async fn create_map(
                 .with_field("id"),
         );
     }
-    let dim = match new.descriptor {
-        Descriptor::Itdnet | Descriptor::ItdnetSc => {
-            let engine = core.engine.as_ref().ok_or_else(pipeline::no_graphs)?;
-            engine.manifest().descriptor_size
-        }
-        Descriptor::Scancontext => ScanContext::default().key_dim(),
-    };
+    let dim = new
+        .descriptor
+        .key_dim(core.engine.as_deref().map(|g| g.manifest()))
+        .map_err(|_| pipeline::no_graphs())?;
     let spec = MapSpec {
         descriptor: new.descriptor.name().to_owned(),
         dim,
@@ -283,307 +256,101 @@ pub async fn create_map(
 }
 
 /// `restore` of a query.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Restore {
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Restore {
+    /// Whenever the map's descriptor is learned.
+    #[default]
     Auto,
+    /// Always (a Scan Context map too).
     Always,
+    /// Never.
     Never,
 }
 
-/// The answer to a query.
+/// The query string of a query.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QueryParams {
+    /// Places to answer (5 unless given).
+    k: Option<usize>,
+    /// Whether the LDR restores the scan.
+    #[serde(default)]
+    restore: Restore,
+    /// The descriptor the client expects the map to hold.
+    descriptor: Option<Kind>,
+}
+
+/// The answer to a query: the library's answer, and how the service reached it.
 #[derive(Serialize)]
 pub struct QueryAnswer {
-    map: String,
-    descriptor: String,
-    places: Vec<Found>,
-    #[serde(rename = "match")]
-    is_match: bool,
-    threshold: f32,
-    /// The held-out precision the threshold was calibrated at, when it was.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    threshold_precision: Option<f32>,
+    #[serde(flatten)]
+    answer: Answer,
     restored: bool,
     timings_ms: std::collections::BTreeMap<&'static str, f64>,
 }
 
-fn place_error(e: PlaceError) -> ApiError {
-    match e {
-        PlaceError::Map(e) => ApiError::from(e),
-        other => ApiError::internal(other),
-    }
-}
-
 /// `POST /v1/maps/{id}/query`.
 ///
-/// `restore=auto` restores with the LDR whenever the map's descriptor is ITDNet: the
+/// `restore=auto` restores with the LDR whenever the map's descriptor is learned: the
 /// graphs always ship an LDR, which is trained to leave a clean scan as it is, and the
 /// service has no weather detector that could decide better. A Scan Context map is
 /// queried without restoration unless `restore=always` asks for it (the scan is then
 /// projected, restored and unprojected before Scan Context sees it).
 pub async fn query(
     State(state): State<AppState>,
-    path: Result<Path<String>, PathRejection>,
-    RawQuery(raw): RawQuery,
+    auth: Authorized<Read>,
+    MapId(id): MapId,
+    Params(params): Params<QueryParams>,
     headers: HeaderMap,
     request: Request,
 ) -> Result<Json<QueryAnswer>, ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Read)?;
-    let id = map_id(path)?;
-    let params = Params::parse(raw.as_deref(), &["k", "restore", "descriptor"])?;
-    let k = params
-        .parsed::<usize>("k", "an integer from 1 to 100")?
-        .unwrap_or(5);
+    let core = auth.core;
+    let k = params.k.unwrap_or(5);
     if !(1..=MAX_K).contains(&k) {
         return Err(ApiError::unprocessable(format!("k = {k} is not in 1..=100")).with_field("k"));
     }
-    let restore = match params.get("restore") {
-        None | Some("auto") => Restore::Auto,
-        Some("always") => Restore::Always,
-        Some("never") => Restore::Never,
-        Some(other) => {
-            return Err(ApiError::unprocessable(format!(
-                "restore '{other}' is not auto, always or never"
-            ))
-            .with_field("restore"));
-        }
-    };
-    let asked = params
-        .get("descriptor")
-        .map(|d| {
-            Descriptor::from_name(d).ok_or_else(|| {
-                ApiError::unprocessable(format!(
-                    "descriptor '{d}' is not itdnet, scancontext or itdnet-sc"
-                ))
-                .with_field("descriptor")
-            })
-        })
-        .transpose()?;
     // The body is read before the map's checks answer: an answer sent while the client
     // still writes its scan reaches it as a broken pipe, not as the error.
-    let format = match request::body_kind(
+    let format = scan_format(request::body_kind(
         &headers,
         &[
             BodyKind::Scan(Format::KittiBin),
             BodyKind::Scan(Format::Pcd),
         ],
-    )? {
-        BodyKind::Scan(format) => format,
-        _ => Format::KittiBin,
-    };
+    )?);
     let raw = RawScan {
         bytes: request::bytes(request).await?,
         format,
         field: "body".into(),
     };
-    let spec = spec(core, &id).await?;
-    let descriptor = map_descriptor(&spec)?;
-    if let Some(asked) = asked.filter(|a| *a != descriptor) {
+    let kind = map_kind(&spec(&core, &id).await?)?;
+    if let Some(asked) = params.descriptor.filter(|a| *a != kind) {
         return Err(ApiError::unprocessable(format!(
             "map '{id}' holds {} descriptors; it cannot be searched with {}",
-            descriptor.name(),
+            kind.name(),
             asked.name()
         ))
         .with_field("descriptor"));
     }
-    let answer = match descriptor {
-        Descriptor::Itdnet | Descriptor::ItdnetSc => {
-            let fused = descriptor == Descriptor::ItdnetSc;
-            query_itdnet(&state, core, id, raw, k, restore != Restore::Never, fused).await?
-        }
-        Descriptor::Scancontext => {
-            query_scancontext(&state, core, id, raw, k, restore == Restore::Always).await?
-        }
+    let restore = match kind.is_learned() {
+        true => params.restore != Restore::Never,
+        false => params.restore == Restore::Always,
     };
-    Ok(Json(answer))
-}
-
-/// The descriptor a map was made with, if the server serves it.
-fn map_descriptor(spec: &MapSpec) -> Result<Descriptor, ApiError> {
-    Descriptor::from_name(&spec.descriptor).ok_or_else(|| {
-        ApiError::unprocessable(format!(
-            "the map's descriptor '{}' is not served here",
-            spec.descriptor
-        ))
-    })
-}
-
-/// An ITDNet map's query, or with `fused` an ITDNet + Scan Context one: Scan Context sees
-/// the scan as it came, the LDR restores only what the LPR sees.
-async fn query_itdnet(
-    state: &AppState,
-    core: &Core,
-    id: String,
-    raw: RawScan,
-    k: usize,
-    restore: bool,
-    fused: bool,
-) -> Result<QueryAnswer, ApiError> {
-    let engine = core.engine.as_ref().ok_or_else(pipeline::no_graphs)?;
-    let fusion = Fusion::of(engine.manifest());
-    if fused && fusion.threshold().is_infinite() {
-        return Err(ApiError::unprocessable(format!(
-            "map '{id}' is an {} map, and these graphs have no calibrated threshold for it",
-            fused::NAME
-        )));
-    }
-    let ((image, matrix), mut timings) = {
-        let (engine, metrics, max_points) = (
-            engine.clone(),
-            state.metrics.clone(),
-            state.limits.max_points,
-        );
-        pipeline::blocking(move || {
-            let mut timings = Timings::default();
-            let cloud = pipeline::decode(&raw, max_points, &mut timings, &metrics)?;
-            let image = timings.time(&metrics, Stage::Project, || {
-                engine.projection().project(&cloud)
-            });
-            let matrix = fused
-                .then(|| pipeline::scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
-                .transpose()?;
-            Ok(((image, matrix), timings))
-        })
-        .await?
-    };
-    let output = engine.run(vec![image], Work::Describe { restore }).await?;
-    if restore {
-        timings.0.insert(Stage::Ldr.name(), output.ldr_ms);
-    }
-    timings.0.insert(Stage::Lpr.name(), output.lpr_ms);
-    let descriptor = output
-        .descriptors
-        .into_iter()
-        .next()
-        .ok_or_else(|| ApiError::internal("the engine returned no descriptor"))?;
-    let metrics = state.metrics.clone();
-    let map = id.clone();
-    if let Some(matrix) = matrix {
-        let full = Fusion::join(&descriptor, &matrix);
-        let (answer, timings) = core
-            .maps
-            .with(move |maps| {
-                let answer = timings.time(&metrics, Stage::Search, || {
-                    crate::place::query::answer(maps, &map, &fusion, &full, k, None)
-                });
-                (answer, timings)
-            })
-            .await?;
-        let answer = answer.map_err(place_error)?;
-        return Ok(QueryAnswer {
-            map: id,
-            descriptor: answer.descriptor,
-            places: answer.places,
-            is_match: answer.is_match,
-            threshold: answer.threshold,
-            threshold_precision: engine.manifest().fusion_precision,
-            restored: restore,
-            timings_ms: timings.0,
-        });
-    }
-    let (hits, timings) = core
-        .maps
-        .with(move |maps| {
-            let hits = timings.time(&metrics, Stage::Search, || {
-                maps.search(&map, &descriptor, k)
-            });
-            (hits, timings)
-        })
-        .await?;
-    let threshold = engine.manifest().match_threshold;
-    // The manifest's threshold is on the euclidean distance, the map reports 1 - cosine.
-    let places: Vec<Found> = hits?
-        .into_iter()
-        .map(|hit| Found {
-            place: hit.place,
-            distance: crate::descriptor::itdnet::euclidean(hit.distance),
-            yaw_deg: None,
-        })
-        .collect();
-    Ok(QueryAnswer {
-        map: id,
-        descriptor: pipeline::ITDNET.into(),
-        is_match: places.first().is_some_and(|p| p.distance <= threshold),
-        places,
-        threshold,
-        threshold_precision: engine.manifest().match_precision,
+    let (answer, timings) = pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
+    Ok(Json(QueryAnswer {
+        answer,
         restored: restore,
         timings_ms: timings.0,
-    })
+    }))
 }
 
-async fn query_scancontext(
-    state: &AppState,
-    core: &Core,
-    id: String,
-    raw: RawScan,
-    k: usize,
-    restore: bool,
-) -> Result<QueryAnswer, ApiError> {
-    let (metrics, max_points) = (state.metrics.clone(), state.limits.max_points);
-    let engine = match restore {
-        true => Some(
-            core.engine
-                .as_ref()
-                .ok_or_else(pipeline::no_graphs)?
-                .clone(),
-        ),
-        false => None,
-    };
-    let (mut cloud, mut timings) = {
-        let (metrics, engine) = (metrics.clone(), engine.clone());
-        pipeline::blocking(move || {
-            let mut timings = Timings::default();
-            let cloud = pipeline::decode(&raw, max_points, &mut timings, &metrics)?;
-            let image = engine
-                .map(|e| timings.time(&metrics, Stage::Project, || e.projection().project(&cloud)));
-            Ok(((cloud, image), timings))
-        })
-        .await?
-    };
-    if let (Some(engine), Some(image)) = (&engine, cloud.1.take()) {
-        let output = engine.run(vec![image], Work::Restore).await?;
-        timings.0.insert(Stage::Ldr.name(), output.ldr_ms);
-        let restored = output
-            .restored
-            .into_iter()
-            .next()
-            .ok_or_else(|| ApiError::internal("the engine returned no image"))?;
-        cloud.0 = engine.projection().unproject(&restored);
+/// The scan format of a body kind (a multipart batch names its parts' own).
+fn scan_format(kind: BodyKind) -> Format {
+    match kind {
+        BodyKind::Scan(format) => format,
+        _ => Format::KittiBin,
     }
-    let (keyed, timings) = pipeline::blocking({
-        let metrics = metrics.clone();
-        move || {
-            let keyed = pipeline::scan_context(&cloud.0, "body", &mut timings, &metrics)?;
-            Ok((keyed, timings))
-        }
-    })
-    .await?;
-    let Keyed { descriptor, .. } = keyed;
-    let matrix = descriptor.unwrap_or_default();
-    let map = id.clone();
-    let (answer, timings) = core
-        .maps
-        .with(move |maps| {
-            let mut timings = timings;
-            let sc = ScanContext::default();
-            let answer = timings.time(&metrics, Stage::Search, || {
-                crate::place::query::answer(maps, &map, &sc, &matrix, k, None)
-            });
-            (answer, timings)
-        })
-        .await?;
-    let answer = answer.map_err(place_error)?;
-    Ok(QueryAnswer {
-        map: id,
-        descriptor: answer.descriptor,
-        places: answer.places,
-        is_match: answer.is_match,
-        threshold: answer.threshold,
-        threshold_precision: None,
-        restored: restore,
-        timings_ms: timings.0,
-    })
 }
 
 /// One scan's metadata in a batch upload's manifest.
@@ -656,13 +423,29 @@ fn place(meta: ScanMeta, field: &str) -> Result<Place, ApiError> {
     })
 }
 
-/// The single-scan form's metadata from the query string.
-fn single_meta(params: &Params) -> Result<ScanMeta, ApiError> {
-    let frame_id = params.get("frame_id").ok_or_else(|| {
+/// The single-scan form's query string: the scan's metadata.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScanParams {
+    frame_id: Option<String>,
+    pose: Option<String>,
+    timestamp: Option<f64>,
+    sequence: Option<String>,
+    frame: Option<u32>,
+}
+
+/// The batch form's query string: its metadata is in its manifest part, none here.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BatchParams {}
+
+/// The single-scan form's metadata.
+fn single_meta(params: ScanParams) -> Result<ScanMeta, ApiError> {
+    let frame_id = params.frame_id.ok_or_else(|| {
         ApiError::unprocessable("the single-scan form needs frame_id").with_field("frame_id")
     })?;
     let pose = params
-        .get("pose")
+        .pose
         .ok_or_else(|| {
             ApiError::unprocessable("the single-scan form needs pose (12 or 16 numbers)")
                 .with_field("pose")
@@ -674,13 +457,11 @@ fn single_meta(params: &Params) -> Result<ScanMeta, ApiError> {
             ApiError::unprocessable("pose is 12 or 16 comma-separated numbers").with_field("pose")
         })?;
     Ok(ScanMeta {
-        frame_id: frame_id.to_owned(),
+        frame_id,
         pose,
-        timestamp: params.parsed("timestamp", "a number")?.unwrap_or(0.0),
-        sequence: params.get("sequence").unwrap_or("").to_owned(),
-        frame: params
-            .parsed("frame", "an integer from 0 to 4294967295")?
-            .unwrap_or(0),
+        timestamp: params.timestamp.unwrap_or(0.0),
+        sequence: params.sequence.unwrap_or_default(),
+        frame: params.frame.unwrap_or(0),
         format: ScanFormat::Kitti,
     })
 }
@@ -695,14 +476,13 @@ pub struct AddReport {
 /// `POST /v1/maps/{id}/scans`: one scan (body + query parameters) or a multipart batch.
 pub async fn upload(
     State(state): State<AppState>,
-    path: Result<Path<String>, PathRejection>,
+    auth: Authorized<Write>,
+    MapId(id): MapId,
     RawQuery(raw): RawQuery,
     headers: HeaderMap,
     request: Request,
 ) -> Result<Json<AddReport>, ApiError> {
-    let core = state.core()?;
-    core.keys.authorize(&headers, Scope::Write)?;
-    let id = map_id(path)?;
+    let core = auth.core;
     let kind = request::body_kind(
         &headers,
         &[
@@ -711,35 +491,26 @@ pub async fn upload(
             BodyKind::Multipart,
         ],
     )?;
-    let descriptor = map_descriptor(&spec(core, &id).await?)?;
+    let descriptor = map_kind(&spec(&core, &id).await?)?;
     let (places, raws) = match kind {
         BodyKind::Multipart => {
-            // The batch form's metadata is in its manifest part, none in the query.
-            Params::parse(raw.as_deref(), &[])?;
+            let BatchParams {} = extract::parse(raw.as_deref())?;
             batch(request, state.limits.max_batch_scans).await?
         }
         _ => {
-            let params = Params::parse(
-                raw.as_deref(),
-                &["frame_id", "pose", "timestamp", "sequence", "frame"],
-            )?;
-            let place = place(single_meta(&params)?, "")?;
-            let format = match kind {
-                BodyKind::Scan(format) => format,
-                _ => Format::KittiBin,
-            };
+            let place = place(single_meta(extract::parse(raw.as_deref())?)?, "")?;
             let bytes = request::bytes(request).await?;
             (
                 vec![place],
                 vec![RawScan {
                     bytes,
-                    format,
+                    format: scan_format(kind),
                     field: "body".into(),
                 }],
             )
         }
     };
-    let report = pipeline::describe_and_add(&state, core, &id, descriptor, places, raws).await?;
+    let report = pipeline::add(&state, &core, &id, descriptor, places, raws).await?;
     Ok(Json(AddReport {
         added: report.added,
         unchanged: report.present,

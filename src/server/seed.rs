@@ -6,10 +6,9 @@ use std::path::PathBuf;
 
 use super::ServeError;
 use super::maps::MapService;
-use super::pipeline::{self, Descriptor, RawScan};
+use super::pipeline::{self, RawScan};
 use super::state::{AppState, Core};
-use crate::descriptor::Describe;
-use crate::descriptor::scancontext::ScanContext;
+use crate::descriptor::Kind;
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Format;
 use crate::map::{MapSpec, Place};
@@ -40,18 +39,16 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
     };
     // The fused descriptor where the graphs carry its threshold: it answers best
     // (docs/results.md, held-out world).
-    let descriptor = match &core.engine {
-        Some(engine) if engine.manifest().fusion_threshold.is_some() => Descriptor::ItdnetSc,
-        Some(_) => Descriptor::Itdnet,
-        None => Descriptor::Scancontext,
+    let manifest = core.engine.as_deref().map(|g| g.manifest());
+    let descriptor = match manifest {
+        Some(m) if m.fusion_threshold.is_some() => Kind::Fused,
+        Some(_) => Kind::Itdnet,
+        None => Kind::ScanContext,
     };
-    let spec = MapSpec::exact(
-        descriptor.name(),
-        match &core.engine {
-            Some(engine) => engine.manifest().descriptor_size,
-            None => ScanContext::default().key_dim(),
-        },
-    );
+    let dim = descriptor
+        .key_dim(manifest)
+        .map_err(|e| fail(e.to_string()))?;
+    let spec = MapSpec::exact(descriptor.name(), dim);
     let (descriptor, held) = ensure(&core.maps, &seed.map, spec).await?;
     if held >= sequence.frames.len() {
         return Ok(());
@@ -77,7 +74,7 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
                 pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
             });
         }
-        pipeline::describe_and_add(state, core, &seed.map, descriptor, places, raws)
+        pipeline::add(state, core, &seed.map, descriptor, places, raws)
             .await
             .map_err(|e| fail(e.to_string()))?;
     }
@@ -87,11 +84,7 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
 /// Creates the map with `spec` if missing; a map already there keeps its own descriptor (a
 /// data folder made by earlier graphs or an older release is not rebuilt behind its
 /// owner's back). Returns the map's descriptor and the scans it holds.
-async fn ensure(
-    maps: &MapService,
-    name: &str,
-    spec: MapSpec,
-) -> Result<(Descriptor, usize), ServeError> {
+async fn ensure(maps: &MapService, name: &str, spec: MapSpec) -> Result<(Kind, usize), ServeError> {
     let name = name.to_owned();
     let (held_by, count) = maps
         .with(move |maps| {
@@ -104,7 +97,7 @@ async fn ensure(
         .await
         .map_err(|e| ServeError::Seed(e.to_string()))?
         .map_err(ServeError::from)?;
-    let descriptor = Descriptor::from_name(&held_by).ok_or_else(|| {
+    let descriptor = Kind::from_name(&held_by).map_err(|_| {
         ServeError::Seed(format!(
             "the map's descriptor '{held_by}' is not served here"
         ))

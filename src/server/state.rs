@@ -6,7 +6,7 @@ use std::sync::{Arc, OnceLock};
 
 use super::auth::Keys;
 use super::error::ApiError;
-use super::infer::InferenceQueue;
+use super::infer::Graphs;
 use super::limits::{Gate, Limits};
 use super::maps::MapService;
 use super::metrics::Metrics;
@@ -18,7 +18,7 @@ pub struct Core {
     /// The accepted keys.
     pub keys: Keys,
     /// The ITDNet graphs' thread; `None` on a server started without graphs.
-    pub engine: Option<InferenceQueue>,
+    pub engine: Option<Arc<dyn Graphs>>,
 }
 
 /// The shared state; cheap to clone.
@@ -33,7 +33,7 @@ pub struct Shared {
     pub limits: Limits,
     /// The concurrency limit of the heavy routes.
     pub gate: Gate,
-    core: OnceLock<Core>,
+    core: OnceLock<Arc<Core>>,
 }
 
 impl Deref for AppState {
@@ -55,7 +55,7 @@ impl AppState {
     }
 
     /// The loaded core, or 503 with Retry-After while it loads.
-    pub fn core(&self) -> Result<&Core, ApiError> {
+    pub fn core(&self) -> Result<&Arc<Core>, ApiError> {
         self.0.core.get().ok_or_else(|| {
             ApiError::unavailable("the server is loading its maps and graphs").with_retry_after(1)
         })
@@ -63,7 +63,7 @@ impl AppState {
 
     /// Installs the core: from now on the server is ready.
     pub fn set_core(&self, core: Core) {
-        if self.0.core.set(core).is_err() {
+        if self.0.core.set(Arc::new(core)).is_err() {
             tracing::error!("the core was loaded twice; keeping the first");
         }
     }

@@ -1,0 +1,426 @@
+//! The service's router in process (tower's `oneshot`, no socket, no binary): the
+//! bad-input table, and learned maps answered through a fake engine. What only a process
+//! can show (signals, kill -9, slow sockets) stays in tests/server.rs.
+
+mod support;
+
+use std::path::Path;
+use std::sync::Arc;
+
+use axum::body::Body;
+use axum::http::{Request, header};
+use serde_json::json;
+use support::{multipart, pose, scan};
+use tower::ServiceExt;
+
+use itdnet::lidar::projection::{Projection, RangeImage};
+use itdnet::model::manifest::Manifest;
+use itdnet::server::auth::Keys;
+use itdnet::server::error::ApiError;
+use itdnet::server::infer::{Graphs, Output, Pending, Work};
+use itdnet::server::keys::{KeyStore, Scope};
+use itdnet::server::limits::Limits;
+use itdnet::server::maps::MapService;
+use itdnet::server::metrics::Metrics;
+use itdnet::server::state::{AppState, Core};
+
+const OCTET: &str = "application/octet-stream";
+const JSON: &str = "application/json";
+
+/// An answer: the status and the body.
+struct Answer {
+    status: u16,
+    body: Vec<u8>,
+}
+
+impl Answer {
+    fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "status {}: not JSON ({e}): {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
+    }
+
+    /// The error shape with this status, naming `field` when given.
+    fn assert_error(&self, status: u16, field: Option<&str>) {
+        let body = self.json();
+        assert_eq!(self.status, status, "{body}");
+        assert!(
+            body["code"].is_string() && body["message"].is_string(),
+            "not the error shape: {body}"
+        );
+        if let Some(field) = field {
+            assert_eq!(body["field"], field, "{body}");
+        }
+    }
+}
+
+/// The router over a data folder, loaded at once, with a write key.
+struct App {
+    router: axum::Router,
+    key: String,
+}
+
+impl App {
+    fn new(data: &Path, limits: Limits, engine: Option<Arc<dyn Graphs>>) -> Self {
+        let metrics = Arc::new(Metrics::default());
+        let keys_file = data.join("keys.json");
+        let key = KeyStore::create(&keys_file, "mapper", &[Scope::Write]).unwrap();
+        let state = AppState::new(limits, metrics.clone());
+        state.set_core(Core {
+            maps: MapService::open(&data.join("maps"), metrics).unwrap(),
+            keys: Keys::open(&keys_file).unwrap(),
+            engine,
+        });
+        Self {
+            router: itdnet::server::app(state),
+            key,
+        }
+    }
+
+    async fn call(&self, method: &str, path: &str, content_type: &str, body: Vec<u8>) -> Answer {
+        let request = Request::builder()
+            .method(method)
+            .uri(path)
+            .header(header::AUTHORIZATION, format!("Bearer {}", self.key))
+            .header(header::CONTENT_TYPE, content_type)
+            .body(Body::from(body))
+            .unwrap();
+        let response = self.router.clone().oneshot(request).await.unwrap();
+        let status = response.status().as_u16();
+        let body = axum::body::to_bytes(response.into_body(), usize::MAX)
+            .await
+            .unwrap()
+            .to_vec();
+        Answer { status, body }
+    }
+
+    async fn post(&self, path: &str, content_type: &str, body: Vec<u8>) -> Answer {
+        self.call("POST", path, content_type, body).await
+    }
+
+    async fn create_map(&self, id: &str, descriptor: &str) {
+        let r = self
+            .post(
+                "/v1/maps",
+                JSON,
+                json!({"id": id, "descriptor": descriptor})
+                    .to_string()
+                    .into(),
+            )
+            .await;
+        assert_eq!(r.status, 201, "{}", r.json());
+    }
+
+    async fn upload(&self, map: &str, frame_id: &str, bytes: Vec<u8>) -> Answer {
+        let path = format!(
+            "/v1/maps/{map}/scans?frame_id={frame_id}&pose={}",
+            pose(1.5)
+        );
+        self.post(&path, OCTET, bytes).await
+    }
+
+    async fn map_scans(&self, map: &str) -> u64 {
+        let r = self
+            .call("GET", &format!("/v1/maps/{map}"), JSON, Vec::new())
+            .await;
+        assert_eq!(r.status, 200, "{}", r.json());
+        r.json()["scans"].as_u64().unwrap()
+    }
+}
+
+#[tokio::test]
+async fn bad_input_gets_a_json_4xx_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let limits = Limits {
+        max_points: 5000,
+        max_body_bytes: 1 << 20,
+        ..Limits::default()
+    };
+    let app = App::new(dir.path(), limits, None);
+    app.create_map("m", "scancontext").await;
+    assert_eq!(app.upload("m", "seen", scan(1)).await.status, 200);
+    let ok_query = "/v1/maps/m/query";
+    let ok_scan = format!("/v1/maps/m/scans?frame_id=x&pose={}", pose(0.0));
+
+    app.post(ok_query, "text/plain", scan(1))
+        .await
+        .assert_error(415, Some("content-type"));
+    app.post(&ok_scan, JSON, scan(1))
+        .await
+        .assert_error(415, Some("content-type"));
+    app.post(ok_query, OCTET, vec![0; 10])
+        .await
+        .assert_error(400, Some("body"));
+    app.post(ok_query, OCTET, Vec::new())
+        .await
+        .assert_error(422, Some("body"));
+    let mut nan = scan(1);
+    nan[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    app.post(ok_query, OCTET, nan)
+        .await
+        .assert_error(422, Some("body"));
+    app.post(ok_query, OCTET, vec![0; 16 * 6000])
+        .await
+        .assert_error(413, Some("body"));
+    app.post(ok_query, OCTET, vec![0; 2 << 20])
+        .await
+        .assert_error(413, Some("body"));
+    app.post(
+        ok_query,
+        "application/x-pcd",
+        b"VERSION 0.7\nFIELDS x\n".to_vec(),
+    )
+    .await
+    .assert_error(400, Some("body"));
+    let long = "x".repeat(201);
+    let p0 = pose(0.0);
+    let cases: Vec<(String, u16, Option<&str>)> = vec![
+        ("/v1/maps/m/query?k=0".into(), 422, Some("k")),
+        ("/v1/maps/m/query?k=abc".into(), 422, Some("k")),
+        ("/v1/maps/m/query?k=101".into(), 422, Some("k")),
+        (
+            "/v1/maps/m/query?restore=maybe".into(),
+            422,
+            Some("restore"),
+        ),
+        (
+            "/v1/maps/m/query?descriptor=itdnet".into(),
+            422,
+            Some("descriptor"),
+        ),
+        ("/v1/maps/m/query?K=3".into(), 400, Some("K")),
+        ("/v1/maps/m/query?k=1&k=2".into(), 400, Some("k")),
+        // Restoring needs the graphs, which this server runs without.
+        (
+            "/v1/maps/m/query?restore=always".into(),
+            422,
+            Some("descriptor"),
+        ),
+        ("/v1/maps/nope/query".into(), 404, None),
+        ("/v1/maps/bad%20id/query".into(), 404, Some("id")),
+        (
+            "/v1/maps/m/scans?pose=1,0,0,0,0,1,0,0,0,0,1,0".into(),
+            422,
+            Some("frame_id"),
+        ),
+        ("/v1/maps/m/scans?frame_id=x".into(), 422, Some("pose")),
+        (
+            "/v1/maps/m/scans?frame_id=x&pose=1,2,3".into(),
+            422,
+            Some("pose"),
+        ),
+        (
+            "/v1/maps/m/scans?frame_id=x&pose=1,0,0,0,0,1,0,0,0,0,1,0,1,1,1,1".into(),
+            422,
+            Some("pose"),
+        ),
+        (format!("{ok_scan}&timestamp=soon"), 422, Some("timestamp")),
+        (format!("{ok_scan}&frame=-1"), 422, Some("frame")),
+        (
+            format!("/v1/maps/m/scans?frame_id={long}&pose={p0}"),
+            422,
+            Some("frame_id"),
+        ),
+    ];
+    for (path, status, field) in cases {
+        app.post(&path, OCTET, scan(2))
+            .await
+            .assert_error(status, field);
+    }
+
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
+        &[],
+    );
+    app.post("/v1/maps/m/scans", &ct, body)
+        .await
+        .assert_error(400, Some("manifest"));
+    let (ct, body) = multipart(&json!([{"frame_id": "a", "pose": [1, 2]}]), &[scan(3)]);
+    app.post("/v1/maps/m/scans", &ct, body)
+        .await
+        .assert_error(422, Some("manifest[0].pose"));
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [], "colour": 1}]),
+        &[scan(3)],
+    );
+    app.post("/v1/maps/m/scans", &ct, body)
+        .await
+        .assert_error(422, Some("manifest[0].colour"));
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
+        &[vec![1; 7]],
+    );
+    app.post("/v1/maps/m/scans", &ct, body)
+        .await
+        .assert_error(400, Some("scans[0]"));
+    app.post(
+        "/v1/maps/m/scans",
+        "multipart/form-data; boundary=zz",
+        b"garbage".to_vec(),
+    )
+    .await
+    .assert_error(400, None);
+
+    let bad_maps: [(&str, u16, Option<&str>); 8] = [
+        ("{not json", 400, Some("body")),
+        (r#"{"id":"a","colour":1}"#, 422, None),
+        (r#"{"id":"a","descriptor":"sift"}"#, 422, Some("descriptor")),
+        (r#"{"id":"a b"}"#, 422, Some("id")),
+        (
+            r#"{"id":"a","descriptor":"scancontext","index":"PQ1x999"}"#,
+            422,
+            Some("index"),
+        ),
+        (
+            r#"{"id":"a","descriptor":"scancontext","index":"HNSW100000"}"#,
+            422,
+            Some("index"),
+        ),
+        (r#"{"id":"a"}"#, 422, Some("descriptor")),
+        ("[1,2]", 422, None),
+    ];
+    for (body, status, field) in bad_maps {
+        app.post("/v1/maps", JSON, body.into())
+            .await
+            .assert_error(status, field);
+    }
+
+    // An IVF map whose first upload is too small to train it: the client's to fix.
+    app.post(
+        "/v1/maps",
+        JSON,
+        br#"{"id":"ivf","descriptor":"scancontext","index":"IVF64,Flat"}"#.to_vec(),
+    )
+    .await;
+    app.post(&ok_scan.replace("/m/", "/ivf/"), OCTET, scan(2))
+        .await
+        .assert_error(422, Some("body"));
+
+    app.call("GET", "/nowhere", JSON, Vec::new())
+        .await
+        .assert_error(404, None);
+    app.call("PUT", "/v1/maps", JSON, Vec::new())
+        .await
+        .assert_error(405, None);
+    // Nothing above was a server fault, and the map is as it was.
+    assert_eq!(app.map_scans("m").await, 1);
+    let metrics = app.call("GET", "/metrics", JSON, Vec::new()).await;
+    let text = String::from_utf8(metrics.body).unwrap();
+    let faults: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("status=\"5") && !l.contains("/readyz"))
+        .collect();
+    assert!(faults.is_empty(), "a 5xx was answered: {faults:?}");
+}
+
+/// Graphs without ONNX Runtime: the LDR leaves an image as it is, and the LPR's
+/// descriptor is the unit vector of the image's mean range over column blocks, so that
+/// the same scan always describes alike and different places apart.
+struct FakeGraphs {
+    manifest: Manifest,
+    projection: Projection,
+}
+
+impl FakeGraphs {
+    fn new() -> Self {
+        let text = std::fs::read_to_string(support::root().join("onnx/manifest.json")).unwrap();
+        let mut manifest: Manifest = serde_json::from_str(&text).unwrap();
+        manifest.fusion_threshold = Some(0.3);
+        manifest.fusion_precision = Some(0.95);
+        Self {
+            projection: manifest.projection(),
+            manifest,
+        }
+    }
+
+    fn describe(&self, image: &RangeImage) -> Vec<f32> {
+        let (h, w, dim) = (image.height, image.width, self.manifest.descriptor_size);
+        let mut sums = vec![0.0f32; dim];
+        for row in 0..h {
+            for col in 0..w {
+                let range = image.data[row * w + col];
+                if range > 0.0 {
+                    sums[col * dim / w] += range;
+                }
+            }
+        }
+        let norm = sums.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        sums.iter().map(|v| v / norm).collect()
+    }
+}
+
+impl Graphs for FakeGraphs {
+    fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    fn projection(&self) -> &Projection {
+        &self.projection
+    }
+
+    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError> {
+        let mut output = Output {
+            batch: images.len(),
+            ..Output::default()
+        };
+        match work {
+            Work::Restore => output.restored = images,
+            Work::Describe { .. } => {
+                output.descriptors = images.iter().map(|i| self.describe(i)).collect();
+            }
+        }
+        Ok(Pending::ready(Ok(output)))
+    }
+
+    fn depth(&self) -> usize {
+        0
+    }
+}
+
+#[tokio::test]
+async fn learned_maps_answer_through_the_engine_with_the_manifests_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(
+        dir.path(),
+        Limits::default(),
+        Some(Arc::new(FakeGraphs::new())),
+    );
+    for (map, descriptor, precision) in [("net", "itdnet", None), ("both", "itdnet-sc", Some(0.95))]
+    {
+        app.create_map(map, descriptor).await;
+        for place in 1..=5 {
+            let r = app.upload(map, &format!("p{place}"), scan(place)).await;
+            assert_eq!(r.json(), json!({"added": 1, "unchanged": 0}));
+        }
+        let r = app
+            .post(&format!("/v1/maps/{map}/query?k=3"), OCTET, scan(3))
+            .await;
+        let answer = r.json();
+        assert_eq!(r.status, 200, "{answer}");
+        assert_eq!(answer["descriptor"], descriptor);
+        assert_eq!(answer["places"][0]["frame_id"], "p3", "{answer}");
+        assert_eq!(answer["places"].as_array().unwrap().len(), 3);
+        assert_eq!(answer["match"], true, "{answer}");
+        assert_eq!(answer["restored"], true);
+        assert!(answer["timings_ms"]["ldr"].is_number(), "{answer}");
+        assert_eq!(
+            answer["threshold_precision"].as_f64().map(|p| p as f32),
+            precision.or(FakeGraphs::new().manifest.match_precision),
+        );
+        let r = app
+            .post(
+                &format!("/v1/maps/{map}/query?restore=never"),
+                OCTET,
+                scan(3),
+            )
+            .await;
+        let answer = r.json();
+        assert_eq!(answer["restored"], false, "{answer}");
+        assert!(answer["timings_ms"].get("ldr").is_none(), "{answer}");
+        assert_eq!(answer["places"][0]["frame_id"], "p3", "{answer}");
+    }
+}

@@ -79,8 +79,26 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", chain(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and each of its sources, joined by ": ". The library's messages already say
+/// their cause (so a log line or an HTTP body is complete on its own): a source whose text
+/// is already there is left out, so nothing is said twice.
+fn chain(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for link in e.chain() {
+        let link = link.to_string();
+        if text.contains(&link) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&link);
+    }
+    text
 }

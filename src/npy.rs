@@ -5,17 +5,14 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::fsutil::IoError;
+
 /// Why an `.npy` file was refused.
 #[derive(Debug, Error)]
 pub enum NpyError {
     /// The file could not be read or written.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// The file is not an f32 C-order `.npy` array this reader understands.
     #[error("{path}: {reason}")]
     Format {
@@ -55,18 +52,13 @@ pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError>
     for v in data {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    std::fs::write(path, out).map_err(|cause| NpyError::Io {
-        path: path.to_owned(),
-        cause,
-    })
+    std::fs::write(path, out).map_err(IoError::at(path))?;
+    Ok(())
 }
 
 /// Reads an f32 (`<f4`), C-order `.npy` file.
 pub fn read(path: &Path) -> Result<Array, NpyError> {
-    let bytes = std::fs::read(path).map_err(|cause| NpyError::Io {
-        path: path.to_owned(),
-        cause,
-    })?;
+    let bytes = std::fs::read(path).map_err(IoError::at(path))?;
     parse(&bytes).map_err(|reason| NpyError::Format {
         path: path.to_owned(),
         reason,

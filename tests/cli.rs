@@ -1,5 +1,5 @@
 //! `itdnet project` end to end: a picture for a real scan, a clear error and a non-zero
-//! exit for a broken one.
+//! exit for a broken one or an output it cannot write.
 
 mod common;
 
@@ -36,6 +36,28 @@ fn project_writes_the_tensor_as_npy() {
         .unwrap();
     assert!(status.success());
     assert_eq!(itdnet::npy::read(&out).unwrap().shape, vec![2, 128, 2048]);
+}
+
+#[test]
+fn an_io_failure_names_the_file_and_says_its_cause_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, scan) = &common::real_scans()[0];
+    let out = dir.path().join("no/such/folder/range.npy");
+    let output = common::itdnet()
+        .arg("project")
+        .arg(scan)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    let cause = "No such file or directory";
+    assert!(
+        stderr.contains(&format!("itdnet project: {}: ", out.display())),
+        "{stderr}"
+    );
+    assert_eq!(stderr.matches(cause).count(), 1, "{stderr}");
 }
 
 fn refused(bytes: &[u8], expected: &str) {

@@ -19,6 +19,7 @@ use thiserror::Error;
 
 use crate::descriptor::DescribeError;
 use crate::figure::FigureError;
+use crate::fsutil::IoError;
 use crate::lidar::kitti::KittiError;
 use crate::lidar::pose::PoseError;
 use crate::model::engine::EngineError;
@@ -75,13 +76,8 @@ pub enum EvalError {
     #[error(transparent)]
     Ssim(#[from] ssim::SsimError),
     /// A result file could not be written.
-    #[error("{path}: {cause}")]
-    Write {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] IoError),
     /// A figure could not be written.
     #[error(transparent)]
     Figure(#[from] FigureError),

@@ -9,6 +9,7 @@ use super::EvalError;
 use super::metrics;
 use super::run::Evaluation;
 use crate::figure::{self, Chart, Series};
+use crate::fsutil::IoError;
 use crate::npy;
 
 /// Queries and clean twins shown in the FSS matrix, at most (evenly spaced).
@@ -55,10 +56,8 @@ pub fn table_row(e: &Evaluation) -> String {
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), EvalError> {
-    std::fs::write(path, text).map_err(|cause| EvalError::Write {
-        path: path.to_owned(),
-        cause,
-    })
+    std::fs::write(path, text).map_err(IoError::at(path))?;
+    Ok(())
 }
 
 fn write_rows(path: &Path, rows: &[Vec<f32>]) -> Result<(), EvalError> {
@@ -79,10 +78,7 @@ fn label(e: &Evaluation) -> String {
 
 /// Writes every output of `e` into `out` (created); returns the files written.
 pub fn write(out: &Path, e: &Evaluation) -> Result<Vec<PathBuf>, EvalError> {
-    std::fs::create_dir_all(out).map_err(|cause| EvalError::Write {
-        path: out.to_owned(),
-        cause,
-    })?;
+    std::fs::create_dir_all(out).map_err(IoError::at(out))?;
     let mut written = Vec::new();
     let mut file = |name: &str| {
         let path = out.join(name);
@@ -90,9 +86,9 @@ pub fn write(out: &Path, e: &Evaluation) -> Result<Vec<PathBuf>, EvalError> {
         path
     };
 
-    let json = serde_json::to_string_pretty(e).map_err(|err| EvalError::Write {
+    let json = serde_json::to_string_pretty(e).map_err(|err| IoError {
         path: out.join("results.json"),
-        cause: std::io::Error::other(err),
+        source: std::io::Error::other(err),
     })?;
     write_text(&file("results.json"), &json)?;
     let c = &e.config;

@@ -10,6 +10,7 @@ use super::index::VectorIndex;
 use super::snapshot::Snapshots;
 use super::store::{MapRow, Store};
 use super::{Hit, MapError, MapSpec, Scan};
+use crate::fsutil::IoError;
 
 const STORE: &str = "store.sqlite";
 const LOCK: &str = "lock";
@@ -49,13 +50,14 @@ impl Maps {
     pub fn open(dir: &Path) -> Result<Self, MapError> {
         let store = dir.join(STORE);
         if !store.is_file() {
-            return Err(MapError::Io {
+            return Err(IoError {
                 path: store,
-                cause: std::io::Error::new(
+                source: std::io::Error::new(
                     std::io::ErrorKind::NotFound,
                     "no map store here (`itdnet map build` makes one)",
                 ),
-            });
+            }
+            .into());
         }
         Self::create_or_open(dir)
     }
@@ -64,22 +66,20 @@ impl Maps {
     /// snapshot is checked against the store and used only if it covers exactly the
     /// store's scans; otherwise the index is rebuilt from the store and snapshotted.
     pub fn create_or_open(dir: &Path) -> Result<Self, MapError> {
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |cause| MapError::Io { path, cause }
-        };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        std::fs::create_dir_all(dir).map_err(IoError::at(dir))?;
         let lock_path = dir.join(LOCK);
         let lock = File::options()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&lock_path)
-            .map_err(io(&lock_path))?;
+            .map_err(IoError::at(&lock_path))?;
         match lock.try_lock() {
             Ok(()) => {}
             Err(TryLockError::WouldBlock) => return Err(MapError::Locked { path: lock_path }),
-            Err(TryLockError::Error(cause)) => return Err(io(&lock_path)(cause)),
+            Err(TryLockError::Error(source)) => {
+                return Err(IoError::at(lock_path)(source).into());
+            }
         }
         let store = Store::open(&dir.join(STORE))?;
         let snapshots = Snapshots::open(dir.join(SNAPSHOTS))?;

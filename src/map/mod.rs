@@ -50,6 +50,8 @@ use std::path::PathBuf;
 use serde::Serialize;
 use thiserror::Error;
 
+use crate::fsutil::IoError;
+
 pub use index::IndexSpec;
 pub use maps::{AddReport, Maps};
 
@@ -122,6 +124,7 @@ pub enum MapError {
         /// The store file.
         path: PathBuf,
         /// The cause.
+        #[source]
         cause: rusqlite::Error,
     },
     /// The store cannot be used as it is; nothing was changed.
@@ -133,13 +136,8 @@ pub enum MapError {
         reason: String,
     },
     /// A file or folder could not be read or written.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file or folder.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// Another process has the map directory open.
     #[error("{path} is in use by another process (it holds the lock on this map directory)")]
     Locked {
@@ -154,6 +152,7 @@ pub enum MapError {
         /// What was being done.
         operation: &'static str,
         /// The cause.
+        #[source]
         cause: faiss::error::Error,
     },
     /// No map has this name.

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::MapError;
 use super::index::{IndexSpec, VectorIndex};
 use super::store::Coverage;
+use crate::fsutil::IoError;
 
 /// The sidecar format this build writes and reads.
 const FORMAT: u32 = 1;
@@ -36,7 +37,7 @@ pub(crate) struct Snapshots {
 
 impl Snapshots {
     pub fn open(dir: PathBuf) -> Result<Self, MapError> {
-        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        std::fs::create_dir_all(&dir).map_err(IoError::at(&dir))?;
         Ok(Self { dir })
     }
 
@@ -72,9 +73,9 @@ impl Snapshots {
             operation: "write snapshot",
             cause,
         })?;
-        let (bytes, crc32) = checksum(&aside).map_err(io(&aside))?;
+        let (bytes, crc32) = checksum(&aside).map_err(IoError::at(&aside))?;
         sync_file(&aside)?;
-        std::fs::rename(&aside, &path).map_err(io(&path))?;
+        std::fs::rename(&aside, &path).map_err(IoError::at(&path))?;
         // The snapshot's name is on disk before a sidecar names it.
         sync_file(&self.dir)?;
         let sidecar = Sidecar {
@@ -85,9 +86,9 @@ impl Snapshots {
             bytes,
             crc32,
         };
-        let json = serde_json::to_vec_pretty(&sidecar).map_err(|e| MapError::Io {
+        let json = serde_json::to_vec_pretty(&sidecar).map_err(|e| IoError {
             path: self.sidecar_path(name),
-            cause: e.into(),
+            source: e.into(),
         })?;
         write_atomically(&self.sidecar_path(name), &json)?;
         sync_file(&self.dir)?;
@@ -165,25 +166,18 @@ impl Snapshots {
                 keep.push(sidecar.file);
             }
         }
-        for entry in std::fs::read_dir(&self.dir).map_err(io(&self.dir))? {
-            let path = entry.map_err(io(&self.dir))?.path();
+        for entry in std::fs::read_dir(&self.dir).map_err(IoError::at(&self.dir))? {
+            let path = entry.map_err(IoError::at(&self.dir))?.path();
             let name = path
                 .file_name()
                 .and_then(|n| n.to_str())
                 .unwrap_or_default();
             if !keep.iter().any(|k| k == name) {
                 tracing::info!(file = %path.display(), "deleting a leftover snapshot file");
-                std::fs::remove_file(&path).map_err(io(&path))?;
+                std::fs::remove_file(&path).map_err(IoError::at(&path))?;
             }
         }
         Ok(())
-    }
-}
-
-fn io(path: &Path) -> impl Fn(std::io::Error) -> MapError + '_ {
-    move |cause| MapError::Io {
-        path: path.to_owned(),
-        cause,
     }
 }
 
@@ -214,7 +208,8 @@ fn aside(path: &Path) -> PathBuf {
 fn sync_file(path: &Path) -> Result<(), MapError> {
     File::open(path)
         .and_then(|f| f.sync_all())
-        .map_err(io(path))
+        .map_err(IoError::at(path))?;
+    Ok(())
 }
 
 /// Replaces `path` with `bytes` through a fsynced file beside it and a rename.
@@ -225,6 +220,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), MapError> {
             f.write_all(bytes)?;
             f.sync_all()
         })
-        .map_err(io(&aside))?;
-    std::fs::rename(&aside, path).map_err(io(path))
+        .map_err(IoError::at(&aside))?;
+    std::fs::rename(&aside, path).map_err(IoError::at(path))?;
+    Ok(())
 }

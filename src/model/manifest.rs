@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use thiserror::Error;
 
+use crate::fsutil::IoError;
 use crate::lidar::projection::Projection;
 
 /// The manifest format this build reads.
@@ -101,19 +102,15 @@ pub struct Manifest {
 #[derive(Debug, Error)]
 pub enum ManifestError {
     /// The manifest could not be read.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// The manifest is not valid JSON of the expected shape.
     #[error("{path}: {cause}")]
     Parse {
         /// The file.
         path: PathBuf,
         /// The cause.
+        #[source]
         cause: serde_json::Error,
     },
     /// The manifest and what it describes disagree.
@@ -130,10 +127,7 @@ impl Manifest {
     /// Reads and validates `manifest.json` (format, projection, threshold); the graphs are
     /// checked by [`Manifest::verify_graph_file`].
     pub fn read(path: &Path) -> Result<Self, ManifestError> {
-        let text = std::fs::read_to_string(path).map_err(|cause| ManifestError::Io {
-            path: path.to_owned(),
-            cause,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(IoError::at(path))?;
         let manifest: Manifest =
             serde_json::from_str(&text).map_err(|cause| ManifestError::Parse {
                 path: path.to_owned(),
@@ -193,10 +187,7 @@ impl Manifest {
 
     /// Checks that a graph file's sha256 is the manifest's.
     pub fn verify_graph_file(spec: &GraphSpec, path: &Path) -> Result<(), ManifestError> {
-        let bytes = std::fs::read(path).map_err(|cause| ManifestError::Io {
-            path: path.to_owned(),
-            cause,
-        })?;
+        let bytes = std::fs::read(path).map_err(IoError::at(path))?;
         let digest = sha256_hex(&bytes);
         if !digest.eq_ignore_ascii_case(&spec.sha256) {
             return Err(ManifestError::Mismatch {

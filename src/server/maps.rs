@@ -20,6 +20,7 @@ use tokio::sync::oneshot;
 
 use super::error::ApiError;
 use super::metrics::{Metrics, Stage};
+use crate::fsutil::IoError;
 use crate::map::{AddReport, MapError, Maps, Scan};
 
 /// Uploads committed in one transaction, at most.
@@ -56,10 +57,7 @@ impl MapService {
             std::thread::Builder::new()
                 .name("itdnet-map-writer".into())
                 .spawn(move || run_writer(&maps, &receiver, &metrics))
-                .map_err(|cause| MapError::Io {
-                    path: dir.to_owned(),
-                    cause,
-                })?
+                .map_err(IoError::at(dir))?
         };
         Ok(Self {
             maps,

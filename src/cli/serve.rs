@@ -6,10 +6,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Subcommand, ValueEnum};
-use itdnet::model::runtime::SessionConfig;
 use itdnet::server::keys::{KeyStore, Scope};
 use itdnet::server::limits::Limits;
 use itdnet::server::{self, Config, Seed};
+
+use super::models::ModelArgs;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -19,9 +20,8 @@ pub struct ServeArgs {
     /// Data folder: keys.json and maps/ (created if missing).
     #[arg(long)]
     data: PathBuf,
-    /// Folder of the ITDNet graphs (manifest.json, ldr.onnx, lpr.onnx).
-    #[arg(long, default_value = "onnx")]
-    models: PathBuf,
+    #[command(flatten)]
+    model: ModelArgs,
     /// Serve Scan Context maps only, without graphs.
     #[arg(long, conflicts_with = "models")]
     no_models: bool,
@@ -32,35 +32,32 @@ pub struct ServeArgs {
     #[arg(long, requires = "seed_dataset")]
     seed_seq: Option<String>,
     /// Largest query body, MiB.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = Limits::default().max_body_bytes >> 20)]
     max_body_mib: usize,
     /// Largest upload body (a whole batch), MiB.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = Limits::default().max_upload_bytes >> 20)]
     max_upload_mib: usize,
     /// Most scans in one batch upload.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = Limits::default().max_batch_scans)]
     max_batch_scans: usize,
     /// Most points in one scan.
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = Limits::default().max_points)]
     max_points: usize,
     /// Deadline of a request, seconds.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = Limits::default().timeout.as_secs_f64())]
     timeout_s: f64,
     /// Uploads and queries worked on at once.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = Limits::default().concurrency)]
     concurrency: usize,
     /// Requests that may wait for a slot before the server answers 503.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = Limits::default().queue)]
     queue: usize,
     /// Jobs that may wait for the inference thread before it answers 503.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = Limits::default().inference_queue)]
     inference_queue: usize,
     /// Most images per inference batch (1: no batching).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = Limits::default().max_batch)]
     max_batch: usize,
-    /// ONNX Runtime threads per operator.
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
     /// Tokio worker threads.
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -94,11 +91,8 @@ pub enum ScopeArg {
 pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     let config = Config {
         data: args.data.clone(),
-        models: (!args.no_models).then(|| args.models.clone()),
-        session: SessionConfig {
-            intra_threads: args.threads,
-            ..SessionConfig::default()
-        },
+        models: (!args.no_models).then(|| args.model.models.clone()),
+        session: args.model.session(),
         limits: Limits {
             max_body_bytes: args.max_body_mib << 20,
             max_upload_bytes: args.max_upload_mib << 20,

@@ -32,6 +32,7 @@ pub mod map;
 pub mod model;
 pub mod npy;
 pub mod place;
+pub mod progress;
 pub mod server;
 pub mod sim;
 pub mod weather;

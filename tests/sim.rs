@@ -6,7 +6,6 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use indicatif::ProgressBar;
 use itdnet::lidar::pose;
 use itdnet::sim::dynamic::Actors;
 use itdnet::sim::routes::{self, Protocol};
@@ -53,11 +52,7 @@ fn files(dir: &Path) -> HashMap<PathBuf, Vec<u8>> {
 fn same_seed_writes_byte_identical_datasets_and_another_seed_another_world() {
     let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
     for (dir, seed) in dirs.iter().zip([5, 5, 6]) {
-        let summary = sim::simulate(
-            &tiny(WorldKind::Kitti, dir.path(), seed),
-            &ProgressBar::hidden(),
-        )
-        .unwrap();
+        let summary = sim::simulate(&tiny(WorldKind::Kitti, dir.path(), seed), &|_| {}).unwrap();
         assert_eq!(summary.scans, 5);
     }
     let (a, b, c) = (

@@ -64,6 +64,7 @@ fn a_dataset_comes_out_in_the_same_layout_with_labels_and_parameters() {
         &scans,
         &out,
         &run("snow_heavy", vec![level(Kind::Snow, Severity::Heavy)]),
+        &|_| {},
     )
     .unwrap();
     assert!(summary.weather_points > 0);
@@ -110,8 +111,8 @@ fn a_scan_is_degraded_the_same_whatever_is_processed_with_it() {
     assert_eq!(some.len(), 1);
     let r = run("rain", vec![level(Kind::Rain, Severity::Heavy)]);
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    dataset::degrade_dataset(&input, &all, &a, &r).unwrap();
-    dataset::degrade_dataset(&input, &some, &b, &r).unwrap();
+    dataset::degrade_dataset(&input, &all, &a, &r, &|_| {}).unwrap();
+    dataset::degrade_dataset(&input, &some, &b, &r, &|_| {}).unwrap();
     let file = "rain/sequences/07/velodyne/000000.bin";
     assert_eq!(
         std::fs::read(a.join(file)).unwrap(),
@@ -131,7 +132,7 @@ fn the_tiny_twin_mixes_severities_per_scan_and_lists_them() {
         seed: 0,
         sensor: Sensor::hdl64(),
     };
-    let done = twin::generate(&input, &out, &options).unwrap();
+    let done = twin::generate(&input, &out, &options, &|_| {}).unwrap();
     let names: Vec<&str> = done.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(
         names,

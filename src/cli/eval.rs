@@ -7,6 +7,7 @@ use itdnet::eval::report;
 use itdnet::eval::run::{self, EvalOptions, Mode};
 
 use super::models::ModelArgs;
+use super::progress::with_bar;
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
@@ -82,9 +83,8 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         exclude_recent: args.exclude_recent,
         intensity_scale: args.intensity_scale,
         curve: args.curve.max(1),
-        progress: true,
     };
-    let evaluation = run::evaluate(&options)?;
+    let evaluation = with_bar("scans", |progress| run::evaluate(&options, progress))?;
     let files = report::write(&args.out, &evaluation)?;
     println!(
         "{}\n{}",

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use clap::Subcommand;
 
 use super::models::ModelArgs;
+use super::progress::with_bar;
 use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
@@ -83,14 +84,17 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
         index: IndexSpec::new(&args.index, &args.search_params).map_err(anyhow::Error::msg)?,
         limits: Limits::default(),
     };
-    let report = build::build_dir(
-        &args.out,
-        &args.dataset,
-        &args.seq,
-        &args.descriptor,
-        &args.model.descriptor_options(args.restore),
-        &options,
-    )?;
+    let report = with_bar("scans described", |progress| {
+        build::build_dir(
+            &args.out,
+            &args.dataset,
+            &args.seq,
+            &args.descriptor,
+            &args.model.descriptor_options(args.restore),
+            &options,
+            progress,
+        )
+    })?;
     println!("{}", serde_json::to_string(&report)?);
     Ok(())
 }

@@ -3,6 +3,7 @@
 pub mod eval;
 pub mod map;
 pub mod models;
+pub mod progress;
 pub mod project;
 pub mod serve;
 pub mod simulate;

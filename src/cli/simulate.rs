@@ -4,9 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::ValueEnum;
-use indicatif::{ProgressBar, ProgressStyle};
 use itdnet::sim::scanner::Sensor;
 use itdnet::sim::{self, Options, Selection, WorldKind};
+
+use super::progress::with_bar;
 
 #[derive(clap::Args)]
 pub struct SimulateArgs {
@@ -104,12 +105,8 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<()> {
     if args.tiny {
         options = options.tiny();
     }
-    let bar = ProgressBar::new(0).with_style(ProgressStyle::with_template(
-        "{bar:40} {pos}/{len} scans, {per_sec}, eta {eta}",
-    )?);
     let started = std::time::Instant::now();
-    let summary = sim::simulate(&options, &bar)?;
-    bar.finish_and_clear();
+    let summary = with_bar("scans", |progress| sim::simulate(&options, progress))?;
     let seconds = started.elapsed().as_secs_f64();
     tracing::info!(
         scans = summary.scans,

@@ -7,6 +7,8 @@ use itdnet::weather::dataset::{self, Level, Run, Selection};
 use itdnet::weather::twin::{self, Split, TwinOptions};
 use itdnet::weather::{Kind, Overrides, Sensor, Severity, SnowModel, Weather, figures};
 
+use super::progress::with_bar;
+
 #[derive(clap::Args)]
 pub struct WeatherArgs {
     /// A KITTI .bin scan, or a dataset root holding sequences/NN/velodyne/*.bin.
@@ -142,7 +144,9 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
         ..Selection::default()
     };
     let scans = dataset::find_scans(&args.input, &selection)?;
-    let summary = dataset::degrade_dataset(&args.input, &scans, &args.out, &run)?;
+    let summary = with_bar("scans", |progress| {
+        dataset::degrade_dataset(&args.input, &scans, &args.out, &run, progress)
+    })?;
     tracing::info!(
         run = run.name,
         scans = scans.len(),
@@ -166,7 +170,10 @@ pub fn weather_twin(args: &TwinArgs) -> anyhow::Result<()> {
         seed: args.seed,
         sensor: Sensor::hdl64(),
     };
-    for (name, summary) in twin::generate(&args.input, &args.out, &options)? {
+    let done = with_bar("scans", |progress| {
+        twin::generate(&args.input, &args.out, &options, progress)
+    })?;
+    for (name, summary) in done {
         tracing::info!(
             run = name,
             scans = summary.sequences.values().sum::<usize>(),

@@ -6,7 +6,6 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -19,7 +18,7 @@ use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
-use crate::place::build::progress;
+use crate::progress::{Progress, Report};
 
 /// Scans decoded together.
 const CHUNK: usize = 64;
@@ -89,8 +88,6 @@ pub struct EvalOptions {
     pub intensity_scale: Option<f64>,
     /// The longest N of the Recall@N curve.
     pub curve: usize,
-    /// Draw progress bars.
-    pub progress: bool,
 }
 
 /// Wall time per scan of each stage, milliseconds.
@@ -237,7 +234,7 @@ fn describe_clean(
     describer: &mut Describer,
     entries: &[&Path],
     clock: &mut Clock,
-    bar: &ProgressBar,
+    progress: Report,
 ) -> Result<Vec<Vec<f32>>, EvalError> {
     let mut out = Vec::with_capacity(entries.len());
     for chunk in entries.chunks(CHUNK) {
@@ -263,7 +260,7 @@ fn describe_clean(
             }
         }
         clock.describe.1 += chunk.len();
-        bar.inc(chunk.len() as u64);
+        progress(Progress::Advance(chunk.len()));
     }
     Ok(out)
 }
@@ -281,8 +278,8 @@ fn with_scan_context(
     }
 }
 
-/// Runs an evaluation.
-pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
+/// Runs an evaluation, reporting one step per scan described (database, then queries).
+pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, EvalError> {
     let weather_tree = match (options.weather, &options.weather_root) {
         (QueryWeather::Clean, _) => None,
         (w, None) => {
@@ -385,14 +382,13 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
         "evaluating"
     );
 
-    let bar = if options.progress {
-        progress(plan.database.len() + plan.queries.len(), "scans")
-    } else {
-        ProgressBar::hidden()
-    };
+    progress(Progress::Begin {
+        name: "",
+        total: plan.database.len() + plan.queries.len(),
+    });
     let mut clock = Clock::default();
     let db_paths: Vec<&Path> = plan.database.iter().map(|e| e.path.as_path()).collect();
-    let database = describe_clean(&mut describer, &db_paths, &mut clock, &bar)?;
+    let database = describe_clean(&mut describer, &db_paths, &mut clock, progress)?;
     let db_index: HashMap<(&str, u32), usize> = plan
         .database
         .iter()
@@ -465,9 +461,8 @@ pub fn evaluate(options: &EvalOptions) -> Result<Evaluation, EvalError> {
                 clock.describe.1 += chunk.len();
             }
         }
-        bar.inc(chunk.len() as u64);
+        progress(Progress::Advance(chunk.len()));
     }
-    bar.finish_and_clear();
 
     let db_positions: Vec<_> = plan.database.iter().map(|e| e.position).collect();
     let q_positions: Vec<_> = plan.queries.iter().map(|q| q.entry.position).collect();

@@ -7,7 +7,6 @@
 use std::path::Path;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -16,6 +15,7 @@ use crate::descriptor::{self, Describe, DescriptorOptions};
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Limits;
 use crate::map::{IndexSpec, MapSpec, Maps, Place, Scan};
+use crate::progress::{Progress, Report};
 
 /// How to build.
 #[derive(Clone, Debug)]
@@ -54,26 +54,17 @@ pub struct BuildReport {
 /// Scans decoded and described together: a few graph batches, a few MB of clouds.
 pub const CHUNK: usize = 64;
 
-/// A progress bar on stderr for `len` scans (hidden when stderr is not a terminal).
-pub fn progress(len: usize, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len as u64);
-    if let Ok(style) = ProgressStyle::with_template(&format!(
-        "{{bar:40}} {{pos}}/{{len}} {what}, {{per_sec}}, eta {{eta}}"
-    )) {
-        bar.set_style(style);
-    }
-    bar
-}
-
 /// Describes a sequence's scans into a map of `maps` (created if missing) and snapshots
 /// it. The scans are added in one transaction, so that an IVF index trains on all of
-/// them; a build that stops early adds nothing and can simply be run again.
+/// them; a build that stops early adds nothing and can simply be run again. Reports one
+/// step per scan described.
 pub fn build_from_kitti(
     maps: &mut Maps,
     dataset: &Path,
     seq: &str,
     describer: &mut dyn Describe,
     options: &BuildOptions,
+    progress: Report,
 ) -> Result<BuildReport, PlaceError> {
     let sequence = KittiSequence::open(dataset, seq)?;
     let spec = MapSpec {
@@ -88,7 +79,10 @@ pub fn build_from_kitti(
         .step_by(options.stride.max(1))
         .collect();
     let mut scans = Vec::with_capacity(frames.len());
-    let bar = progress(frames.len(), "scans described");
+    progress(Progress::Begin {
+        name: "",
+        total: frames.len(),
+    });
     let started = Instant::now();
     for chunk in frames.chunks(CHUNK) {
         let clouds = chunk
@@ -122,9 +116,8 @@ pub fn build_from_kitti(
                 key,
             });
         }
-        bar.inc(chunk.len() as u64);
+        progress(Progress::Advance(chunk.len()));
     }
-    bar.finish_and_clear();
     let describe_seconds = started.elapsed().as_secs_f64();
     tracing::info!(
         scans = scans.len(),
@@ -156,10 +149,18 @@ pub fn build_dir(
     descriptor: &str,
     models: &DescriptorOptions,
     options: &BuildOptions,
+    progress: Report,
 ) -> Result<BuildReport, PlaceError> {
     let mut describer = descriptor::by_name(descriptor, models)?;
     let mut maps = Maps::create_or_open(out)?;
-    let report = build_from_kitti(&mut maps, dataset, seq, describer.as_mut(), options)?;
+    let report = build_from_kitti(
+        &mut maps,
+        dataset,
+        seq,
+        describer.as_mut(),
+        options,
+        progress,
+    )?;
     maps.close()?;
     Ok(report)
 }

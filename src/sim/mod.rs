@@ -24,13 +24,13 @@ pub mod writer;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use indicatif::ProgressBar;
 use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::figure::FigureError;
 use crate::lidar::points::PointsError;
 use crate::lidar::pose::PoseError;
+use crate::progress::{Progress, Report};
 
 use rng::{Stream, hash};
 use routes::{Protocol, Route, Run};
@@ -231,8 +231,8 @@ pub fn render(
     scanner.scan(world, &objects, &run.poses[frame], key)
 }
 
-/// Renders and writes the dataset of `options`, advancing `progress` by one per scan.
-pub fn simulate(options: &Options, progress: &ProgressBar) -> Result<Summary, SimError> {
+/// Renders and writes the dataset of `options`, reporting one step per scan.
+pub fn simulate(options: &Options, progress: Report) -> Result<Summary, SimError> {
     let scanner = Scanner::new(options.sensor.clone())?;
     let routes = routes(options)?;
     let mut selected = Vec::new();
@@ -244,7 +244,10 @@ pub fn simulate(options: &Options, progress: &ProgressBar) -> Result<Summary, Si
             .collect::<Result<Vec<_>, _>>()?;
         selected.push(frames);
     }
-    progress.set_length(selected.iter().flatten().map(Vec::len).sum::<usize>() as u64);
+    progress(Progress::Begin {
+        name: "",
+        total: selected.iter().flatten().map(Vec::len).sum(),
+    });
     record(options, &routes, &selected)?;
     let mut summary = Summary::default();
     for (route, frames) in routes.iter().zip(&selected) {
@@ -259,7 +262,7 @@ pub fn simulate(options: &Options, progress: &ProgressBar) -> Result<Summary, Si
                 .map(|(index, &frame)| {
                     let scan = render(&scanner, &world, &actors, run, frame);
                     writer::write_scan(&options.out, run, index, &scan.cloud)?;
-                    progress.inc(1);
+                    progress(Progress::Advance(1));
                     Ok(scan.cloud.points.len())
                 })
                 .collect::<Result<Vec<usize>, SimError>>()?;

@@ -12,7 +12,6 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
 use thiserror::Error;
@@ -20,6 +19,7 @@ use thiserror::Error;
 use super::{Degraded, LABEL_WEATHER, Sensor, Weather, WeatherError, apply};
 use crate::figure::FigureError;
 use crate::lidar::points::{self, Format, Limits, PointsError};
+use crate::progress::{Progress, Report};
 
 /// Files a sequence folder may hold beside its scans; copied as they are.
 const SEQUENCE_FILES: [&str; 3] = ["poses.txt", "calib.txt", "times.txt"];
@@ -311,13 +311,14 @@ pub fn degrade_file(
     Ok(counts)
 }
 
-/// Degrades `scans` of the dataset at `input` into `output/run.name`, in parallel, with a
-/// progress bar on a terminal.
+/// Degrades `scans` of the dataset at `input` into `output/run.name`, in parallel,
+/// reporting one step per scan.
 pub fn degrade_dataset(
     input: &Path,
     scans: &[Scan],
     output: &Path,
     run: &Run,
+    progress: Report,
 ) -> Result<Summary, DatasetError> {
     let root = output.join(&run.name);
     let mut sequences: Vec<&str> = scans.iter().map(|s| s.sequence.as_str()).collect();
@@ -334,11 +335,10 @@ pub fn degrade_dataset(
             }
         }
     }
-    let bar = ProgressBar::new(scans.len() as u64).with_style(
-        ProgressStyle::with_template("{msg} {wide_bar} {pos}/{len} scans, {eta} left")
-            .expect("the template is valid"),
-    );
-    bar.set_message(run.name.clone());
+    progress(Progress::Begin {
+        name: &run.name,
+        total: scans.len(),
+    });
     let results = scans
         .par_iter()
         .map(|scan| {
@@ -351,12 +351,10 @@ pub fn degrade_dataset(
             points::write_kitti(&bin, &degraded.cloud)?;
             let label = dir.join("labels").join(format!("{}.label", scan.frame));
             write_labels(&label, &degraded.labels)?;
-            bar.inc(1);
+            progress(Progress::Advance(1));
             Ok((Counts::of(clean, &degraded), level))
         })
-        .collect::<Result<Vec<_>, DatasetError>>();
-    bar.finish_and_clear();
-    let results = results?;
+        .collect::<Result<Vec<_>, DatasetError>>()?;
 
     let mut summary = Summary::default();
     let mut levels_by_sequence: BTreeMap<&str, String> = BTreeMap::new();

@@ -13,6 +13,7 @@ use serde::Serialize;
 
 use super::dataset::{self, DatasetError, Level, Run, Selection, Summary};
 use super::{FogParams, Kind, Sensor, Severity, Weather};
+use crate::progress::Report;
 
 /// The sequences of each split (the paper's protocol).
 pub const TEST_SEQUENCES: [&str; 2] = ["00", "07"];
@@ -89,10 +90,12 @@ pub struct TwinOptions {
 
 /// Writes `output/SPLIT/KIND_mixed` for every split and weather; returns each run's name
 /// and summary. Sequences of a split missing from the input are left out with a warning.
+/// Each run reports its progress as [`dataset::degrade_dataset`] does.
 pub fn generate(
     input: &Path,
     output: &Path,
     options: &TwinOptions,
+    progress: Report,
 ) -> Result<Vec<(String, Summary)>, DatasetError> {
     let mut done = Vec::new();
     for &split in &options.splits {
@@ -118,7 +121,7 @@ pub fn generate(
                 sensor: options.sensor.clone(),
                 seed: options.seed,
             };
-            let summary = dataset::degrade_dataset(input, &scans, output, &run)?;
+            let summary = dataset::degrade_dataset(input, &scans, output, &run, progress)?;
             done.push((run.name, summary));
         }
     }

@@ -1,5 +1,6 @@
 //! ONNX Runtime from Rust runs a graph exported by torch's dynamo exporter and gives
-//! torch's output.
+//! torch's output; without the library, a command that needs it fails saying where it
+//! looked.
 
 mod common;
 
@@ -40,11 +41,28 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
 }
 
 #[test]
-fn missing_library_error_names_both_sources() {
-    let err = itdnet::model::runtime::RuntimeError::LibraryNotFound { looked: "x".into() };
-    let text = err.to_string();
+fn a_missing_library_fails_the_command_naming_both_sources() {
+    // Needs no ONNX Runtime: the library is looked for before anything is loaded.
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("libonnxruntime.so");
+    let output = common::itdnet()
+        .env("ORT_DYLIB_PATH", &missing)
+        .args(["map", "build", "--seq", "00", "--descriptor", "itdnet"])
+        .arg("--models")
+        .arg(common::root().join("onnx"))
+        .arg("--dataset")
+        .arg(common::shared().join("data/kitti"))
+        .arg("--out")
+        .arg(dir.path().join("maps"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("ONNX Runtime not found"), "{stderr}");
     assert!(
-        text.contains("ORT_DYLIB_PATH") && text.contains(".venv"),
-        "{text}"
+        stderr.contains(&format!("ORT_DYLIB_PATH={}", missing.display())),
+        "{stderr}"
     );
+    assert!(stderr.contains(".venv"), "{stderr}");
+    assert!(!dir.path().join("maps").exists(), "{stderr}");
 }

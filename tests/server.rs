@@ -3,7 +3,6 @@
 //! the deadline, graceful shutdown, restart, and kill -9 during uploads.
 
 mod common;
-mod support;
 
 use std::io::{BufReader, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -11,8 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use common::service::{self, Request, Server, create_key, multipart, pose, scan};
 use serde_json::json;
-use support::{Request, Server, create_key, multipart, pose, scan};
 
 const OCTET: &str = "application/octet-stream";
 const JSON: &str = "application/json";
@@ -31,7 +30,7 @@ fn upload(
     map: &str,
     frame_id: &str,
     bytes: Vec<u8>,
-) -> support::Response {
+) -> service::Response {
     let path = format!(
         "/v1/maps/{map}/scans?frame_id={frame_id}&pose={}&sequence=t",
         pose(1.5)
@@ -42,10 +41,10 @@ fn upload(
 /// Uploads the first three real scans to `map` as r0, r1, r2, 10 m apart, in one batch;
 /// their bytes.
 fn upload_three_real_scans(server: &Server, key: &str, map: &str) -> Vec<Vec<u8>> {
-    let scans: Vec<Vec<u8>> = support::real_scans()
+    let scans: Vec<Vec<u8>> = common::real_scans()
         .iter()
         .take(3)
-        .map(|p| std::fs::read(p).unwrap())
+        .map(|(_, _, p)| std::fs::read(p).unwrap())
         .collect();
     let manifest = json!([
         {"frame_id": "r0", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]},
@@ -88,7 +87,7 @@ fn health_readiness_contract_and_metrics() {
     let r = server.call(Request::new("GET", "/openapi.yaml"));
     assert_eq!(r.status, 200);
     assert_eq!(r.header("content-type"), Some("application/yaml"));
-    let spec = std::fs::read_to_string(support::root().join("api/openapi.yaml")).unwrap();
+    let spec = std::fs::read_to_string(common::root().join("api/openapi.yaml")).unwrap();
     assert_eq!(r.text(), spec);
 
     // A client's request id comes back; a hostile one (it would forge log lines) does not.
@@ -216,7 +215,7 @@ fn maps_crud_uploads_and_scancontext_queries() {
     assert!(r.json()["places"][0]["distance"].as_f64().unwrap() > 0.0);
 
     // A PCD query of the same place finds it too.
-    let cloud = support::cloud(3);
+    let cloud = service::cloud(3);
     let mut pcd = format!(
         "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
          WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n",
@@ -497,7 +496,7 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
         let addr = server.addr;
         let key = key.clone();
         std::thread::spawn(move || {
-            support::send(
+            service::send(
                 addr,
                 &Request::new("POST", "/v1/maps/m/query")
                     .key(&key)
@@ -527,7 +526,7 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
 
     // The holder's body never comes: its deadline answers 504, and the waiter gets in.
     let mut holder = BufReader::new(holder);
-    let r = support::read_response(&mut holder).unwrap();
+    let r = service::read_response(&mut holder).unwrap();
     r.assert_error(504, None);
     let r = waiting.join().unwrap();
     assert!(r.status == 200 || r.status == 504, "{}", r.text());
@@ -535,7 +534,7 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
 
 #[test]
 fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
-    let models = support::tiny_model();
+    let models = service::tiny_model();
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("data"), Some(&models), &[]);
     assert_eq!(
@@ -642,7 +641,7 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
 #[test]
 fn itdnet_sc_maps_rank_by_both_descriptors_with_the_calibrated_threshold() {
     // The tiny graphs, with a fused threshold written into a copy of their manifest.
-    let models = common::with_fusion_threshold(&support::tiny_model(), 0.25);
+    let models = common::with_fusion_threshold(&service::tiny_model(), 0.25);
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("data"), Some(models.path()), &[]);
     let key = create_key(&server.data, "mapper", "write");
@@ -724,10 +723,10 @@ fn first_start_map_is_itdnet_sc_with_calibrated_graphs_and_an_existing_map_keeps
             maps["maps"][0]["scans"].clone(),
         )
     };
-    let calibrated = common::with_fusion_threshold(&support::tiny_model(), 0.25);
+    let calibrated = common::with_fusion_threshold(&service::tiny_model(), 0.25);
     let (old, new) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     // Graphs without the fused threshold make an itdnet map; calibrated ones an itdnet-sc map.
-    let plain = first_map(&old.path().join("data"), &support::tiny_model());
+    let plain = first_map(&old.path().join("data"), &service::tiny_model());
     assert_eq!(plain, (json!("itdnet"), json!(6)));
     let fused = first_map(&new.path().join("data"), calibrated.path());
     assert_eq!(fused, (json!("itdnet-sc"), json!(6)));
@@ -763,7 +762,7 @@ fn sigterm_drains_in_flight_work_and_a_restart_reloads() {
     server.signal_term();
     std::thread::sleep(Duration::from_millis(300));
     stream.write_all(&body[100..]).unwrap();
-    let r = support::read_response(&mut BufReader::new(stream)).unwrap();
+    let r = service::read_response(&mut BufReader::new(stream)).unwrap();
     assert_eq!(
         r.json(),
         json!({"added": 1, "unchanged": 0}),
@@ -788,12 +787,12 @@ fn sigterm_drains_in_flight_work_and_a_restart_reloads() {
 }
 
 /// Uploads the scan of `place` as frame `p{place}`, at a pose of its own.
-fn upload_place(addr: SocketAddr, key: &str, place: u64) -> std::io::Result<support::Response> {
+fn upload_place(addr: SocketAddr, key: &str, place: u64) -> std::io::Result<service::Response> {
     let path = format!(
         "/v1/maps/m/scans?frame_id=p{place}&pose={}",
         pose(place as f64)
     );
-    support::send(
+    service::send(
         addr,
         &Request::new("POST", &path)
             .key(key)

@@ -6,16 +6,16 @@
 //! schema. proptest drives the generator's choices, so a failure shrinks to a simple
 //! request. (schemathesis would do the same from PyPI; this needs no Python.)
 
-mod support;
+mod common;
 
+use common::service::{self, Request, Server, create_key, multipart};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestCaseError, TestRunner};
 use serde_json::{Value, json};
-use support::{Request, Server, create_key, multipart};
 
 /// The contract as JSON.
 fn spec() -> Value {
-    let text = std::fs::read_to_string(support::root().join("api/openapi.yaml")).unwrap();
+    let text = std::fs::read_to_string(common::root().join("api/openapi.yaml")).unwrap();
     serde_yaml_ng::from_str(&text).unwrap()
 }
 
@@ -175,13 +175,13 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
     let scan = |c: &mut Choices| match c.below(4) {
         0 if c.flawed => (0..c.below(200)).map(|_| c.u64() as u8).collect(),
         1 if c.flawed => {
-            let mut bytes = support::scan(c.below(50) as u64);
+            let mut bytes = service::scan(c.below(50) as u64);
             let at = c.below(bytes.len() / 4) * 4;
             bytes[at..at + 4]
                 .copy_from_slice(&[f32::NAN, f32::INFINITY, 1e30][c.below(3)].to_le_bytes());
             bytes
         }
-        _ => support::scan(c.below(50) as u64),
+        _ => service::scan(c.below(50) as u64),
     };
     match content_type {
         "application/json" => {
@@ -193,7 +193,7 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
             (content_type.into(), bytes)
         }
         "application/x-pcd" => {
-            let cloud = support::cloud(c.below(50) as u64);
+            let cloud = service::cloud(c.below(50) as u64);
             let n = cloud.points.len();
             let declared = match c.flaw(4) {
                 true => c.below(2 * n),

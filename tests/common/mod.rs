@@ -1,7 +1,9 @@
 //! Helpers shared by the integration tests: where the shared data and the Python
-//! environment are.
+//! environment are; [`service`] for the tests of the HTTP service.
 
 #![allow(dead_code)] // each test binary uses a different subset
+
+pub mod service;
 
 use std::path::PathBuf;
 

@@ -3,8 +3,6 @@
 //! would: a body that never ends, a wrong length), the test graphs, and small
 //! synthetic scans.
 
-#![allow(dead_code)] // each test binary uses a different subset
-
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
@@ -14,29 +12,7 @@ use std::time::{Duration, Instant};
 
 use itdnet::lidar::points::{Point, PointCloud, encode_kitti};
 
-/// The repository root.
-pub fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The real KITTI scans in `../shared/data/kitti` (four of them), sorted.
-pub fn real_scans() -> Vec<PathBuf> {
-    let shared = std::env::var_os("ITDNET_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("../shared"));
-    let mut scans = Vec::new();
-    for seq in ["00", "05", "07"] {
-        let dir = shared
-            .join("data/kitti/sequences")
-            .join(seq)
-            .join("velodyne");
-        for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
-            scans.push(entry.path());
-        }
-    }
-    scans.sort();
-    scans
-}
+use super::{itdnet, python, root};
 
 /// An answer.
 #[derive(Debug)]
@@ -227,7 +203,7 @@ impl Server {
             .append(true)
             .open(&log)
             .unwrap();
-        let mut command = Command::new(env!("CARGO_BIN_EXE_itdnet"));
+        let mut command = itdnet();
         command
             .args(["serve", "--addr", "127.0.0.1:0", "--data"])
             .arg(data)
@@ -342,7 +318,7 @@ impl Drop for Server {
 
 /// Makes a key with `itdnet keys create`; returns it.
 pub fn create_key(data: &Path, name: &str, scope: &str) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_itdnet"))
+    let out = itdnet()
         .args(["keys", "create", "--data"])
         .arg(data)
         .args(["--name", name, "--scope", scope])
@@ -380,7 +356,7 @@ pub fn tiny_model() -> PathBuf {
             return dir;
         }
         let tmp = dir.with_extension(format!("tmp{}", std::process::id()));
-        let status = Command::new(root().join(".venv/bin/python"))
+        let status = Command::new(python())
             .args(["-m", "itdnet_training.export", "--preset", "tiny"])
             .args(["--threshold", "0.5", "--runs", "1", "--out"])
             .arg(&tmp)

@@ -2,7 +2,7 @@
 //! bad-input table, and learned maps answered through a fake engine. What only a process
 //! can show (signals, kill -9, slow sockets) stays in tests/server.rs.
 
-mod support;
+mod common;
 
 use std::path::Path;
 use std::sync::Arc;
@@ -10,7 +10,7 @@ use std::sync::Arc;
 use axum::body::Body;
 use axum::http::{Request, header};
 use serde_json::json;
-use support::{multipart, pose, scan};
+use common::service::{multipart, pose, scan};
 use tower::ServiceExt;
 
 use itdnet::lidar::projection::{Projection, RangeImage};
@@ -327,7 +327,7 @@ struct FakeGraphs {
 
 impl FakeGraphs {
     fn new() -> Self {
-        let text = std::fs::read_to_string(support::root().join("onnx/manifest.json")).unwrap();
+        let text = std::fs::read_to_string(common::root().join("onnx/manifest.json")).unwrap();
         let mut manifest: Manifest = serde_json::from_str(&text).unwrap();
         manifest.fusion_threshold = Some(0.3);
         manifest.fusion_precision = Some(0.95);

@@ -26,7 +26,7 @@ fn tiny(world: WorldKind, out: &Path, seed: u64) -> Options {
         out: out.to_owned(),
         selection: Selection::default(),
         seed,
-        sensor: Sensor::preset(world.default_sensor()).unwrap(),
+        sensor: Sensor::from(world.default_sensor()),
     }
     .tiny()
 }

@@ -16,7 +16,7 @@ pub struct ProjectArgs {
     #[arg(long)]
     out: PathBuf,
     /// Sensor preset: hdl64, os1-64 or vls128 (docs/projection.md).
-    #[arg(long, default_value = "hdl64")]
+    #[arg(long, default_value = itdnet::lidar::Sensor::Hdl64.name())]
     sensor: String,
     /// Scan format; by default guessed from the extension (.pcd, else KITTI .bin).
     #[arg(long)]

@@ -77,7 +77,10 @@ pub fn simulate(args: &SimulateArgs) -> anyhow::Result<()> {
         WorldArg::Apollo => WorldKind::Apollo,
         WorldArg::Boreas => WorldKind::Boreas,
     };
-    let mut sensor = Sensor::preset(args.sensor.as_deref().unwrap_or(world.default_sensor()))?;
+    let mut sensor = match &args.sensor {
+        Some(name) => Sensor::preset(name)?,
+        None => Sensor::from(world.default_sensor()),
+    };
     sensor.columns = args.columns.unwrap_or(sensor.columns);
     sensor.min_range = args.min_range.unwrap_or(sensor.min_range);
     sensor.max_range = args.max_range.unwrap_or(sensor.max_range);

@@ -47,7 +47,7 @@ pub struct WeatherArgs {
     seed: u64,
     /// The sensor that recorded the scans: hdl64 (KITTI, reflectance 0-1), os1-64 or vls128
     /// (8-bit intensities, as Ouster and Boreas store them).
-    #[arg(long, default_value = "hdl64")]
+    #[arg(long, default_value = itdnet::lidar::Sensor::Hdl64.name())]
     sensor: String,
     /// Dataset only: just these sequences, comma-separated.
     #[arg(long, value_delimiter = ',')]

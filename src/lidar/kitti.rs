@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::fsutil::IoError;
+
 use super::points::{self, Format, Limits, PointCloud, PointsError};
 use super::pose::{self, Pose, PoseError};
 
@@ -16,13 +18,8 @@ use super::pose::{self, Pose, PoseError};
 #[derive(Debug, Error)]
 pub enum KittiError {
     /// The velodyne folder could not be listed.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The folder.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// A scan's file name is not a frame number.
     #[error("{path}: the file name is not a frame number (expected e.g. 000042.bin)")]
     FrameName {
@@ -84,13 +81,9 @@ impl KittiSequence {
         let poses = pose::read_kitti_sequence(&dir)?;
         let times = pose::read_kitti_times(&dir.join("times.txt"))?;
         let velodyne = dir.join("velodyne");
-        let io = |cause| KittiError::Io {
-            path: velodyne.clone(),
-            cause,
-        };
         let mut frames = Vec::new();
-        for entry in std::fs::read_dir(&velodyne).map_err(io)? {
-            let path = entry.map_err(io)?.path();
+        for entry in std::fs::read_dir(&velodyne).map_err(IoError::at(&velodyne))? {
+            let path = entry.map_err(IoError::at(&velodyne))?.path();
             if path.extension().and_then(|e| e.to_str()) != Some("bin") {
                 continue;
             }

@@ -1,7 +1,11 @@
-//! Point clouds, their file formats, poses and the range projection.
+//! Point clouds, their file formats, poses, the sensors and the range projection.
 
+pub mod cloud;
 pub mod kitti;
 pub mod pcd;
 pub mod points;
 pub mod pose;
 pub mod projection;
+pub mod sensor;
+
+pub use sensor::Sensor;

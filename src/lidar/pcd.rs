@@ -4,7 +4,7 @@
 //! in any order and of any numeric type; other fields are skipped. The header must
 //! agree with the body: `WIDTH x HEIGHT = POINTS` and a body of exactly that many records.
 
-use super::points::{Limits, Point, PointCloud, PointsError, check_count, check_finite};
+use super::cloud::{Limits, Point, PointCloud, PointsError, check_count, check_finite};
 
 #[derive(Clone, Copy, Debug)]
 enum Kind {

@@ -4,51 +4,12 @@
 //! at least one point, at most [`Limits::max_points`] points. Bad input is a
 //! [`PointsError`] that says what is wrong and where, never a panic.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use thiserror::Error;
+use crate::fsutil::IoError;
 
-/// One LiDAR return in the sensor frame (x forward, y left, z up, metres).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub struct Point {
-    /// Forward, metres.
-    pub x: f32,
-    /// Left, metres.
-    pub y: f32,
-    /// Up, metres.
-    pub z: f32,
-    /// Reflectance or intensity as the format stores it (KITTI: 0 to 1).
-    pub intensity: f32,
-}
-
-impl Point {
-    /// Distance from the sensor origin, metres.
-    pub fn range(&self) -> f32 {
-        (self.x * self.x + self.y * self.y + self.z * self.z).sqrt()
-    }
-}
-
-/// A decoded, validated scan.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct PointCloud {
-    /// The returns, in the order the file stores them.
-    pub points: Vec<Point>,
-}
-
-/// Bounds a decoder enforces before it allocates.
-#[derive(Clone, Copy, Debug)]
-pub struct Limits {
-    /// Largest accepted number of points (a guard against hostile or corrupt input).
-    pub max_points: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            max_points: 2_000_000,
-        }
-    }
-}
+pub use super::cloud::{Limits, Point, PointCloud, PointsError};
+use super::cloud::{check_count, check_finite};
 
 /// The on-disk formats this module reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -70,74 +31,6 @@ impl Format {
             _ => Format::KittiBin,
         }
     }
-}
-
-/// Why a scan was refused.
-#[derive(Debug, Error)]
-pub enum PointsError {
-    /// The byte count is not a whole number of records.
-    #[error(
-        "{len} bytes is not a whole number of {record_size}-byte records ({rest} bytes left over)"
-    )]
-    PartialRecord {
-        /// Bytes given.
-        len: usize,
-        /// Bytes per point record.
-        record_size: usize,
-        /// Bytes past the last whole record.
-        rest: usize,
-    },
-    /// A coordinate or intensity is NaN or infinite.
-    #[error("point {index}: {field} is {value} (NaN and infinite values are refused)")]
-    NonFinite {
-        /// Index of the point in the file.
-        index: usize,
-        /// Which value: x, y, z or intensity.
-        field: &'static str,
-        /// The value found.
-        value: f32,
-    },
-    /// The scan holds no point.
-    #[error("the scan holds no point")]
-    Empty,
-    /// The scan holds more points than the limit allows.
-    #[error("{count} points exceed the limit of {limit}")]
-    TooManyPoints {
-        /// Points in the scan.
-        count: usize,
-        /// The configured limit.
-        limit: usize,
-    },
-    /// A PCD header line is malformed or missing.
-    #[error("PCD header, line {line}: {reason}")]
-    PcdHeader {
-        /// 1-based line number in the file.
-        line: usize,
-        /// What is wrong.
-        reason: String,
-    },
-    /// PCD data disagree with the sizes the header declares.
-    #[error("PCD data: {reason}")]
-    PcdData {
-        /// What is wrong, with the declared and the actual sizes.
-        reason: String,
-    },
-    /// The file could not be read or written.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
-    /// A decoding error with the file it came from.
-    #[error("{path}: {cause}")]
-    InFile {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: Box<PointsError>,
-    },
 }
 
 /// Decodes a KITTI `.bin` scan (x, y, z, reflectance as little-endian f32).
@@ -162,10 +55,7 @@ pub fn decode(bytes: &[u8], format: Format, limits: Limits) -> Result<PointCloud
 
 /// Reads and decodes a scan file; errors name the file.
 pub fn read(path: &Path, format: Format, limits: Limits) -> Result<PointCloud, PointsError> {
-    let bytes = std::fs::read(path).map_err(|cause| PointsError::Io {
-        path: path.to_owned(),
-        cause,
-    })?;
+    let bytes = std::fs::read(path).map_err(IoError::at(path))?;
     decode(&bytes, format, limits).map_err(|cause| PointsError::InFile {
         path: path.to_owned(),
         cause: Box::new(cause),
@@ -185,43 +75,7 @@ pub fn encode_kitti(cloud: &PointCloud) -> Vec<u8> {
 
 /// Writes a cloud as a KITTI `.bin` file.
 pub fn write_kitti(path: &Path, cloud: &PointCloud) -> Result<(), PointsError> {
-    std::fs::write(path, encode_kitti(cloud)).map_err(|cause| PointsError::Io {
-        path: path.to_owned(),
-        cause,
-    })
-}
-
-/// Checks the count against the limits before anything is allocated.
-pub(crate) fn check_count(count: usize, limits: Limits) -> Result<(), PointsError> {
-    if count == 0 {
-        return Err(PointsError::Empty);
-    }
-    if count > limits.max_points {
-        return Err(PointsError::TooManyPoints {
-            count,
-            limit: limits.max_points,
-        });
-    }
-    Ok(())
-}
-
-/// Refuses a point with a NaN or infinite value, naming the value.
-pub(crate) fn check_finite(index: usize, p: &Point) -> Result<(), PointsError> {
-    for (field, value) in [
-        ("x", p.x),
-        ("y", p.y),
-        ("z", p.z),
-        ("intensity", p.intensity),
-    ] {
-        if !value.is_finite() {
-            return Err(PointsError::NonFinite {
-                index,
-                field,
-                value,
-            });
-        }
-    }
-    Ok(())
+    Ok(std::fs::write(path, encode_kitti(cloud)).map_err(IoError::at(path))?)
 }
 
 /// Records of `fields` little-endian f32 values whose first four are x, y, z, intensity.
@@ -374,6 +228,26 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn errors_name_the_file_and_chain_to_their_cause() {
+        use std::error::Error as _;
+        let missing = Path::new("/no/such/000000.bin");
+        let err = read(missing, Format::KittiBin, Limits::default()).unwrap_err();
+        assert!(
+            err.to_string().starts_with("/no/such/000000.bin: "),
+            "{err}"
+        );
+        let cause = err.source().expect("the I/O error is the source");
+        assert!(cause.downcast_ref::<std::io::Error>().is_some());
+
+        let dir = tempfile::tempdir().unwrap();
+        let partial = dir.path().join("000000.bin");
+        std::fs::write(&partial, [0u8; 17]).unwrap();
+        let err = read(&partial, Format::KittiBin, Limits::default()).unwrap_err();
+        let cause = err.source().expect("the decoding error is the source");
+        assert!(cause.to_string().starts_with("17 bytes"), "{cause}");
     }
 
     #[test]

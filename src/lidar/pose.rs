@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix4, Rotation3, Vector3};
 use thiserror::Error;
 
+use crate::fsutil::IoError;
+
 /// A rigid transform from the LiDAR frame to the world frame (4 x 4, homogeneous).
 pub type Pose = Matrix4<f64>;
 
@@ -13,13 +15,8 @@ pub type Pose = Matrix4<f64>;
 #[derive(Debug, Error)]
 pub enum PoseError {
     /// The file could not be read.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// A line does not parse.
     #[error("{path}, line {line}: {reason}")]
     Parse {
@@ -33,10 +30,7 @@ pub enum PoseError {
 }
 
 fn read_text(path: &Path) -> Result<String, PoseError> {
-    std::fs::read_to_string(path).map_err(|cause| PoseError::Io {
-        path: path.to_owned(),
-        cause,
-    })
+    Ok(std::fs::read_to_string(path).map_err(IoError::at(path))?)
 }
 
 /// A 3 x 4 row-major [R | t] as a 4 x 4 homogeneous matrix.

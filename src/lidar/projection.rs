@@ -12,6 +12,7 @@ use std::f64::consts::{FRAC_PI_2, PI};
 use thiserror::Error;
 
 use super::points::{Point, PointCloud};
+use super::sensor::{Sensor, UnknownSensor};
 
 /// The value of both channels in a pixel no point fell into.
 pub const EMPTY: f32 = -1.0;
@@ -20,7 +21,7 @@ pub const EMPTY: f32 = -1.0;
 /// as it is.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Projection {
-    /// Preset name.
+    /// The sensor's name (a [`Sensor`]'s, for the projections derived from one).
     pub sensor: String,
     /// Upper edge of the vertical field of view, degrees.
     pub fov_up_deg: f64,
@@ -38,68 +39,43 @@ pub struct Projection {
     pub intensity_scale: f64,
 }
 
+impl From<Sensor> for Projection {
+    /// The sensor's field, beams and range limits, on its range image's columns.
+    fn from(sensor: Sensor) -> Self {
+        let d = sensor.description();
+        Self {
+            sensor: d.name.into(),
+            fov_up_deg: d.fov_up_deg,
+            fov_down_deg: d.fov_down_deg,
+            height: d.beams(),
+            width: d.image_columns,
+            r_min: d.min_range,
+            r_max: d.max_range,
+            intensity_scale: d.intensity_scale,
+        }
+    }
+}
+
 /// Why a projection specification was refused.
 #[derive(Debug, Error, PartialEq)]
 pub enum ProjectionError {
-    /// No preset has this name.
-    #[error("unknown sensor '{0}': known sensors are hdl64, os1-64, vls128")]
-    UnknownSensor(String),
+    /// No sensor has this name.
+    #[error(transparent)]
+    UnknownSensor(#[from] UnknownSensor),
     /// The parameters cannot describe an image.
     #[error("invalid projection: {0}")]
     Invalid(String),
 }
 
 impl Projection {
-    /// Velodyne HDL-64E as KITTI and OverlapTransformer use it: fov +3 to -25 deg, 64 x 1024.
+    /// The default sensor's: KITTI's HDL-64E, +3 to -25 deg, 64 x 1024.
     pub fn hdl64() -> Self {
-        Self {
-            sensor: "hdl64".into(),
-            fov_up_deg: 3.0,
-            fov_down_deg: -25.0,
-            height: 64,
-            width: 1024,
-            r_min: 2.0,
-            r_max: 80.0,
-            intensity_scale: 1.0,
-        }
+        Sensor::Hdl64.into()
     }
 
-    /// Ouster OS1-64: uniform beams over +16.6 to -16.6 deg, 64 x 1024.
-    pub fn os1_64() -> Self {
-        Self {
-            sensor: "os1-64".into(),
-            fov_up_deg: 16.6,
-            fov_down_deg: -16.6,
-            height: 64,
-            width: 1024,
-            r_min: 1.0,
-            r_max: 120.0,
-            intensity_scale: 255.0,
-        }
-    }
-
-    /// A 128-beam sensor (Velodyne VLS-128, as Boreas): +15 to -25 deg, 128 x 2048.
-    pub fn vls128() -> Self {
-        Self {
-            sensor: "vls128".into(),
-            fov_up_deg: 15.0,
-            fov_down_deg: -25.0,
-            height: 128,
-            width: 2048,
-            r_min: 2.0,
-            r_max: 200.0,
-            intensity_scale: 255.0,
-        }
-    }
-
-    /// The preset called `name`: `hdl64`, `os1-64` or `vls128`.
+    /// The projection of the sensor called `name`.
     pub fn preset(name: &str) -> Result<Self, ProjectionError> {
-        match name {
-            "hdl64" => Ok(Self::hdl64()),
-            "os1-64" => Ok(Self::os1_64()),
-            "vls128" => Ok(Self::vls128()),
-            other => Err(ProjectionError::UnknownSensor(other.to_owned())),
-        }
+        Ok(name.parse::<Sensor>()?.into())
     }
 
     /// Refuses parameters that cannot describe an image.
@@ -433,8 +409,8 @@ mod tests {
         let mut spec = Projection::hdl64();
         spec.fov_up_deg = -30.0;
         assert!(spec.validate().is_err());
-        for name in ["hdl64", "os1-64", "vls128"] {
-            Projection::preset(name).unwrap().validate().unwrap();
+        for sensor in Sensor::ALL {
+            Projection::from(sensor).validate().unwrap();
         }
     }
 }

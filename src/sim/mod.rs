@@ -29,8 +29,11 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::figure::FigureError;
+use crate::fsutil::IoError;
+use crate::lidar;
 use crate::lidar::points::PointsError;
 use crate::lidar::pose::PoseError;
+use crate::lidar::sensor::UnknownSensor;
 
 use rng::{Stream, hash};
 use routes::{Protocol, Route, Run};
@@ -40,9 +43,9 @@ use world::World;
 /// Why a simulation could not run.
 #[derive(Debug, Error)]
 pub enum SimError {
-    /// No sensor preset has this name.
-    #[error("unknown sensor '{0}': known sensors are hdl64, os1-64, vls128")]
-    UnknownSensor(String),
+    /// No sensor has this name.
+    #[error(transparent)]
+    UnknownSensor(#[from] UnknownSensor),
     /// The sensor's parameters cannot be cast.
     #[error("invalid sensor {0}")]
     InvalidSensor(String),
@@ -67,13 +70,8 @@ pub enum SimError {
         reason: String,
     },
     /// A file could not be read or written.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
 }
 
 /// Which world to render.
@@ -98,10 +96,10 @@ impl WorldKind {
     }
 
     /// The sensor the dataset this world imitates was recorded with.
-    pub fn default_sensor(self) -> &'static str {
+    pub fn default_sensor(self) -> lidar::Sensor {
         match self {
-            WorldKind::Kitti | WorldKind::Apollo => "hdl64",
-            WorldKind::Boreas => "vls128",
+            WorldKind::Kitti | WorldKind::Apollo => lidar::Sensor::Hdl64,
+            WorldKind::Boreas => lidar::Sensor::Vls128,
         }
     }
 }
@@ -323,12 +321,9 @@ fn record(options: &Options, routes: &[Route], frames: &[Vec<Vec<usize>>]) -> Re
         }
     }
     let _ = writeln!(text, "version = {}", env!("CARGO_PKG_VERSION"));
-    std::fs::create_dir_all(&options.out).map_err(|cause| SimError::Io {
-        path: options.out.clone(),
-        cause,
-    })?;
+    std::fs::create_dir_all(&options.out).map_err(IoError::at(&options.out))?;
     let path = options.out.join("simulation.txt");
-    std::fs::write(&path, text).map_err(|cause| SimError::Io { path, cause })
+    Ok(std::fs::write(&path, text).map_err(IoError::at(path))?)
 }
 
 /// The real KITTI material: `$ITDNET_SHARED/data/kitti`, by default

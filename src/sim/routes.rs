@@ -8,6 +8,7 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
 
+use crate::fsutil::IoError;
 use crate::lidar::pose::{self, Pose};
 
 use super::SimError;
@@ -133,10 +134,7 @@ pub fn kitti(kitti: &Path, seq: &str) -> Result<Route, SimError> {
 }
 
 fn read(path: &Path) -> Result<String, SimError> {
-    std::fs::read_to_string(path).map_err(|cause| SimError::Io {
-        path: path.to_owned(),
-        cause,
-    })
+    Ok(std::fs::read_to_string(path).map_err(IoError::at(path))?)
 }
 
 /// Speeds at each point, from the distance covered over +-5 frames (one frame's

@@ -10,9 +10,9 @@
 
 use std::f64::consts::PI;
 
+use crate::lidar;
 use crate::lidar::points::{Point, PointCloud};
 use crate::lidar::pose::{self, Pose};
-use crate::lidar::projection::Projection;
 
 use super::SimError;
 use super::geometry::{Shape, V3};
@@ -23,7 +23,7 @@ use super::world::World;
 /// A sensor's geometry and radiometry.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sensor {
-    /// Preset name, shared with the range projection presets.
+    /// The name of the [`lidar::Sensor`] it derives from (it keys the beams' gains).
     pub name: String,
     /// Beam elevations, degrees, from the top beam down.
     pub elevations_deg: Vec<f64>,
@@ -59,89 +59,38 @@ pub struct Sensor {
     pub intensity_scale: f64,
 }
 
+impl From<lidar::Sensor> for Sensor {
+    /// The sensor's beams, firings, noise, range limits and mount.
+    fn from(sensor: lidar::Sensor) -> Self {
+        let d = sensor.description();
+        Self {
+            name: d.name.into(),
+            elevations_deg: d.elevations_deg(),
+            columns: d.firings,
+            rate_hz: d.rate_hz,
+            range_sigma: d.range_accuracy,
+            min_range: d.min_range,
+            max_range: d.max_range,
+            detection_range: d.detection_range,
+            dropout: d.dropout,
+            mount_height: d.mount_height,
+            beam_height: d.beam_height,
+            gain_spread: d.gain_spread,
+            weak_beams: d.weak_beams,
+            intensity_scale: d.intensity_scale,
+        }
+    }
+}
+
 impl Sensor {
-    /// Velodyne HDL-64E as in KITTI: the upper 32 lasers from +2 to -8.33 deg at ~1/3 deg,
-    /// the lower 32 from -8.83 to -24.33 deg at 1/2 deg; 0.17 deg azimuth steps at 10 Hz;
-    /// no return beyond 80 m (none of the real KITTI scans has one).
+    /// Velodyne HDL-64E as in KITTI, the default.
     pub fn hdl64() -> Self {
-        let upper = (0..32).map(|i| 2.0 - i as f64 * (10.33 / 31.0));
-        let lower = (0..32).map(|i| -8.83 - i as f64 * 0.5);
-        Self {
-            name: "hdl64".into(),
-            elevations_deg: upper.chain(lower).collect(),
-            columns: 2083,
-            rate_hz: 10.0,
-            range_sigma: 0.02,
-            min_range: 2.0,
-            max_range: 80.0,
-            detection_range: 50.0,
-            dropout: 0.005,
-            mount_height: 1.73,
-            beam_height: 0.2,
-            gain_spread: 0.15,
-            weak_beams: 0.12,
-            intensity_scale: 1.0,
-        }
+        lidar::Sensor::Hdl64.into()
     }
 
-    /// Ouster OS1-64 (gen 1): 64 uniform beams over +16.6 to -16.6 deg, 1024 columns.
-    pub fn os1_64() -> Self {
-        Self {
-            name: "os1-64".into(),
-            elevations_deg: (0..64).map(|i| 16.6 - i as f64 * (33.2 / 63.0)).collect(),
-            columns: 1024,
-            rate_hz: 10.0,
-            range_sigma: 0.03,
-            min_range: 1.0,
-            max_range: 120.0,
-            detection_range: 40.0,
-            dropout: 0.005,
-            mount_height: 1.8,
-            beam_height: 0.0,
-            gain_spread: 0.1,
-            weak_beams: 0.0,
-            intensity_scale: 255.0,
-        }
-    }
-
-    /// A 128-beam sensor like Boreas's Velodyne Alpha Prime: +15 to -25 deg, beams
-    /// densest (0.11 deg) between +3 and -4.9 deg, 0.8 deg above, 0.5 deg below; 0.2 deg
-    /// azimuth steps at 10 Hz.
-    pub fn vls128() -> Self {
-        let upper = (0..15).map(|i| 15.0 - i as f64 * 0.8);
-        let middle = (0..73).map(|i| 3.0 - i as f64 * 0.11);
-        let lower = (0..40).map(|i| -5.42 - i as f64 * 0.5);
-        Self {
-            name: "vls128".into(),
-            elevations_deg: upper.chain(middle).chain(lower).collect(),
-            columns: 1800,
-            rate_hz: 10.0,
-            range_sigma: 0.03,
-            min_range: 2.0,
-            max_range: 200.0,
-            detection_range: 120.0,
-            dropout: 0.005,
-            mount_height: 2.0,
-            beam_height: 0.0,
-            gain_spread: 0.1,
-            weak_beams: 0.0,
-            intensity_scale: 255.0,
-        }
-    }
-
-    /// The preset called `name`: `hdl64`, `os1-64` or `vls128`, with the intensity scale
-    /// of the projection preset of the same name.
+    /// The sensor called `name`.
     pub fn preset(name: &str) -> Result<Self, SimError> {
-        let mut sensor = match name {
-            "hdl64" => Self::hdl64(),
-            "os1-64" => Self::os1_64(),
-            "vls128" => Self::vls128(),
-            other => return Err(SimError::UnknownSensor(other.to_owned())),
-        };
-        sensor.intensity_scale = Projection::preset(name)
-            .map_err(|_| SimError::UnknownSensor(name.to_owned()))?
-            .intensity_scale;
-        Ok(sensor)
+        Ok(name.parse::<lidar::Sensor>()?.into())
     }
 
     /// Refuses a geometry the scanner cannot cast.
@@ -657,12 +606,14 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_unknown_names_refused() {
-        for name in ["hdl64", "os1-64", "vls128"] {
-            let sensor = Sensor::preset(name).unwrap();
-            sensor.validate().unwrap();
+        for sensor in lidar::Sensor::ALL {
+            Sensor::from(sensor).validate().unwrap();
         }
         assert_eq!(Sensor::hdl64().elevations_deg.len(), 64);
-        assert_eq!(Sensor::vls128().elevations_deg.len(), 128);
+        assert_eq!(
+            Sensor::from(lidar::Sensor::Vls128).elevations_deg.len(),
+            128
+        );
         assert!(matches!(
             Sensor::preset("hdl32"),
             Err(SimError::UnknownSensor(_))

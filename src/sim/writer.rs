@@ -15,18 +15,12 @@ use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use crate::fsutil::IoError;
 use crate::lidar::points::{self, PointCloud};
 use crate::lidar::pose::{self, Pose};
 
 use super::SimError;
 use super::routes::{Protocol, Run};
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
-    move |cause| SimError::Io {
-        path: path.to_owned(),
-        cause,
-    }
-}
 
 /// The folder of sequence `name` under the dataset root.
 pub fn sequence_dir(root: &Path, name: &str) -> PathBuf {
@@ -38,9 +32,9 @@ pub fn sequence_dir(root: &Path, name: &str) -> PathBuf {
 pub fn write_sequence_files(root: &Path, run: &Run, frames: &[usize]) -> Result<(), SimError> {
     let dir = sequence_dir(root, &run.name);
     let velodyne = dir.join("velodyne");
-    std::fs::create_dir_all(&velodyne).map_err(io(&velodyne))?;
+    std::fs::create_dir_all(&velodyne).map_err(IoError::at(&velodyne))?;
     let calib_path = dir.join("calib.txt");
-    std::fs::write(&calib_path, &run.calib).map_err(io(&calib_path))?;
+    std::fs::write(&calib_path, &run.calib).map_err(IoError::at(&calib_path))?;
     let (tr, tr_inv) = calib_tr(run)?;
     let (mut poses, mut times) = (String::new(), String::new());
     for &f in frames {
@@ -54,7 +48,7 @@ pub fn write_sequence_files(root: &Path, run: &Run, frames: &[usize]) -> Result<
     }
     for (name, text) in [("poses.txt", poses), ("times.txt", times)] {
         let path = dir.join(name);
-        std::fs::write(&path, text).map_err(io(&path))?;
+        std::fs::write(&path, text).map_err(IoError::at(&path))?;
     }
     Ok(())
 }
@@ -131,7 +125,7 @@ pub fn write_ground_truth(
     positives: &[Vec<usize>],
 ) -> Result<(), SimError> {
     let dir = sequence_dir(root, name).join("gt");
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    std::fs::create_dir_all(&dir).map_err(IoError::at(&dir))?;
     let (mut lines, mut revisits) = (String::new(), String::new());
     for (i, p) in positives.iter().enumerate() {
         let row: Vec<String> = p.iter().map(usize::to_string).collect();
@@ -142,14 +136,14 @@ pub fn write_ground_truth(
     }
     for (file, text) in [("positives", lines), ("revisits", revisits)] {
         let path = dir.join(format!("{file}_{radius}m.txt"));
-        std::fs::write(&path, text).map_err(io(&path))?;
+        std::fs::write(&path, text).map_err(IoError::at(&path))?;
     }
     Ok(())
 }
 
 /// Reads a `gt/positives_<R>m.txt` back.
 pub fn read_positives(path: &Path) -> Result<Vec<Vec<usize>>, SimError> {
-    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let text = std::fs::read_to_string(path).map_err(IoError::at(path))?;
     text.lines()
         .enumerate()
         .map(|(i, line)| {

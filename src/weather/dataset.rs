@@ -19,6 +19,7 @@ use thiserror::Error;
 
 use super::{Degraded, LABEL_WEATHER, Sensor, Weather, WeatherError, apply};
 use crate::figure::FigureError;
+use crate::fsutil::IoError;
 use crate::lidar::points::{self, Format, Limits, PointsError};
 
 /// Files a sequence folder may hold beside its scans; copied as they are.
@@ -28,13 +29,8 @@ const SEQUENCE_FILES: [&str; 3] = ["poses.txt", "calib.txt", "times.txt"];
 #[derive(Debug, Error)]
 pub enum DatasetError {
     /// A file or folder could not be read or written.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The file or folder.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// The input holds no scan where the KITTI layout puts them.
     #[error("{path}: no scans found (expected sequences/NN/velodyne/*.bin){detail}")]
     NoScans {
@@ -52,18 +48,12 @@ pub enum DatasetError {
         /// The scan.
         path: PathBuf,
         /// The cause.
+        #[source]
         cause: WeatherError,
     },
     /// A figure could not be written.
     #[error(transparent)]
     Figure(#[from] FigureError),
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
-    move |cause| DatasetError::Io {
-        path: path.to_owned(),
-        cause,
-    }
 }
 
 /// One scan of a dataset.
@@ -100,10 +90,10 @@ impl Default for Selection {
 
 fn sorted_entries(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let mut entries = std::fs::read_dir(dir)
-        .map_err(io(dir))?
+        .map_err(IoError::at(dir))?
         .map(|e| e.map(|e| e.path()))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(io(dir))?;
+        .map_err(IoError::at(dir))?;
     entries.sort();
     Ok(entries)
 }
@@ -254,12 +244,12 @@ impl Summary {
 /// Writes labels as SemanticKITTI does: one little-endian u32 per point.
 pub fn write_labels(path: &Path, labels: &[u32]) -> Result<(), DatasetError> {
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(io(path))
+    Ok(std::fs::write(path, bytes).map_err(IoError::at(path))?)
 }
 
 fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), DatasetError> {
     let text = serde_json::to_string_pretty(value).expect("a JSON value always serialises");
-    std::fs::write(path, text + "\n").map_err(io(path))
+    Ok(std::fs::write(path, text + "\n").map_err(IoError::at(path))?)
 }
 
 /// What every `weather.json` says about its conventions.
@@ -326,11 +316,12 @@ pub fn degrade_dataset(
         let from = input.join("sequences").join(sequence);
         let to = root.join("sequences").join(sequence);
         for sub in ["velodyne", "labels"] {
-            std::fs::create_dir_all(to.join(sub)).map_err(io(&to))?;
+            std::fs::create_dir_all(to.join(sub)).map_err(IoError::at(&to))?;
         }
         for name in SEQUENCE_FILES {
             if from.join(name).is_file() {
-                std::fs::copy(from.join(name), to.join(name)).map_err(io(&from.join(name)))?;
+                std::fs::copy(from.join(name), to.join(name))
+                    .map_err(IoError::at(&from.join(name)))?;
             }
         }
     }
@@ -368,7 +359,7 @@ pub fn degrade_dataset(
     if run.levels.len() > 1 {
         for (sequence, lines) in &levels_by_sequence {
             let path = root.join("sequences").join(sequence).join("severity.txt");
-            std::fs::write(&path, lines).map_err(io(&path))?;
+            std::fs::write(&path, lines).map_err(IoError::at(&path))?;
         }
     }
     let mut record = conventions();

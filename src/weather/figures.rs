@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use super::dataset::DatasetError;
 use super::{Kind, Sensor, Severity, Weather, apply};
 use crate::figure;
+use crate::fsutil::IoError;
 use crate::lidar::points::{self, Format, Limits};
 use crate::lidar::projection::Projection;
 
@@ -22,10 +23,7 @@ pub fn write_figures(
     seed: u64,
 ) -> Result<Vec<PathBuf>, DatasetError> {
     let cloud = points::read(scan, Format::KittiBin, Limits::default())?;
-    std::fs::create_dir_all(out_dir).map_err(|cause| DatasetError::Io {
-        path: out_dir.to_owned(),
-        cause,
-    })?;
+    std::fs::create_dir_all(out_dir).map_err(IoError::at(out_dir))?;
     let projection = Projection::hdl64();
     let clean = figure::render_range_image(&projection.project(&cloud));
     let mut written = Vec::new();

@@ -552,6 +552,6 @@ mod tests {
         let mut out = Output::new(&sensor, cloud.points.len());
         let mut rng = <Rng as rand::SeedableRng>::seed_from_u64(0);
         geometric(&cloud, &clear, &sensor, &mut rng, &mut out);
-        assert_eq!(out.degraded.cloud, cloud);
+        assert_eq!(out.into_degraded().cloud, cloud);
     }
 }

@@ -1,0 +1,148 @@
+//! A decoded scan, and what every decoder checks before it returns one: the types the
+//! format modules ([`points`](super::points), [`pcd`](super::pcd)) share, below both so
+//! that neither imports the other.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+use crate::fsutil::IoError;
+
+/// One LiDAR return in the sensor frame (x forward, y left, z up, metres).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Point {
+    /// Forward, metres.
+    pub x: f32,
+    /// Left, metres.
+    pub y: f32,
+    /// Up, metres.
+    pub z: f32,
+    /// Reflectance or intensity as the format stores it (KITTI: 0 to 1).
+    pub intensity: f32,
+}
+
+impl Point {
+    /// Distance from the sensor origin, metres.
+    pub fn range(&self) -> f32 {
+        (self.x * self.x + self.y * self.y + self.z * self.z).sqrt()
+    }
+}
+
+/// A decoded, validated scan.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PointCloud {
+    /// The returns, in the order the file stores them.
+    pub points: Vec<Point>,
+}
+
+/// Bounds a decoder enforces before it allocates.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Largest accepted number of points (a guard against hostile or corrupt input).
+    pub max_points: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_points: 2_000_000,
+        }
+    }
+}
+
+/// Why a scan was refused.
+#[derive(Debug, Error)]
+pub enum PointsError {
+    /// The byte count is not a whole number of records.
+    #[error(
+        "{len} bytes is not a whole number of {record_size}-byte records ({rest} bytes left over)"
+    )]
+    PartialRecord {
+        /// Bytes given.
+        len: usize,
+        /// Bytes per point record.
+        record_size: usize,
+        /// Bytes past the last whole record.
+        rest: usize,
+    },
+    /// A coordinate or intensity is NaN or infinite.
+    #[error("point {index}: {field} is {value} (NaN and infinite values are refused)")]
+    NonFinite {
+        /// Index of the point in the file.
+        index: usize,
+        /// Which value: x, y, z or intensity.
+        field: &'static str,
+        /// The value found.
+        value: f32,
+    },
+    /// The scan holds no point.
+    #[error("the scan holds no point")]
+    Empty,
+    /// The scan holds more points than the limit allows.
+    #[error("{count} points exceed the limit of {limit}")]
+    TooManyPoints {
+        /// Points in the scan.
+        count: usize,
+        /// The configured limit.
+        limit: usize,
+    },
+    /// A PCD header line is malformed or missing.
+    #[error("PCD header, line {line}: {reason}")]
+    PcdHeader {
+        /// 1-based line number in the file.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// PCD data disagree with the sizes the header declares.
+    #[error("PCD data: {reason}")]
+    PcdData {
+        /// What is wrong, with the declared and the actual sizes.
+        reason: String,
+    },
+    /// The file could not be read or written.
+    #[error(transparent)]
+    Io(#[from] IoError),
+    /// A decoding error with the file it came from.
+    #[error("{path}: {cause}")]
+    InFile {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        cause: Box<PointsError>,
+    },
+}
+
+/// Checks the count against the limits before anything is allocated.
+pub(crate) fn check_count(count: usize, limits: Limits) -> Result<(), PointsError> {
+    if count == 0 {
+        return Err(PointsError::Empty);
+    }
+    if count > limits.max_points {
+        return Err(PointsError::TooManyPoints {
+            count,
+            limit: limits.max_points,
+        });
+    }
+    Ok(())
+}
+
+/// Refuses a point with a NaN or infinite value, naming the value.
+pub(crate) fn check_finite(index: usize, p: &Point) -> Result<(), PointsError> {
+    for (field, value) in [
+        ("x", p.x),
+        ("y", p.y),
+        ("z", p.z),
+        ("intensity", p.intensity),
+    ] {
+        if !value.is_finite() {
+            return Err(PointsError::NonFinite {
+                index,
+                field,
+                value,
+            });
+        }
+    }
+    Ok(())
+}

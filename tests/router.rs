@@ -9,8 +9,8 @@ use std::sync::Arc;
 
 use axum::body::Body;
 use axum::http::{Request, header};
-use serde_json::json;
 use common::service::{multipart, pose, scan};
+use serde_json::json;
 use tower::ServiceExt;
 
 use itdnet::lidar::projection::{Projection, RangeImage};

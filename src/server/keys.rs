@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::fsutil::IoError;
 use crate::model::manifest::sha256_hex;
 
 /// What a key may do.
@@ -34,14 +35,9 @@ pub struct KeyRecord {
 /// Why the key file could not be used.
 #[derive(Debug, Error)]
 pub enum KeyError {
-    /// Reading or writing the key file failed.
-    #[error("{path}: {cause}")]
-    Io {
-        /// The key file.
-        path: PathBuf,
-        /// The cause.
-        cause: std::io::Error,
-    },
+    /// Reading or writing the key file (or the random source) failed.
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// The key file is not valid.
     #[error("{path}: {reason}")]
     Invalid {
@@ -64,12 +60,7 @@ impl KeyStore {
         let text = match std::fs::read_to_string(path) {
             Ok(text) => text,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
-            Err(cause) => {
-                return Err(KeyError::Io {
-                    path: path.to_owned(),
-                    cause,
-                });
-            }
+            Err(cause) => return Err(IoError::at(path)(cause).into()),
         };
         let keys: Vec<KeyRecord> = serde_json::from_str(&text).map_err(|e| KeyError::Invalid {
             path: path.to_owned(),
@@ -88,20 +79,14 @@ impl KeyStore {
                 reason: format!("a key named '{name}' exists already"),
             });
         }
-        let key = random_key().map_err(|cause| KeyError::Io {
-            path: "/dev/urandom".into(),
-            cause,
-        })?;
+        let key = random_key().map_err(IoError::at("/dev/urandom"))?;
         store.keys.push(KeyRecord {
             name: name.to_owned(),
             sha256: sha256_hex(key.as_bytes()),
             scopes: scopes.to_vec(),
         });
         let json = serde_json::to_string_pretty(&store.keys).expect("keys serialise");
-        crate::fsutil::write_atomic(path, json.as_bytes()).map_err(|cause| KeyError::Io {
-            path: path.to_owned(),
-            cause,
-        })?;
+        crate::fsutil::write_atomic(path, json.as_bytes()).map_err(IoError::at(path))?;
         Ok(key)
     }
 

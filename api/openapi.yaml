@@ -17,7 +17,12 @@ info:
     While the server loads its maps and graphs, the map endpoints answer 503 with
     `Retry-After` (and `/readyz` says so). Uploads and queries pass a concurrency limit
     with a bounded queue: past it, 503 `overloaded` with `Retry-After`; a request past
-    its deadline gets 504.
+    its deadline gets 504. A body whose declared `Content-Length` is over the endpoint's
+    limit is refused with 413 before any of it is read. An upload the full disk cannot
+    take gets 507 `insufficient_storage` with `Retry-After` (nothing of it was stored).
+    An error answer of an upload or a query closes the connection (`Connection: close`):
+    its body may be unread. The `Bearer` scheme is case-insensitive; a query parameter that
+    is not UTF-8 once percent-decoded is a 400.
 
     Every error is a JSON object `{code, message, field?}`; a full queue answers 503 with
     `Retry-After`.
@@ -183,6 +188,7 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
         "504": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/query:
     parameters:
       - $ref: "#/components/parameters/MapId"

@@ -60,8 +60,13 @@ fn parse() -> Result<Args, String> {
     })
 }
 
-/// One request on a keep-alive connection; returns the status.
-fn call(stream: &mut BufReader<TcpStream>, head: &str, body: &[u8]) -> std::io::Result<u16> {
+/// One request on a keep-alive connection; returns the status, and whether the server
+/// closes the connection after it (`Connection: close`).
+fn call(
+    stream: &mut BufReader<TcpStream>,
+    head: &str,
+    body: &[u8],
+) -> std::io::Result<(u16, bool)> {
     let out = stream.get_mut();
     out.write_all(head.as_bytes())?;
     out.write_all(body)?;
@@ -72,7 +77,7 @@ fn call(stream: &mut BufReader<TcpStream>, head: &str, body: &[u8]) -> std::io::
         .nth(1)
         .and_then(|s| s.parse().ok())
         .ok_or_else(|| std::io::Error::other(format!("status line {line:?}")))?;
-    let mut length = 0;
+    let (mut length, mut close) = (0, false);
     loop {
         line.clear();
         stream.read_line(&mut line)?;
@@ -85,10 +90,15 @@ fn call(stream: &mut BufReader<TcpStream>, head: &str, body: &[u8]) -> std::io::
         {
             length = v.trim().parse().unwrap_or(0);
         }
+        if let Some((n, v)) = l.split_once(':')
+            && n.eq_ignore_ascii_case("connection")
+        {
+            close = v.trim().eq_ignore_ascii_case("close");
+        }
     }
     let mut sink = vec![0; length];
     stream.read_exact(&mut sink)?;
-    Ok(status)
+    Ok((status, close))
 }
 
 fn head(args: &Args, path: &str, length: usize) -> String {
@@ -137,11 +147,17 @@ fn client(args: &Args, id: usize, stop: &AtomicBool) -> Outcome {
         n += 1;
         let started = Instant::now();
         match call(&mut stream, &head(args, &path, args.scan.len()), &args.scan) {
-            Ok(status) => {
+            Ok((status, close)) => {
                 outcome
                     .latencies
                     .push(started.elapsed().as_secs_f64() * 1e3);
                 *outcome.statuses.entry(status).or_default() += 1;
+                if close {
+                    match connect() {
+                        Ok(s) => stream = s,
+                        Err(_) => break,
+                    }
+                }
             }
             Err(_) => {
                 *outcome.statuses.entry(0).or_default() += 1;

@@ -384,3 +384,19 @@ fn opening_a_directory_without_a_store_is_refused() {
     let err = Maps::open(dir.path()).err().expect("refused");
     assert!(err.to_string().contains("no map store here"), "{err}");
 }
+
+#[test]
+fn a_lost_store_beside_snapshots_refuses_to_open_and_deletes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    built(dir.path(), &exact(), 50);
+    std::fs::remove_file(dir.path().join("store.sqlite")).unwrap();
+    let before = snapshot_files(dir.path());
+    let err = Maps::create_or_open(dir.path()).err().expect("refused");
+    let text = err.to_string();
+    assert!(
+        text.contains("store.sqlite") && text.contains("snapshots"),
+        "{text}"
+    );
+    assert_eq!(snapshot_files(dir.path()), before);
+    assert!(!dir.path().join("store.sqlite").exists());
+}

@@ -81,21 +81,34 @@ impl App {
         }
     }
 
-    async fn call(&self, method: &str, path: &str, content_type: &str, body: Vec<u8>) -> Answer {
-        let request = Request::builder()
+    /// A request with the key and a content type, as a client builds it.
+    fn request(
+        &self,
+        method: &str,
+        path: &str,
+        content_type: &str,
+    ) -> axum::http::request::Builder {
+        Request::builder()
             .method(method)
             .uri(path)
             .header(header::AUTHORIZATION, format!("Bearer {}", self.key))
             .header(header::CONTENT_TYPE, content_type)
-            .body(Body::from(body))
-            .unwrap();
+    }
+
+    async fn send(&self, request: Request<Body>) -> (Answer, axum::http::HeaderMap) {
         let response = self.router.clone().oneshot(request).await.unwrap();
         let status = response.status().as_u16();
+        let headers = response.headers().clone();
         let body = axum::body::to_bytes(response.into_body(), usize::MAX)
             .await
             .unwrap()
             .to_vec();
-        Answer { status, body }
+        (Answer { status, body }, headers)
+    }
+
+    async fn call(&self, method: &str, path: &str, content_type: &str, body: Vec<u8>) -> Answer {
+        let request = self.request(method, path, content_type);
+        self.send(request.body(Body::from(body)).unwrap()).await.0
     }
 
     async fn post(&self, path: &str, content_type: &str, body: Vec<u8>) -> Answer {
@@ -423,4 +436,41 @@ async fn learned_maps_answer_through_the_engine_with_the_manifests_threshold() {
         assert!(answer["timings_ms"].get("ldr").is_none(), "{answer}");
         assert_eq!(answer["places"][0]["frame_id"], "p3", "{answer}");
     }
+}
+
+#[tokio::test]
+async fn a_declared_body_over_the_limit_is_refused_before_it_is_read_and_closes() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    app.create_map("m", "scancontext").await;
+    // The body never comes: the declared length alone is refused, at once.
+    let request = app
+        .request("POST", "/v1/maps/m/query", OCTET)
+        .header(header::CONTENT_LENGTH, "1000000000000")
+        .body(Body::empty())
+        .unwrap();
+    let (answer, headers) = app.send(request).await;
+    answer.assert_error(413, Some("body"));
+    assert_eq!(headers[header::CONNECTION], "close");
+}
+
+#[tokio::test]
+async fn the_bearer_scheme_is_case_insensitive_and_ids_must_be_utf8() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    app.create_map("m", "scancontext").await;
+    let request = Request::builder()
+        .uri("/v1/maps/m")
+        .header(header::AUTHORIZATION, format!("bearer {}", app.key))
+        .body(Body::empty())
+        .unwrap();
+    assert_eq!(app.send(request).await.0.status, 200);
+    // Decoded lossily, %FF and %FE would both become U+FFFD: two ids, one frame.
+    for id in ["%FF", "%FE"] {
+        let path = format!("/v1/maps/m/scans?frame_id=a{id}&pose={}", pose(0.0));
+        app.post(&path, OCTET, scan(1))
+            .await
+            .assert_error(400, Some("frame_id"));
+    }
+    assert_eq!(app.map_scans("m").await, 0);
 }

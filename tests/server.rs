@@ -714,3 +714,16 @@ fn kill_9_during_uploads_loses_nothing_acknowledged() {
         assert_eq!(r.status, 200, "p{place}: {}", r.text());
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn the_data_folder_and_its_key_and_store_files_are_the_owners_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    create_key(&server.data, "mapper", "write");
+    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode(&server.data), 0o700);
+    assert_eq!(mode(&server.data.join("keys.json")), 0o600);
+    assert_eq!(mode(&server.data.join("maps/store.sqlite")), 0o600);
+}

@@ -135,7 +135,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
 
 pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
     let KeysCommand::Create(args) = command;
-    std::fs::create_dir_all(&args.data)
+    itdnet::fsutil::create_private_dir(&args.data)
         .with_context(|| format!("creating {}", args.data.display()))?;
     let scope = match args.scope {
         ScopeArg::Read => Scope::Read,

@@ -81,7 +81,9 @@ impl Maps {
                 return Err(IoError::at(lock_path)(source).into());
             }
         }
-        let store = Store::open(&dir.join(STORE))?;
+        let store_path = dir.join(STORE);
+        refuse_snapshots_without_store(&store_path, &dir.join(SNAPSHOTS))?;
+        let store = Store::open(&store_path)?;
         let snapshots = Snapshots::open(dir.join(SNAPSHOTS))?;
         let mut maps = BTreeMap::new();
         for row in store.maps()? {
@@ -373,6 +375,28 @@ impl Maps {
 
 /// A map's index from its snapshot when that covers exactly the store's scans, else
 /// rebuilt from the store (and snapshotted, so that the next open is quick).
+/// Snapshots are only ever made from a store: a snapshot folder with files but no store
+/// beside it means the store was lost, and a new empty one would make the maps vanish and
+/// their snapshots be cleaned away as leftovers. Refused, and nothing deleted.
+fn refuse_snapshots_without_store(store: &Path, snapshots: &Path) -> Result<(), MapError> {
+    if store.exists() {
+        return Ok(());
+    }
+    let count = std::fs::read_dir(snapshots).map_or(0, |entries| entries.flatten().count());
+    if count == 0 {
+        return Ok(());
+    }
+    Err(MapError::StoreUnusable {
+        path: store.to_owned(),
+        reason: format!(
+            "it is missing while {} holds {count} snapshot files of the maps it held: \
+             restore the store (from a backup), or move the snapshots folder away to start \
+             with no maps; nothing was deleted",
+            snapshots.display()
+        ),
+    })
+}
+
 fn load(store: &Store, snapshots: &Snapshots, row: MapRow) -> Result<Map, MapError> {
     let covers = store.coverage(&row)?;
     let spec = &row.spec;

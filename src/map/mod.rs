@@ -209,3 +209,18 @@ pub enum MapError {
         reason: String,
     },
 }
+
+impl MapError {
+    /// Whether the disk was full: the store or a file could not grow. Nothing was changed
+    /// (the store's transaction rolled back), and the same request can succeed later.
+    pub fn is_disk_full(&self) -> bool {
+        match self {
+            MapError::Store {
+                cause: rusqlite::Error::SqliteFailure(e, _),
+                ..
+            } => e.code == rusqlite::ErrorCode::DiskFull,
+            MapError::Io(e) => e.source.kind() == std::io::ErrorKind::StorageFull,
+            _ => false,
+        }
+    }
+}

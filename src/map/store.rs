@@ -1,6 +1,8 @@
 //! The SQLite half of a map directory: every map's spec and every scan's place, key and
 //! descriptor. WAL with synchronous FULL: a committed transaction is on disk.
 
+#[cfg(unix)]
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 use rusqlite::{Connection, OptionalExtension, Transaction, params};
@@ -69,6 +71,16 @@ impl Store {
             path: path.to_owned(),
             reason,
         };
+        // Created empty and private first: SQLite gives its journal files the same mode.
+        #[cfg(unix)]
+        if !path.exists() {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .mode(0o600)
+                .open(path)
+                .map_err(|e| unusable(e.to_string()))?;
+        }
         let conn = Connection::open(path).map_err(|e| unusable(e.to_string()))?;
         let store = Self {
             conn,

@@ -37,6 +37,13 @@ pub enum Caller {
     Key(String),
 }
 
+/// The token of an `Authorization` value whose scheme is Bearer, in any case (RFC 9110:
+/// schemes are case-insensitive).
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then_some(token)
+}
+
 impl Keys {
     /// Reads the key file (a missing one is no keys); a malformed one is refused.
     pub fn open(path: &Path) -> Result<Self, KeyError> {
@@ -48,8 +55,10 @@ impl Keys {
         })
     }
 
-    /// The keys as the file holds them now. A file that became unreadable or malformed
-    /// keeps the last good keys (and says so in the log) rather than opening the server.
+    /// The keys as the file holds them now. A file that became unreadable or malformed,
+    /// or one that was removed or emptied once keys existed, keeps the last good keys (and
+    /// says so in the log) rather than opening the server: there is no way to revoke every
+    /// key by accident, only `itdnet keys` changes them.
     fn store(&self) -> Arc<KeyStore> {
         let now = stamp(&self.path);
         {
@@ -60,6 +69,13 @@ impl Keys {
         }
         let mut current = self.current.write().unwrap_or_else(|e| e.into_inner());
         match KeyStore::read(&self.path) {
+            Ok(store) if store.is_empty() && !current.1.is_empty() => {
+                tracing::error!(
+                    path = %self.path.display(),
+                    "key file removed or emptied; keeping the keys read before"
+                );
+                current.0 = now;
+            }
             Ok(store) => {
                 tracing::info!(path = %self.path.display(), "key file reloaded");
                 *current = (now, Arc::new(store));
@@ -82,7 +98,7 @@ impl Keys {
                 let key = value
                     .to_str()
                     .ok()
-                    .and_then(|v| v.strip_prefix("Bearer "))
+                    .and_then(bearer_token)
                     .map(str::trim)
                     .filter(|k| !k.is_empty());
                 match key {
@@ -183,5 +199,45 @@ mod tests {
                 .status(),
             401
         );
+    }
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
+        let keys = Keys::open(&path).unwrap();
+        for scheme in ["Bearer", "bearer", "BEARER"] {
+            let mut h = HeaderMap::new();
+            h.insert(
+                header::AUTHORIZATION,
+                HeaderValue::from_str(&format!("{scheme} {key}")).unwrap(),
+            );
+            assert!(keys.authorize(&h, Scope::Read).is_ok(), "{scheme}");
+        }
+    }
+
+    #[test]
+    fn a_removed_or_emptied_key_file_keeps_the_last_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
+        let keys = Keys::open(&path).unwrap();
+        let none = HeaderMap::new();
+        for change in ["[]", "", "remove"] {
+            match change {
+                "remove" => std::fs::remove_file(&path).unwrap(),
+                text => std::fs::write(&path, text).unwrap(),
+            }
+            assert_eq!(
+                keys.authorize(&none, Scope::Read).unwrap_err().status(),
+                401,
+                "{change:?} opened reads"
+            );
+            assert!(
+                keys.authorize(&bearer(&key), Scope::Read).is_ok(),
+                "{change:?}"
+            );
+        }
     }
 }

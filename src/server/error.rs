@@ -97,6 +97,17 @@ impl ApiError {
         e
     }
 
+    /// 507 with Retry-After: the disk is full; nothing was stored.
+    pub fn insufficient_storage(message: impl Into<String>) -> Self {
+        let mut e = Self::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "insufficient_storage",
+            message,
+        );
+        e.retry_after_s = Some(60);
+        e
+    }
+
     /// 503: not ready (graphs or maps still loading).
     pub fn unavailable(message: impl Into<String>) -> Self {
         Self::new(StatusCode::SERVICE_UNAVAILABLE, "unavailable", message)
@@ -181,6 +192,12 @@ impl From<MapError> for ApiError {
     /// A map's refusal as the client's mistake where it is one; faults of the store or
     /// the index are 500s whose cause is logged.
     fn from(e: MapError) -> Self {
+        if e.is_disk_full() {
+            tracing::error!(error = %e, "disk full");
+            return Self::insufficient_storage(
+                "the server's disk is full: nothing was stored; retry later",
+            );
+        }
         match &e {
             MapError::NoSuchMap { name, .. } => Self::not_found(format!("no map '{name}'")),
             MapError::SpecMismatch { .. } => Self::conflict(e.to_string()),
@@ -221,5 +238,29 @@ impl IntoResponse for ApiError {
                 .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
         }
         response
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_507_with_retry_after() {
+        let full = MapError::Store {
+            path: "store.sqlite".into(),
+            cause: rusqlite::Error::SqliteFailure(
+                rusqlite::ffi::Error::new(rusqlite::ffi::SQLITE_FULL),
+                None,
+            ),
+        };
+        let response = ApiError::from(full).into_response();
+        assert_eq!(response.status(), StatusCode::INSUFFICIENT_STORAGE);
+        assert_eq!(response.headers()[header::RETRY_AFTER], "60");
+        let no_space = MapError::Io(crate::fsutil::IoError {
+            path: "snapshots".into(),
+            source: std::io::Error::from(std::io::ErrorKind::StorageFull),
+        });
+        assert_eq!(ApiError::from(no_space).status(), 507);
     }
 }

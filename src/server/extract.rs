@@ -108,6 +108,7 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequestParts<S> for Params<T> {
 /// [`Params`] of a raw query string.
 pub fn parse<T: DeserializeOwned>(raw: Option<&str>) -> Result<T, ApiError> {
     let raw = raw.unwrap_or("").as_bytes();
+    refuse_invalid_utf8(raw)?;
     let pairs: Vec<_> = form_urlencoded::parse(raw).collect();
     // serde names the field of a repeated parameter in its message only.
     for (i, (name, _)) in pairs.iter().enumerate() {
@@ -133,6 +134,27 @@ pub fn parse<T: DeserializeOwned>(raw: Option<&str>) -> Result<T, ApiError> {
             .map_or_else(String::new, |(_, v)| v.to_string());
         ApiError::unprocessable(format!("query parameter {name}='{value}': {why}")).with_field(name)
     })
+}
+
+/// 400 for a percent-encoded name or value that is not UTF-8: decoded lossily, two
+/// different frame ids would become one.
+fn refuse_invalid_utf8(raw: &[u8]) -> Result<(), ApiError> {
+    for pair in raw.split(|b| *b == b'&') {
+        let (name, value) = match pair.iter().position(|b| *b == b'=') {
+            Some(at) => (&pair[..at], &pair[at + 1..]),
+            None => (pair, &[][..]),
+        };
+        let decoded = |part: &[u8]| percent_encoding::percent_decode(part).collect::<Vec<u8>>();
+        let (name, value) = (decoded(name), decoded(value));
+        if std::str::from_utf8(&name).is_err() || std::str::from_utf8(&value).is_err() {
+            let name = String::from_utf8_lossy(&name).into_owned();
+            return Err(ApiError::bad_request(format!(
+                "query parameter '{name}' is not valid UTF-8 once percent-decoded"
+            ))
+            .with_field(name));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -177,5 +199,6 @@ mod tests {
         assert_eq!(refused("k=1&k=2"), (400, "k".into()));
         assert_eq!(refused("k=abc"), (422, "k".into()));
         assert_eq!(refused("k=-1"), (422, "k".into()));
+        assert_eq!(refused("name=%FF%FE"), (400, "name".into()));
     }
 }

@@ -86,7 +86,7 @@ impl KeyStore {
             scopes: scopes.to_vec(),
         });
         let json = serde_json::to_string_pretty(&store.keys).expect("keys serialise");
-        crate::fsutil::write_atomic(path, json.as_bytes()).map_err(IoError::at(path))?;
+        crate::fsutil::write_private(path, json.as_bytes()).map_err(IoError::at(path))?;
         Ok(key)
     }
 

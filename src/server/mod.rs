@@ -32,9 +32,10 @@ use std::sync::Arc;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::http::{HeaderValue, header};
 use axum::middleware::{Next, from_fn_with_state};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{MethodRouter, get, post};
 use thiserror::Error;
 use tokio::net::TcpListener;
 
@@ -108,16 +109,12 @@ pub enum ServeError {
 /// The router: every endpoint of the contract with its layers.
 pub fn app(state: AppState) -> Router {
     let limits = &state.limits;
-    let heavy = Router::new()
-        .route(
-            "/v1/maps/{id}/scans",
-            post(routes::upload).layer(DefaultBodyLimit::max(limits.max_upload_bytes)),
-        )
-        .route(
-            "/v1/maps/{id}/query",
-            post(routes::query).layer(DefaultBodyLimit::max(limits.max_body_bytes)),
-        )
-        .route_layer(from_fn_with_state(state.clone(), guard));
+    // The heavy routes: each behind the guard, with its body limit.
+    let heavy = |path: &str, handler: MethodRouter<AppState>, max_body: usize| {
+        Router::new()
+            .route(path, handler.layer(DefaultBodyLimit::max(max_body)))
+            .route_layer(from_fn_with_state((state.clone(), max_body), guard))
+    };
     Router::new()
         .route("/healthz", get(routes::healthz))
         .route("/readyz", get(routes::readyz))
@@ -133,22 +130,48 @@ pub fn app(state: AppState) -> Router {
             "/v1/maps/{id}",
             get(routes::get_map).delete(routes::delete_map),
         )
-        .merge(heavy)
+        .merge(heavy(
+            "/v1/maps/{id}/scans",
+            post(routes::upload),
+            limits.max_upload_bytes,
+        ))
+        .merge(heavy(
+            "/v1/maps/{id}/query",
+            post(routes::query),
+            limits.max_body_bytes,
+        ))
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), logging::access_log))
         .with_state(state)
 }
 
-/// The middleware of the heavy routes: a slot from the gate, then the handler, all
-/// within the request's deadline (504 past it). A timed-out upload may still commit:
-/// it is idempotent by frame id, so the client's retry is safe.
-async fn guard(State(state): State<AppState>, request: Request, next: Next) -> Response {
+/// The middleware of the heavy routes: a declared body over the route's limit is refused
+/// before anything is read, then a slot from the gate, then the handler, all within the
+/// request's deadline (504 past it). A timed-out upload may still commit: it is idempotent
+/// by frame id, so the client's retry is safe. An error answer may leave the body unread
+/// in the socket, so it closes the connection rather than read a stranger's bytes as the
+/// next request.
+async fn guard(
+    State((state, max_body)): State<(AppState, usize)>,
+    request: Request,
+    next: Next,
+) -> Response {
+    let declared = request
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
     let work = async {
+        if let Some(length) = declared.filter(|n| *n > max_body as u64) {
+            return Err(ApiError::too_large(format!(
+                "the body declares {length} bytes; this endpoint takes at most {max_body}"
+            ))
+            .with_field("body"));
+        }
         let _slot = state.gate.enter().await?;
         Ok::<_, ApiError>(next.run(request).await)
     };
-    match tokio::time::timeout(state.limits.timeout, work).await {
+    let mut response = match tokio::time::timeout(state.limits.timeout, work).await {
         Ok(Ok(response)) => response,
         Ok(Err(e)) => e.into_response(),
         Err(_) => ApiError::timeout(format!(
@@ -156,7 +179,13 @@ async fn guard(State(state): State<AppState>, request: Request, next: Next) -> R
             state.limits.timeout.as_secs_f64()
         ))
         .into_response(),
+    };
+    if !response.status().is_success() {
+        response
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
     }
+    response
 }
 
 /// Loads keys, maps and graphs (and builds the first-start map), then makes the
@@ -170,7 +199,7 @@ async fn load(state: AppState, config: Config) -> Result<(), ServeError> {
         config.session.clone(),
     );
     let core = tokio::task::spawn_blocking(move || -> Result<Core, ServeError> {
-        std::fs::create_dir_all(&data).map_err(|cause| ServeError::Io {
+        crate::fsutil::create_private_dir(&data).map_err(|cause| ServeError::Io {
             what: format!("creating {}", data.display()),
             cause,
         })?;

@@ -727,3 +727,56 @@ fn the_data_folder_and_its_key_and_store_files_are_the_owners_only() {
     assert_eq!(mode(&server.data.join("keys.json")), 0o600);
     assert_eq!(mode(&server.data.join("maps/store.sqlite")), 0o600);
 }
+
+/// Connections that send half a request's headers and then nothing.
+fn half_sent_headers(server: &Server, count: usize) -> Vec<TcpStream> {
+    (0..count)
+        .map(|_| {
+            let mut stream = TcpStream::connect(server.addr).unwrap();
+            stream
+                .write_all(b"POST /v1/maps/m/query HTTP/1.1\r\nhost: slow\r\n")
+                .unwrap();
+            stream
+        })
+        .collect()
+}
+
+#[test]
+fn slow_headers_are_closed_after_the_header_timeout_and_sigterm_exits_within_the_grace() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        None,
+        &["--header-timeout-s", "1", "--grace-s", "2"],
+    );
+    let slow = half_sent_headers(&server, 20);
+    // The process answers meanwhile.
+    let health = server.call(Request::new("GET", "/healthz"));
+    assert_eq!(health.status, 200);
+    std::thread::sleep(Duration::from_millis(1500));
+    for mut stream in slow {
+        stream
+            .set_read_timeout(Some(Duration::from_secs(5)))
+            .unwrap();
+        let mut rest = Vec::new();
+        // Closed by the server: EOF (possibly after an error answer), never a timeout.
+        let read = std::io::Read::read_to_end(&mut stream, &mut rest);
+        assert!(
+            !matches!(&read, Err(e) if e.kind() == std::io::ErrorKind::WouldBlock
+                || e.kind() == std::io::ErrorKind::TimedOut),
+            "a slow connection stayed open: {read:?}"
+        );
+    }
+
+    // New slow clients do not hold a shutdown past its grace period.
+    let _slow = half_sent_headers(&server, 20);
+    let started = std::time::Instant::now();
+    server.signal_term();
+    let status = server.wait();
+    assert!(status.success(), "{status:?}");
+    assert!(
+        started.elapsed() < Duration::from_secs(4),
+        "exited after {:?}",
+        started.elapsed()
+    );
+}

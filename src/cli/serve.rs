@@ -58,6 +58,15 @@ pub struct ServeArgs {
     /// Most images per inference batch (1: no batching).
     #[arg(long, default_value_t = Limits::default().max_batch)]
     max_batch: usize,
+    /// Seconds a connection may take to send a request's headers, or stay idle.
+    #[arg(long, default_value_t = Limits::default().header_timeout.as_secs_f64())]
+    header_timeout_s: f64,
+    /// Connections open at once.
+    #[arg(long, default_value_t = Limits::default().max_connections)]
+    max_connections: usize,
+    /// Seconds a shutdown waits for the requests in flight.
+    #[arg(long, default_value_t = Limits::default().grace.as_secs_f64())]
+    grace_s: f64,
     /// Tokio worker threads.
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -98,12 +107,14 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             max_upload_bytes: args.max_upload_mib << 20,
             max_batch_scans: args.max_batch_scans,
             max_points: args.max_points,
-            timeout: Duration::try_from_secs_f64(args.timeout_s)
-                .context("--timeout-s is not a duration")?,
+            timeout: seconds(args.timeout_s, "--timeout-s")?,
             concurrency: args.concurrency,
             queue: args.queue,
             inference_queue: args.inference_queue,
             max_batch: args.max_batch,
+            header_timeout: seconds(args.header_timeout_s, "--header-timeout-s")?,
+            max_connections: args.max_connections,
+            grace: seconds(args.grace_s, "--grace-s")?,
         },
         seed: match (&args.seed_dataset, &args.seed_seq) {
             (Some(dataset), Some(seq)) => Some(Seed {
@@ -120,7 +131,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    runtime.block_on(async {
+    let served = runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(args.addr)
             .await
             .with_context(|| format!("binding {}", args.addr))?;
@@ -130,7 +141,16 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         tracing::info!(%addr, data = %args.data.display(), "listening");
         server::serve(listener, config, server::shutdown_signal()).await?;
         anyhow::Ok(())
-    })
+    });
+    // Work still on the blocking pool after the grace (a describe whose client has gone)
+    // must not hold the exit.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    served
+}
+
+/// A flag's seconds as a duration.
+fn seconds(value: f64, flag: &str) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(value).with_context(|| format!("{flag} is not a duration"))
 }
 
 pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {

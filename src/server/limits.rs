@@ -35,6 +35,13 @@ pub struct Limits {
     pub inference_queue: usize,
     /// Most images the inference thread runs as one batch.
     pub max_batch: usize,
+    /// How long a connection may take to send a request's headers, and stay idle between
+    /// requests, before it is closed: slow or idle clients cannot hold connections.
+    pub header_timeout: Duration,
+    /// Connections open at once; past it, new ones wait in the listen backlog.
+    pub max_connections: usize,
+    /// How long a shutdown waits for the requests in flight before it closes what is left.
+    pub grace: Duration,
 }
 
 impl Default for Limits {
@@ -50,6 +57,10 @@ impl Default for Limits {
             queue: 64,
             inference_queue: 64,
             max_batch: 8,
+            header_timeout: Duration::from_secs(10),
+            // Below the usual 1024 file descriptors, with room for the maps' files.
+            max_connections: 768,
+            grace: Duration::from_secs(30),
         }
     }
 }

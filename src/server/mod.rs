@@ -17,6 +17,7 @@ pub mod extract;
 pub mod infer;
 pub mod keys;
 pub mod limits;
+mod listen;
 pub mod logging;
 pub mod maps;
 pub mod metrics;
@@ -261,12 +262,18 @@ pub async fn serve(
             }
         });
     }
-    let server = axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown);
+    // Readiness turns 503 first, so that a load balancer stops sending, then the requests
+    // in flight drain.
+    let draining = {
+        let state = state.clone();
+        async move {
+            shutdown.await;
+            state.set_draining();
+        }
+    };
+    let limits = state.limits.clone();
     tokio::select! {
-        served = server.into_future() => served.map_err(|cause| ServeError::Io {
-            what: "serving".into(),
-            cause,
-        })?,
+        () = listen::serve(listener, app(state.clone()), &limits, draining) => {}
         Ok(e) = load_failed => return Err(e),
     }
     tracing::info!("drained; closing the maps");

@@ -32,6 +32,11 @@ pub async fn healthz() -> Json<serde_json::Value> {
 
 /// `GET /readyz`: maps and graphs are loaded.
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    if state.is_draining() {
+        return Err(ApiError::unavailable(
+            "the server is shutting down: it finishes the requests in flight",
+        ));
+    }
     let core = state.core()?;
     let models = core
         .engine

@@ -2,6 +2,7 @@
 //! and the loaded maps, keys and graphs (the "core") once loading has finished.
 
 use std::ops::Deref;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use super::auth::Keys;
@@ -34,6 +35,7 @@ pub struct Shared {
     /// The concurrency limit of the heavy routes.
     pub gate: Gate,
     core: OnceLock<Arc<Core>>,
+    draining: AtomicBool,
 }
 
 impl Deref for AppState {
@@ -51,6 +53,7 @@ impl AppState {
             metrics,
             limits,
             core: OnceLock::new(),
+            draining: AtomicBool::new(false),
         }))
     }
 
@@ -59,6 +62,16 @@ impl AppState {
         self.0.core.get().ok_or_else(|| {
             ApiError::unavailable("the server is loading its maps and graphs").with_retry_after(1)
         })
+    }
+
+    /// Marks the server as shutting down: `/readyz` answers 503 from now on.
+    pub fn set_draining(&self) {
+        self.0.draining.store(true, Ordering::Relaxed);
+    }
+
+    /// Whether the server is shutting down.
+    pub fn is_draining(&self) -> bool {
+        self.0.draining.load(Ordering::Relaxed)
     }
 
     /// Installs the core: from now on the server is ready.

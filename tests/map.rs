@@ -400,3 +400,23 @@ fn a_lost_store_beside_snapshots_refuses_to_open_and_deletes_nothing() {
     assert_eq!(snapshot_files(dir.path()), before);
     assert!(!dir.path().join("store.sqlite").exists());
 }
+
+#[test]
+fn a_store_with_a_damaged_page_refuses_to_open_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    built(dir.path(), &exact(), 300);
+    let store = dir.path().join("store.sqlite");
+    let mut bytes = std::fs::read(&store).unwrap();
+    let page = 4096;
+    assert!(bytes.len() > 4 * page, "{} bytes", bytes.len());
+    // A page in the middle of the file: the scans' rows, not the schema on page 1.
+    let at = (bytes.len() / page / 2) * page;
+    bytes[at..at + page].fill(0xAB);
+    std::fs::write(&store, bytes).unwrap();
+    let err = Maps::create_or_open(dir.path()).err().expect("refused");
+    let text = err.to_string();
+    assert!(
+        text.contains("store.sqlite") && text.contains("quick_check"),
+        "{text}"
+    );
+}

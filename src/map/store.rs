@@ -114,7 +114,20 @@ impl Store {
                     .map_err(store.sql())?;
                 tx.commit().map_err(store.sql())?;
             }
-            (SCHEMA_VERSION, _) => {}
+            (SCHEMA_VERSION, _) => {
+                // A damaged page would otherwise surface later, as 500s on the queries that
+                // touch it: checked once here (quick_check reads every page, no indexes).
+                let check: String = store
+                    .conn
+                    .query_row("PRAGMA quick_check(1)", [], |r| r.get(0))
+                    .map_err(|e| unusable(e.to_string()))?;
+                if check != "ok" {
+                    return Err(unusable(format!(
+                        "SQLite's quick_check found damage ({check}): restore the store from \
+                         a backup"
+                    )));
+                }
+            }
             _ => {
                 return Err(unusable(format!(
                     "schema version {version} ({tables} tables), this build reads version \

@@ -109,8 +109,10 @@ impl MapService {
             .collect()
     }
 
-    /// Stops the writer after the uploads it holds, and snapshots every changed map.
-    pub fn close(&self) -> Result<(), MapError> {
+    /// Stops the writer after the uploads it holds, and snapshots every changed map. A
+    /// snapshot that cannot be written (a full disk) is logged, not an error: the store
+    /// holds every scan, and the next start rebuilds the index from it.
+    pub fn close(&self) {
         let writer = self.writer.lock().unwrap_or_else(|e| e.into_inner()).take();
         if let Some((sender, handle)) = writer {
             drop(sender);
@@ -118,12 +120,7 @@ impl MapService {
                 tracing::error!("the map writer panicked");
             }
         }
-        let mut maps = lock(&self.maps);
-        let names: Vec<String> = maps.names().iter().map(|s| (*s).to_owned()).collect();
-        for name in names {
-            maps.snapshot(&name)?;
-        }
-        Ok(())
+        snapshot_all(&mut lock(&self.maps));
     }
 }
 
@@ -184,6 +181,7 @@ fn run_writer(maps: &Mutex<Maps>, receiver: &mpsc::Receiver<Write>, metrics: &Me
     }
 }
 
+/// Snapshots every map; a failure is logged (a snapshot is a cache of the store).
 fn snapshot_all(maps: &mut Maps) {
     let names: Vec<String> = maps.names().iter().map(|s| (*s).to_owned()).collect();
     for name in names {

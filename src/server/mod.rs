@@ -277,12 +277,13 @@ pub async fn serve(
         Ok(e) = load_failed => return Err(e),
     }
     tracing::info!("drained; closing the maps");
-    tokio::task::spawn_blocking(move || match state.core() {
-        Ok(core) => core.maps.close(),
-        Err(_) => Ok(()),
+    tokio::task::spawn_blocking(move || {
+        if let Ok(core) = state.core() {
+            core.maps.close();
+        }
     })
     .await
-    .map_err(|e| ServeError::Thread(e.to_string()))??;
+    .map_err(|e| ServeError::Thread(e.to_string()))?;
     Ok(())
 }
 

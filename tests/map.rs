@@ -420,3 +420,63 @@ fn a_store_with_a_damaged_page_refuses_to_open_naming_it() {
         "{text}"
     );
 }
+
+/// Runs SQL on a closed map directory's store, as a tool outside itdnet would.
+fn tamper(dir: &Path, sql: &str) {
+    let conn = rusqlite::Connection::open(dir.join("store.sqlite")).unwrap();
+    conn.execute_batch(sql).unwrap();
+}
+
+#[test]
+fn a_row_changed_outside_itdnet_is_an_error_naming_the_map_and_frame_never_a_wrong_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    built(dir.path(), &exact(), 50);
+    // Frame 7's pose moved 100 m, in place: the row's checksum no longer matches.
+    let moved: Vec<u8> = std::array::from_fn::<f64, 16, _>(|k| match k {
+        3 => 107.0,
+        k if k % 5 == 0 => 1.0,
+        _ => 7.0,
+    })
+    .iter()
+    .flat_map(|v| v.to_le_bytes())
+    .collect();
+    let hex: String = moved.iter().map(|b| format!("{b:02x}")).collect();
+    tamper(
+        dir.path(),
+        &format!("UPDATE scans SET pose = x'{hex}' WHERE frame_id = '00/000007'"),
+    );
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let err = maps
+        .search("m", &scans(7..8, 1)[0].key, 1)
+        .err()
+        .expect("refused");
+    let text = err.to_string();
+    assert!(
+        text.contains("map 'm'") && text.contains("00/000007") && text.contains("checksum"),
+        "{text}"
+    );
+    // The other rows answer as before.
+    let hit = &maps.search("m", &scans(8..9, 1)[0].key, 1).unwrap()[0];
+    assert_eq!(hit.place, scans(8..9, 1)[0].place);
+}
+
+#[test]
+fn a_store_of_schema_1_gets_its_row_checksums_at_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = built(dir.path(), &exact(), 50);
+    tamper(
+        dir.path(),
+        "ALTER TABLE scans DROP COLUMN crc; PRAGMA user_version = 1;",
+    );
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(answers(&mut maps, "m"), before);
+    drop(maps);
+    let conn = rusqlite::Connection::open(dir.path().join("store.sqlite")).unwrap();
+    let version: i64 = conn
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap();
+    let unchecked: i64 = conn
+        .query_row("SELECT count(*) FROM scans WHERE crc = 0", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!((version, unchecked), (2, 0));
+}

@@ -9,12 +9,14 @@ use rusqlite::{Connection, OptionalExtension, Transaction, params};
 
 use super::{IndexSpec, MapError, MapSpec, Place, Scan};
 
-/// The schema this build reads and writes (`PRAGMA user_version`).
-const SCHEMA_VERSION: i64 = 1;
+/// The schema this build reads and writes (`PRAGMA user_version`); version 1 (no row
+/// checksums) is upgraded at open.
+const SCHEMA_VERSION: i64 = 2;
 
 // AUTOINCREMENT: ids are never reused, so an id in an old snapshot cannot name a newer
 // scan. `version` counts the committed changes of a map: a snapshot records the version
-// it covers.
+// it covers. `crc` is the CRC-32 of a scan's row (`row_crc`), checked on every read: a
+// row changed outside itdnet is an error, never a wrong pose.
 const SCHEMA: &str = "
 CREATE TABLE maps (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -35,6 +37,7 @@ CREATE TABLE scans (
     pose BLOB NOT NULL,
     key BLOB NOT NULL,
     descriptor BLOB,
+    crc INTEGER NOT NULL,
     UNIQUE (map, frame_id)
 );
 CREATE INDEX scans_by_map ON scans (map, id);
@@ -47,6 +50,72 @@ pub(crate) struct MapRow {
     pub name: String,
     pub spec: MapSpec,
     pub version: i64,
+}
+
+/// A scan row's columns that its checksum covers, in order.
+const ROW: &str = "frame_id, sequence, frame, timestamp, pose, key, descriptor";
+
+/// A scan row as stored.
+struct RawRow {
+    frame_id: String,
+    sequence: String,
+    frame: i64,
+    timestamp: f64,
+    pose: Vec<u8>,
+    key: Vec<u8>,
+    descriptor: Option<Vec<u8>>,
+}
+
+impl RawRow {
+    /// The [`ROW`] columns of a query's row, from column `first` on.
+    fn read(r: &rusqlite::Row<'_>, first: usize) -> rusqlite::Result<Self> {
+        Ok(Self {
+            frame_id: r.get(first)?,
+            sequence: r.get(first + 1)?,
+            frame: r.get(first + 2)?,
+            timestamp: r.get(first + 3)?,
+            pose: r.get(first + 4)?,
+            key: r.get(first + 5)?,
+            descriptor: r.get(first + 6)?,
+        })
+    }
+
+    /// The row of a scan.
+    fn of(scan: &Scan) -> Self {
+        let p = &scan.place;
+        Self {
+            frame_id: p.frame_id.clone(),
+            sequence: p.sequence.clone(),
+            frame: i64::from(p.frame),
+            timestamp: p.timestamp,
+            pose: to_blob(&p.pose, f64::to_le_bytes),
+            key: to_blob(&scan.key, f32::to_le_bytes),
+            descriptor: scan
+                .descriptor
+                .as_deref()
+                .map(|d| to_blob(d, f32::to_le_bytes)),
+        }
+    }
+
+    /// CRC-32 of every column, each prefixed by its length so that no two rows read alike.
+    fn crc(&self) -> i64 {
+        let mut crc = crc32fast::Hasher::new();
+        let mut field = |bytes: &[u8]| {
+            crc.update(&(bytes.len() as u64).to_le_bytes());
+            crc.update(bytes);
+        };
+        field(self.frame_id.as_bytes());
+        field(self.sequence.as_bytes());
+        field(&self.frame.to_le_bytes());
+        field(&self.timestamp.to_le_bytes());
+        field(&self.pose);
+        field(&self.key);
+        match &self.descriptor {
+            Some(d) => field(d),
+            None => field(b"none"),
+        }
+        i64::from(crc.finalize())
+    }
 }
 
 /// What a snapshot must match to stand for a map's scans: the map's row, its version,
@@ -114,20 +183,11 @@ impl Store {
                     .map_err(store.sql())?;
                 tx.commit().map_err(store.sql())?;
             }
-            (SCHEMA_VERSION, _) => {
-                // A damaged page would otherwise surface later, as 500s on the queries that
-                // touch it: checked once here (quick_check reads every page, no indexes).
-                let check: String = store
-                    .conn
-                    .query_row("PRAGMA quick_check(1)", [], |r| r.get(0))
-                    .map_err(|e| unusable(e.to_string()))?;
-                if check != "ok" {
-                    return Err(unusable(format!(
-                        "SQLite's quick_check found damage ({check}): restore the store from \
-                         a backup"
-                    )));
-                }
+            (1, _) => {
+                store.check_pages()?;
+                store.add_row_checksums()?;
             }
+            (SCHEMA_VERSION, _) => store.check_pages()?,
             _ => {
                 return Err(unusable(format!(
                     "schema version {version} ({tables} tables), this build reads version \
@@ -136,6 +196,47 @@ impl Store {
             }
         }
         Ok(store)
+    }
+
+    /// SQLite's quick_check: a damaged page would otherwise surface later, as 500s on the
+    /// queries that touch it (quick_check reads every page, skipping the indexes).
+    fn check_pages(&self) -> Result<(), MapError> {
+        let check: String = self
+            .conn
+            .query_row("PRAGMA quick_check(1)", [], |r| r.get(0))
+            .map_err(|e| self.unusable(e.to_string()))?;
+        if check != "ok" {
+            return Err(self.unusable(format!(
+                "SQLite's quick_check found damage ({check}): restore the store from a backup"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Upgrades a version-1 store: every row gets its checksum, in one transaction.
+    fn add_row_checksums(&self) -> Result<(), MapError> {
+        let tx = self.begin()?;
+        tx.execute_batch("ALTER TABLE scans ADD COLUMN crc INTEGER NOT NULL DEFAULT 0")
+            .map_err(self.sql())?;
+        {
+            let mut rows = tx
+                .prepare(&format!("SELECT id, {ROW} FROM scans"))
+                .map_err(self.sql())?;
+            let mut update = tx
+                .prepare("UPDATE scans SET crc = ?1 WHERE id = ?2")
+                .map_err(self.sql())?;
+            let ids_and_crcs = rows
+                .query_map([], |r| Ok((r.get::<_, i64>(0)?, RawRow::read(r, 1)?.crc())))
+                .map_err(self.sql())?
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(self.sql())?;
+            for (id, crc) in ids_and_crcs {
+                update.execute(params![crc, id]).map_err(self.sql())?;
+            }
+        }
+        tx.pragma_update(None, "user_version", SCHEMA_VERSION)
+            .map_err(self.sql())?;
+        tx.commit().map_err(self.sql())
     }
 
     /// Wraps an SQLite error with the store's path.
@@ -269,18 +370,16 @@ impl Store {
     pub fn keys(&self, map: &MapRow) -> Result<(Vec<i64>, Vec<f32>), MapError> {
         let mut stmt = self
             .conn
-            .prepare_cached("SELECT id, key FROM scans WHERE map = ?1 ORDER BY id")
+            .prepare_cached(&format!(
+                "SELECT id, {ROW}, crc FROM scans WHERE map = ?1 ORDER BY id"
+            ))
             .map_err(self.sql())?;
         let mut rows = stmt.query([map.id]).map_err(self.sql())?;
         let (mut ids, mut keys) = (Vec::new(), Vec::new());
         while let Some(row) = rows.next().map_err(self.sql())? {
             let id: i64 = row.get(0).map_err(self.sql())?;
-            let blob = row
-                .get_ref(1)
-                .map_err(self.sql())?
-                .as_blob()
-                .unwrap_or_default();
-            let key = from_blob(blob, f32::from_le_bytes)
+            let raw = self.checked(map, id, row, 1)?;
+            let key = from_blob(&raw.key, f32::from_le_bytes)
                 .filter(|k| k.len() == map.spec.dim)
                 .ok_or_else(|| {
                     self.unusable(format!(
@@ -307,39 +406,49 @@ impl Store {
         id.map(|id| self.scan(map, id)).transpose()
     }
 
+    /// The [`ROW`] columns of a row from column `first` on, and its checksum after them,
+    /// verified: a row changed outside itdnet is an error naming the map and the frame.
+    fn checked(
+        &self,
+        map: &MapRow,
+        id: i64,
+        row: &rusqlite::Row<'_>,
+        first: usize,
+    ) -> Result<RawRow, MapError> {
+        let raw = RawRow::read(row, first).map_err(self.sql())?;
+        let stored: i64 = row.get(first + 7).map_err(self.sql())?;
+        if raw.crc() != stored {
+            return Err(self.unusable(format!(
+                "map '{}', scan row {id} (frame id '{}'): the row does not match its checksum \
+                 (changed outside itdnet): restore the store from a backup",
+                map.name, raw.frame_id
+            )));
+        }
+        Ok(raw)
+    }
+
     /// The scan with this id, which the map must hold.
     pub fn scan(&self, map: &MapRow, id: i64) -> Result<Scan, MapError> {
-        type Raw = (String, String, i64, f64, Vec<u8>, Vec<u8>, Option<Vec<u8>>);
-        let raw: Option<Raw> = self
+        let mut stmt = self
             .conn
-            .prepare_cached(
-                "SELECT frame_id, sequence, frame, timestamp, pose, key, descriptor \
-                 FROM scans WHERE id = ?1 AND map = ?2",
-            )
-            .and_then(|mut s| {
-                s.query_row(params![id, map.id], |r| {
-                    Ok((
-                        r.get(0)?,
-                        r.get(1)?,
-                        r.get(2)?,
-                        r.get(3)?,
-                        r.get(4)?,
-                        r.get(5)?,
-                        r.get(6)?,
-                    ))
-                })
-                .optional()
-            })
+            .prepare_cached(&format!(
+                "SELECT {ROW}, crc FROM scans WHERE id = ?1 AND map = ?2"
+            ))
             .map_err(self.sql())?;
+        let mut rows = stmt.query(params![id, map.id]).map_err(self.sql())?;
         let bad = |what: &str| self.unusable(format!("map '{}', scan row {id}: {what}", map.name));
-        let (frame_id, sequence, frame, timestamp, pose, key, descriptor) =
-            raw.ok_or_else(|| bad("missing"))?;
-        let pose: [f64; 16] = from_blob(&pose, f64::from_le_bytes)
+        let row = rows
+            .next()
+            .map_err(self.sql())?
+            .ok_or_else(|| bad("missing"))?;
+        let raw = self.checked(map, id, row, 0)?;
+        let pose: [f64; 16] = from_blob(&raw.pose, f64::from_le_bytes)
             .and_then(|p| p.try_into().ok())
             .ok_or_else(|| bad("the pose is not 16 float64 values"))?;
-        let frame = u32::try_from(frame).map_err(|_| bad("the frame index is out of range"))?;
-        let key = from_blob(&key, f32::from_le_bytes).ok_or_else(|| bad("the key is malformed"))?;
-        let descriptor = match descriptor {
+        let frame = u32::try_from(raw.frame).map_err(|_| bad("the frame index is out of range"))?;
+        let key =
+            from_blob(&raw.key, f32::from_le_bytes).ok_or_else(|| bad("the key is malformed"))?;
+        let descriptor = match raw.descriptor {
             None => None,
             Some(d) => Some(
                 from_blob(&d, f32::from_le_bytes)
@@ -347,10 +456,10 @@ impl Store {
             ),
         };
         let place = Place {
-            frame_id,
-            sequence,
+            frame_id: raw.frame_id,
+            sequence: raw.sequence,
             frame,
-            timestamp,
+            timestamp: raw.timestamp,
             pose,
         };
         Ok(Scan {
@@ -361,22 +470,22 @@ impl Store {
     }
 
     pub fn insert(&self, map: &MapRow, scan: &Scan) -> Result<i64, MapError> {
-        let p = &scan.place;
+        let row = RawRow::of(scan);
         self.conn
-            .prepare_cached(
-                "INSERT INTO scans (map, frame_id, sequence, frame, timestamp, pose, key, descriptor) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            )
+            .prepare_cached(&format!(
+                "INSERT INTO scans (map, {ROW}, crc) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)"
+            ))
             .and_then(|mut s| {
                 s.execute(params![
                     map.id,
-                    p.frame_id,
-                    p.sequence,
-                    p.frame as i64,
-                    p.timestamp,
-                    to_blob(&p.pose, f64::to_le_bytes),
-                    to_blob(&scan.key, f32::to_le_bytes),
-                    scan.descriptor.as_deref().map(|d| to_blob(d, f32::to_le_bytes)),
+                    row.frame_id,
+                    row.sequence,
+                    row.frame,
+                    row.timestamp,
+                    row.pose,
+                    row.key,
+                    row.descriptor,
+                    row.crc(),
                 ])
             })
             .map_err(self.sql())?;

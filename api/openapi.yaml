@@ -18,7 +18,8 @@ info:
     `Retry-After` (and `/readyz` says so). Uploads and queries pass a concurrency limit
     with a bounded queue: past it, 503 `overloaded` with `Retry-After`; a request past
     its deadline gets 504. A body whose declared `Content-Length` is over the endpoint's
-    limit is refused with 413 before any of it is read. An upload the full disk cannot
+    limit is refused with 413 before any of it is read; a body that arrives slower than the
+    server's floor (32 kB/s after 5 s by default) is cut off with 408. An upload the full disk cannot
     take gets 507 `insufficient_storage` with `Retry-After` (nothing of it was stored).
     An error answer of an upload or a query closes the connection (`Connection: close`):
     its body may be unread. The `Bearer` scheme is case-insensitive; a query parameter that
@@ -182,6 +183,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "408": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
@@ -227,6 +229,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "408": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}

@@ -448,8 +448,7 @@ fn a_row_changed_outside_itdnet_is_an_error_naming_the_map_and_frame_never_a_wro
     let mut maps = Maps::open(dir.path()).unwrap();
     let err = maps
         .search("m", &scans(7..8, 1)[0].key, 1)
-        .err()
-        .expect("refused");
+        .expect_err("refused");
     let text = err.to_string();
     assert!(
         text.contains("map 'm'") && text.contains("00/000007") && text.contains("checksum"),

@@ -780,3 +780,39 @@ fn slow_headers_are_closed_after_the_header_timeout_and_sigterm_exits_within_the
         started.elapsed()
     );
 }
+
+#[test]
+fn a_body_that_trickles_in_is_cut_with_408_long_before_the_deadline() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        None,
+        &["--body-grace-s", "1", "--min-body-kb-s", "100"],
+    );
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    let mut stream = TcpStream::connect(server.addr).unwrap();
+    write!(
+        stream,
+        "POST /v1/maps/m/query HTTP/1.1\r\nhost: x\r\ncontent-type: {OCTET}\r\n\
+         authorization: Bearer {key}\r\ncontent-length: 100000\r\n\r\n"
+    )
+    .unwrap();
+    stream.write_all(&[0; 1000]).unwrap();
+    let started = std::time::Instant::now();
+    let r = service::read_response(&mut BufReader::new(stream)).unwrap();
+    r.assert_error(408, Some("body"));
+    assert_eq!(r.header("connection"), Some("close"));
+    assert!(
+        started.elapsed() < Duration::from_secs(10),
+        "{:?}",
+        started.elapsed()
+    );
+    // The slot it held is free again.
+    let ok = server.call(
+        Request::new("POST", "/v1/maps/m/query")
+            .key(&key)
+            .body(OCTET, scan(1)),
+    );
+    assert_eq!(ok.status, 200, "{}", ok.text());
+}

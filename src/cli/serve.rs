@@ -67,6 +67,12 @@ pub struct ServeArgs {
     /// Seconds a shutdown waits for the requests in flight.
     #[arg(long, default_value_t = Limits::default().grace.as_secs_f64())]
     grace_s: f64,
+    /// The slowest a request body may arrive after --body-grace-s, kB/s on average.
+    #[arg(long, default_value_t = Limits::default().min_body_rate / 1e3)]
+    min_body_kb_s: f64,
+    /// Seconds a body may take before --min-body-kb-s counts.
+    #[arg(long, default_value_t = Limits::default().body_grace.as_secs_f64())]
+    body_grace_s: f64,
     /// Tokio worker threads.
     #[arg(long, default_value_t = 2)]
     workers: usize,
@@ -115,6 +121,8 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             header_timeout: seconds(args.header_timeout_s, "--header-timeout-s")?,
             max_connections: args.max_connections,
             grace: seconds(args.grace_s, "--grace-s")?,
+            min_body_rate: args.min_body_kb_s * 1e3,
+            body_grace: seconds(args.body_grace_s, "--body-grace-s")?,
         },
         seed: match (&args.seed_dataset, &args.seed_seq) {
             (Some(dataset), Some(seq)) => Some(Seed {

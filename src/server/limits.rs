@@ -42,6 +42,10 @@ pub struct Limits {
     pub max_connections: usize,
     /// How long a shutdown waits for the requests in flight before it closes what is left.
     pub grace: Duration,
+    /// The slowest a body may arrive, bytes/s on average, after [`Limits::body_grace`].
+    pub min_body_rate: f64,
+    /// How long a body may take before [`Limits::min_body_rate`] counts.
+    pub body_grace: Duration,
 }
 
 impl Default for Limits {
@@ -61,6 +65,10 @@ impl Default for Limits {
             // Below the usual 1024 file descriptors, with room for the maps' files.
             max_connections: 768,
             grace: Duration::from_secs(30),
+            // A 1.9 MB KITTI scan within the 30 s deadline is ~64 kB/s: half of that is
+            // the floor, after 5 s for a slow start.
+            min_body_rate: 32e3,
+            body_grace: Duration::from_secs(5),
         }
     }
 }

@@ -25,13 +25,16 @@ pub mod pipeline;
 pub mod request;
 pub mod routes;
 mod seed;
+mod slow_body;
 pub mod state;
 
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use axum::Router;
+use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::{HeaderValue, header};
 use axum::middleware::{Next, from_fn_with_state};
@@ -148,11 +151,12 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// The middleware of the heavy routes: a declared body over the route's limit is refused
-/// before anything is read, then a slot from the gate, then the handler, all within the
-/// request's deadline (504 past it). A timed-out upload may still commit: it is idempotent
-/// by frame id, so the client's retry is safe. An error answer may leave the body unread
-/// in the socket, so it closes the connection rather than read a stranger's bytes as the
-/// next request.
+/// before anything is read; then a slot from the gate, then the handler, whose body must
+/// arrive at the floor rate ([`slow_body`], 408 past it, freeing the slot); all within the
+/// request's deadline (504 past it). A timed-out
+/// upload may still commit: it is idempotent by frame id, so the client's retry is safe.
+/// An error answer may leave the body unread in the socket, so it closes the connection
+/// rather than read a stranger's bytes as the next request.
 async fn guard(
     State((state, max_body)): State<(AppState, usize)>,
     request: Request,
@@ -162,6 +166,7 @@ async fn guard(
         .headers()
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+    let cut = Arc::new(AtomicBool::new(false));
     let work = async {
         if let Some(length) = declared.filter(|n| *n > max_body as u64) {
             return Err(ApiError::too_large(format!(
@@ -170,9 +175,24 @@ async fn guard(
             .with_field("body"));
         }
         let _slot = state.gate.enter().await?;
+        let (limits, cut) = (&state.limits, cut.clone());
+        let request = request.map(|body| {
+            Body::new(slow_body::RateFloor::new(
+                body,
+                limits.min_body_rate,
+                limits.body_grace,
+                cut,
+            ))
+        });
         Ok::<_, ApiError>(next.run(request).await)
     };
     let mut response = match tokio::time::timeout(state.limits.timeout, work).await {
+        Ok(Ok(_)) if cut.load(Ordering::Relaxed) => ApiError::too_slow(format!(
+            "the body arrived at less than {} bytes/s",
+            state.limits.min_body_rate
+        ))
+        .with_field("body")
+        .into_response(),
         Ok(Ok(response)) => response,
         Ok(Err(e)) => e.into_response(),
         Err(_) => ApiError::timeout(format!(

@@ -264,9 +264,14 @@ components:
       type: object
       required: [status]
       properties:
-        status: {type: string}
+        status:
+          type: string
+          description: "`ok` (healthz); `ready`, or `degraded` when the last upload found the disk full (readyz)"
         maps: {type: integer}
         models: {type: string}
+        storage:
+          type: string
+          description: present when degraded, says why
     NewMap:
       type: object
       required: [id]

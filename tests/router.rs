@@ -61,6 +61,7 @@ impl Answer {
 /// The router over a data folder, loaded at once, with a write key.
 struct App {
     router: axum::Router,
+    state: AppState,
     key: String,
 }
 
@@ -76,7 +77,8 @@ impl App {
             engine,
         });
         Self {
-            router: itdnet::server::app(state),
+            router: itdnet::server::app(state.clone()),
+            state,
             key,
         }
     }
@@ -473,4 +475,27 @@ async fn the_bearer_scheme_is_case_insensitive_and_ids_must_be_utf8() {
             .assert_error(400, Some("frame_id"));
     }
     assert_eq!(app.map_scans("m").await, 0);
+}
+
+#[tokio::test]
+async fn readiness_says_degraded_while_the_disk_is_full() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    let status = |a: Answer| a.json()["status"].as_str().unwrap().to_owned();
+    assert_eq!(
+        status(app.call("GET", "/readyz", JSON, Vec::new()).await),
+        "ready"
+    );
+    // What an upload that met a full disk records.
+    app.state.set_storage_full(true);
+    let r = app.call("GET", "/readyz", JSON, Vec::new()).await;
+    assert_eq!(r.status, 200);
+    assert_eq!(status(r), "degraded");
+    // An upload that succeeds clears it.
+    app.create_map("m", "scancontext").await;
+    assert_eq!(app.upload("m", "a", scan(1)).await.status, 200);
+    assert_eq!(
+        status(app.call("GET", "/readyz", JSON, Vec::new()).await),
+        "ready"
+    );
 }

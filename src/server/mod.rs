@@ -2,10 +2,13 @@
 //! the work kept off the async runtime (decoding and Scan Context on the blocking pool,
 //! the graphs on their own thread, the store's commits on the map writer's).
 //!
-//! One module per job: [`routes`] (the endpoints), [`request`] (reading input),
-//! [`pipeline`] (scan to key), [`auth`] and [`keys`] (who may do what), [`limits`]
-//! (bounds and the concurrency gate), [`metrics`], [`logging`], [`maps`] (the store
-//! behind its lock and writer), [`infer`] (the inference thread), [`state`].
+//! One module per job: [`routes`] (the endpoints), [`extract`] (caller, map id and query
+//! string as extractors), [`request`] (reading bodies), [`pipeline`] (scan to answer or
+//! map scan, through [`crate::place`]), [`auth`] and [`keys`] (who may do what),
+//! [`limits`] (bounds and the concurrency gate), `listen` (the accept loop and its
+//! connection bounds), `slow_body` (the body's rate floor), [`metrics`], [`logging`],
+//! [`maps`] (the store behind its lock and writer), [`infer`] (the inference thread and
+//! the [`infer::Graphs`] seam), [`state`].
 //!
 //! A data folder holds `keys.json` (hashed keys) and `maps/` (a [`crate::map::Maps`]
 //! directory). The listener is bound first and answers `/healthz` at once; the maps

@@ -290,5 +290,11 @@ pub async fn add(
         .zip(descriptors)
         .map(|(place, descriptor)| crate::place::map_scan(place, descriptor, &*rank))
         .collect();
-    core.maps.add(map, scans).await
+    let added = core.maps.add(map, scans).await;
+    match &added {
+        Ok(_) => state.set_storage_full(false),
+        Err(e) if e.code() == "insufficient_storage" => state.set_storage_full(true),
+        Err(_) => {}
+    }
+    added
 }

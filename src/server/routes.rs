@@ -30,7 +30,8 @@ pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "ok"}))
 }
 
-/// `GET /readyz`: maps and graphs are loaded.
+/// `GET /readyz`: maps and graphs are loaded (503 while loading or shutting down); a
+/// full disk makes it "degraded".
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
     if state.is_draining() {
         return Err(ApiError::unavailable(
@@ -46,9 +47,14 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
         let state = state.clone();
         pipeline::blocking(move || Ok(state.core()?.maps.sizes().len())).await?
     };
-    Ok(Json(
-        serde_json::json!({"status": "ready", "maps": maps, "models": models}),
-    ))
+    // Queries still work on a full disk: degraded, not unready.
+    Ok(Json(match state.storage_full() {
+        false => serde_json::json!({"status": "ready", "maps": maps, "models": models}),
+        true => serde_json::json!({
+            "status": "degraded", "maps": maps, "models": models,
+            "storage": "full: uploads are refused with 507 until one succeeds",
+        }),
+    }))
 }
 
 /// `GET /metrics`: Prometheus text.

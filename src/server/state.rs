@@ -36,6 +36,7 @@ pub struct Shared {
     pub gate: Gate,
     core: OnceLock<Arc<Core>>,
     draining: AtomicBool,
+    storage_full: AtomicBool,
 }
 
 impl Deref for AppState {
@@ -54,6 +55,7 @@ impl AppState {
             limits,
             core: OnceLock::new(),
             draining: AtomicBool::new(false),
+            storage_full: AtomicBool::new(false),
         }))
     }
 
@@ -72,6 +74,16 @@ impl AppState {
     /// Whether the server is shutting down.
     pub fn is_draining(&self) -> bool {
         self.0.draining.load(Ordering::Relaxed)
+    }
+
+    /// Records whether the last upload found the disk full (`/readyz` says so).
+    pub fn set_storage_full(&self, full: bool) {
+        self.0.storage_full.store(full, Ordering::Relaxed);
+    }
+
+    /// Whether the last upload found the disk full.
+    pub fn storage_full(&self) -> bool {
+        self.0.storage_full.load(Ordering::Relaxed)
     }
 
     /// Installs the core: from now on the server is ready.

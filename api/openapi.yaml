@@ -11,7 +11,7 @@ info:
     Scans are sent as raw bytes: KITTI `.bin` (`application/octet-stream`, float32 x y z
     reflectance records) or PCD (`application/x-pcd`, ASCII or binary). Write endpoints need
     a key with the `write` scope (which includes `read`); reads (listing and querying maps)
-    are open while no key exists and need the `read` scope once one does. Keys go in
+    need the `read` scope, unless the server runs with `--open-reads`. Keys go in
     `Authorization: Bearer <key>` and are made with `itdnet keys create`.
 
     While the server loads its maps and graphs, the map endpoints answer 503 with

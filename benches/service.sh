@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The service's load benchmark (BENCHMARKS.md, "Service"): a release server on loopback,
-# examples/loadgen.rs as the load generator, one real KITTI scan as every request.
+# itdnet-loadgen (src/bin/loadgen.rs) as the load generator, one real KITTI scan as every request.
 #
 #   benches/service.sh MODELS_DIR TWIN_DIR [SECONDS] [SOAK_SECONDS] [MAX_BATCH]
 #
@@ -9,7 +9,7 @@ set -euo pipefail
 models=$1 twin=$2 seconds=${3:-20} soak=${4:-120} max_batch=${5:-8}
 scan=../shared/data/kitti/sequences/07/velodyne/000000.bin
 bin=./target/release/itdnet
-gen=./target/release/examples/loadgen
+gen=./target/release/itdnet-loadgen
 data=$(mktemp -d)
 addr=127.0.0.1:18181
 trap 'kill -TERM $pid 2>/dev/null; wait $pid 2>/dev/null; rm -rf "$data"' EXIT

@@ -57,6 +57,7 @@ fn main() -> ExitCode {
                     .unwrap_or_else(|_| "info,ort=warn".into()),
             )
             .with_writer(std::io::stderr)
+            .log_internal_errors(false)
             .init();
     }
     let result = match &cli.command {

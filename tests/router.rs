@@ -73,7 +73,7 @@ impl App {
         let state = AppState::new(limits, metrics.clone());
         state.set_core(Core {
             maps: MapService::open(&data.join("maps"), metrics).unwrap(),
-            keys: Keys::open(&keys_file).unwrap(),
+            keys: Keys::open(&keys_file, false).unwrap(),
             engine,
         });
         Self {

@@ -1,14 +1,13 @@
 //! The service end to end: the real `itdnet serve` binary on loopback, spoken to over
 //! plain HTTP. Every endpoint, keys and scopes, the concurrency limit and the deadline,
-//! graceful shutdown, restart, and kill -9 during uploads. The bad-input table runs in
-//! process (tests/router.rs).
+//! graceful shutdown and restart. The bad-input table runs in process (tests/router.rs);
+//! faults (kill -9 under load, slow clients, lost and damaged files, a full disk) are the
+//! chaos suite's (tests/chaos.rs).
 
 mod common;
 
 use std::io::{BufReader, Write};
-use std::net::{SocketAddr, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::net::TcpStream;
 use std::time::Duration;
 
 use common::service::{self, Request, Server, create_key, multipart, pose, scan};
@@ -244,8 +243,10 @@ fn maps_crud_uploads_and_scancontext_queries() {
 fn keys_scopes_and_no_key_in_the_log() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("data"), None, &[]);
-    // Without keys: reads are open, writes refused.
-    assert_eq!(server.call(Request::new("GET", "/v1/maps")).status, 200);
+    // Without keys nothing is open: reads and writes are refused.
+    server
+        .call(Request::new("GET", "/v1/maps"))
+        .assert_error(401, Some("authorization"));
     server
         .call(Request::new("POST", "/v1/maps").body(JSON, r#"{"id":"m"}"#))
         .assert_error(401, Some("authorization"));
@@ -299,23 +300,53 @@ fn keys_scopes_and_no_key_in_the_log() {
         .call(Request::new("DELETE", "/v1/maps/m").key(&reader))
         .assert_error(403, None);
 
+    // Open reads are a flag: then reads need no key, writes still do.
+    let open = Server::start(&dir.path().join("open"), None, &["--open-reads"]);
+    assert_eq!(open.call(Request::new("GET", "/v1/maps")).status, 200);
+    open.call(Request::new("POST", "/v1/maps").body(JSON, r#"{"id":"m"}"#))
+        .assert_error(401, Some("authorization"));
+
     // The log names keys by name and never holds one.
     let log = std::fs::read_to_string(&server.log).unwrap();
     assert!(!log.contains(&reader) && !log.contains(&writer));
     assert!(log.contains("\"key\":\"fleet\"") && log.contains("\"key\":\"mapper\""));
 }
 
-/// Opens a query whose body never finishes: the request holds its concurrency slot.
-fn hold_a_slot(server: &Server, key: &str) -> TcpStream {
-    let mut stream = TcpStream::connect(server.addr).unwrap();
-    write!(
-        stream,
-        "POST /v1/maps/m/query HTTP/1.1\r\nhost: x\r\ncontent-type: {OCTET}\r\n\
-         authorization: Bearer {key}\r\ncontent-length: 1600\r\n\r\n"
-    )
-    .unwrap();
-    stream.write_all(&[0; 16]).unwrap();
-    stream
+/// Starts a batch upload of `scans` scans on its own thread: seconds of work, which hold
+/// a concurrency slot all along (a body is read before its request takes a slot, so only
+/// work can hold one).
+fn hold_a_slot(
+    server: &Server,
+    key: &str,
+    scans: u64,
+) -> std::thread::JoinHandle<service::Response> {
+    let manifest: Vec<_> = (0..scans)
+        .map(|i| json!({"frame_id": format!("b{i}"), "pose": [1,0,0,i,0,1,0,0,0,0,1,0]}))
+        .collect();
+    let bodies: Vec<Vec<u8>> = (0..scans).map(|i| scan(100 + i)).collect();
+    let (content_type, body) = multipart(&json!(manifest), &bodies);
+    let (addr, key) = (server.addr, key.to_owned());
+    std::thread::spawn(move || {
+        service::send(
+            addr,
+            &Request::new("POST", "/v1/maps/m/scans")
+                .key(&key)
+                .body(&content_type, body),
+        )
+        .unwrap()
+    })
+}
+
+/// Waits until `/metrics` holds a line that starts with `line`.
+fn wait_for_metric(server: &Server, line: &str) {
+    for _ in 0..500 {
+        let text = server.call(Request::new("GET", "/metrics")).text();
+        if text.lines().any(|l| l.starts_with(line)) {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    panic!("/metrics never showed {line:?}");
 }
 
 #[test]
@@ -324,12 +355,25 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
     let server = Server::start(
         &dir.path().join("data"),
         None,
-        &["--concurrency", "1", "--queue", "1", "--timeout-s", "2"],
+        &[
+            "--concurrency",
+            "1",
+            "--queue",
+            "1",
+            "--timeout-s",
+            "1",
+            "--body-grace-s",
+            "10",
+        ],
     );
     let key = create_key(&server.data, "mapper", "write");
     create_map(&server, &key, "m", "scancontext");
-    let holder = hold_a_slot(&server, &key);
-    std::thread::sleep(Duration::from_millis(200));
+    let holder = hold_a_slot(&server, &key, 1000);
+    // Its first scan decoded: its body is in, and it works in the one slot.
+    wait_for_metric(
+        &server,
+        "itdnet_stage_duration_seconds_count{stage=\"decode\"}",
+    );
     // One may wait...
     let waiting = {
         let addr = server.addr;
@@ -344,7 +388,7 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
             .unwrap()
         })
     };
-    std::thread::sleep(Duration::from_millis(200));
+    wait_for_metric(&server, "itdnet_concurrency_waiting 1");
     // ... the next is refused at once.
     let r = server.call(
         Request::new("POST", "/v1/maps/m/query")
@@ -363,12 +407,23 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
     );
     assert!(text.contains("itdnet_concurrency_waiting 1"), "{text}");
 
-    // The holder's body never comes: its deadline answers 504, and the waiter gets in.
-    let mut holder = BufReader::new(holder);
-    let r = service::read_response(&mut holder).unwrap();
-    r.assert_error(504, None);
+    // The batch ends (or runs past its deadline: it may still commit, uploads are
+    // idempotent), and the waiter gets in.
+    let r = holder.join().unwrap();
+    assert!(r.status == 200 || r.status == 504, "{}", r.text());
     let r = waiting.join().unwrap();
     assert!(r.status == 200 || r.status == 504, "{}", r.text());
+
+    // A body that stops coming, within the body's grace: the deadline answers 504.
+    let stalled = service::start_query(server.addr, &key, 1600, &[0; 16]);
+    let started = std::time::Instant::now();
+    let r = service::read_response(&mut BufReader::new(stalled)).unwrap();
+    r.assert_error(504, None);
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "{:?}",
+        started.elapsed()
+    );
 }
 
 #[test]
@@ -554,9 +609,14 @@ fn first_start_map_is_itdnet_sc_with_calibrated_graphs_and_an_existing_map_keeps
         "--seed-seq",
         "07",
     ];
+    let starts = std::cell::Cell::new(0);
     let first_map = |data: &std::path::Path, models: &std::path::Path| {
         let server = Server::start(data, Some(models), &seed);
-        let maps = server.call(Request::new("GET", "/v1/maps")).json();
+        starts.set(starts.get() + 1);
+        let key = create_key(data, &format!("reader-{}", starts.get()), "read");
+        let maps = server
+            .call(Request::new("GET", "/v1/maps").key(&key))
+            .json();
         (
             maps["maps"][0]["descriptor"].clone(),
             maps["maps"][0]["scans"].clone(),
@@ -625,109 +685,6 @@ fn sigterm_drains_in_flight_work_and_a_restart_reloads() {
     assert_eq!(r.json()["places"][0]["frame_id"], "f4");
 }
 
-/// Uploads the scan of `place` as frame `p{place}`, at a pose of its own.
-fn upload_place(addr: SocketAddr, key: &str, place: u64) -> std::io::Result<service::Response> {
-    let path = format!(
-        "/v1/maps/m/scans?frame_id=p{place}&pose={}",
-        pose(place as f64)
-    );
-    service::send(
-        addr,
-        &Request::new("POST", &path)
-            .key(key)
-            .body(OCTET, scan(place)),
-    )
-}
-
-#[test]
-fn kill_9_during_uploads_loses_nothing_acknowledged() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    let server = Server::start(&data, None, &[]);
-    let key = create_key(&data, "mapper", "write");
-    create_map(&server, &key, "m", "scancontext");
-
-    let acked = Arc::new(Mutex::new(Vec::new()));
-    let stop = Arc::new(AtomicBool::new(false));
-    let uploaders: Vec<_> = (0..4u64)
-        .map(|client| {
-            let (acked, stop, key, addr) = (acked.clone(), stop.clone(), key.clone(), server.addr);
-            std::thread::spawn(move || {
-                let mut attempted = Vec::new();
-                for i in 0.. {
-                    if stop.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let place = client * 10_000 + i;
-                    attempted.push(place);
-                    match upload_place(addr, &key, place) {
-                        Ok(r) if r.status == 200 => acked.lock().unwrap().push(place),
-                        Ok(r) => panic!("upload refused: {} {}", r.status, r.text()),
-                        Err(_) => break, // the server is gone
-                    }
-                }
-                attempted
-            })
-        })
-        .collect();
-    while acked.lock().unwrap().len() < 40 {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    server.kill9();
-    stop.store(true, Ordering::Relaxed);
-    let attempted: Vec<u64> = uploaders
-        .into_iter()
-        .flat_map(|t| t.join().unwrap())
-        .collect();
-    let acked = acked.lock().unwrap().clone();
-
-    let server = Server::start(&data, None, &[]);
-    let held = map_scans(&server, &key, "m") as usize;
-    assert!(
-        (acked.len()..=attempted.len()).contains(&held),
-        "{} acknowledged, {} attempted, {held} held",
-        acked.len(),
-        attempted.len()
-    );
-    // Every acknowledged scan is there, whole: re-sending it changes nothing, and a query
-    // by it finds it at distance 0.
-    for place in &acked {
-        let r = upload_place(server.addr, &key, *place).unwrap();
-        assert_eq!(
-            r.json(),
-            json!({"added": 0, "unchanged": 1}),
-            "p{place} was acknowledged"
-        );
-    }
-    let probe = acked[acked.len() / 2];
-    let r = server.call(
-        Request::new("POST", "/v1/maps/m/query?k=1")
-            .key(&key)
-            .body(OCTET, scan(probe)),
-    );
-    let top = &r.json()["places"][0];
-    assert_eq!(top["frame_id"], format!("p{probe}"), "{top}");
-    assert!(top["distance"].as_f64().unwrap() < 1e-6, "{top}");
-    // What was not acknowledged is there whole or not at all: never a conflict.
-    for place in attempted.iter().filter(|p| !acked.contains(p)) {
-        let r = upload_place(server.addr, &key, *place).unwrap();
-        assert_eq!(r.status, 200, "p{place}: {}", r.text());
-    }
-}
-
-#[cfg(unix)]
-#[test]
-fn the_data_folder_and_its_key_and_store_files_are_the_owners_only() {
-    use std::os::unix::fs::PermissionsExt;
-    let dir = tempfile::tempdir().unwrap();
-    let server = Server::start(&dir.path().join("data"), None, &[]);
-    create_key(&server.data, "mapper", "write");
-    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
-    assert_eq!(mode(&server.data), 0o700);
-    assert_eq!(mode(&server.data.join("keys.json")), 0o600);
-    assert_eq!(mode(&server.data.join("maps/store.sqlite")), 0o600);
-}
-
 /// Connections that send half a request's headers and then nothing.
 fn half_sent_headers(server: &Server, count: usize) -> Vec<TcpStream> {
     (0..count)
@@ -791,14 +748,7 @@ fn a_body_that_trickles_in_is_cut_with_408_long_before_the_deadline() {
     );
     let key = create_key(&server.data, "mapper", "write");
     create_map(&server, &key, "m", "scancontext");
-    let mut stream = TcpStream::connect(server.addr).unwrap();
-    write!(
-        stream,
-        "POST /v1/maps/m/query HTTP/1.1\r\nhost: x\r\ncontent-type: {OCTET}\r\n\
-         authorization: Bearer {key}\r\ncontent-length: 100000\r\n\r\n"
-    )
-    .unwrap();
-    stream.write_all(&[0; 1000]).unwrap();
+    let stream = service::start_query(server.addr, &key, 100_000, &[0; 1000]);
     let started = std::time::Instant::now();
     let r = service::read_response(&mut BufReader::new(stream)).unwrap();
     r.assert_error(408, Some("body"));

@@ -67,6 +67,9 @@ pub struct ServeArgs {
     /// Seconds a shutdown waits for the requests in flight.
     #[arg(long, default_value_t = Limits::default().grace.as_secs_f64())]
     grace_s: f64,
+    /// Request bodies held in memory at once, MiB (at least --max-upload-mib).
+    #[arg(long, default_value_t = Limits::default().max_buffered_bytes >> 20)]
+    max_buffered_mib: usize,
     /// The slowest a request body may arrive after --body-grace-s, kB/s on average.
     #[arg(long, default_value_t = Limits::default().min_body_rate / 1e3)]
     min_body_kb_s: f64,
@@ -76,6 +79,9 @@ pub struct ServeArgs {
     /// Tokio worker threads.
     #[arg(long, default_value_t = 2)]
     workers: usize,
+    /// Let reads (maps, queries) in without a key; writes still need a write key.
+    #[arg(long)]
+    open_reads: bool,
 }
 
 #[derive(Subcommand)]
@@ -121,9 +127,11 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             header_timeout: seconds(args.header_timeout_s, "--header-timeout-s")?,
             max_connections: args.max_connections,
             grace: seconds(args.grace_s, "--grace-s")?,
+            max_buffered_bytes: args.max_buffered_mib << 20,
             min_body_rate: args.min_body_kb_s * 1e3,
             body_grace: seconds(args.body_grace_s, "--body-grace-s")?,
         },
+        open_reads: args.open_reads,
         seed: match (&args.seed_dataset, &args.seed_seq) {
             (Some(dataset), Some(seq)) => Some(Seed {
                 dataset: dataset.clone(),

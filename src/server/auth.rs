@@ -1,9 +1,10 @@
 //! Who may do what: the bearer key of a request checked against the key file.
 //!
 //! The key file is read again when it changes (its size or modification time), so a key
-//! made with `itdnet keys create` while the server runs works at once. Without any key,
-//! reads are open and writes refused: a fresh server is never writable by anyone; once
-//! a key exists, reads need one too. The write scope includes reading.
+//! made with `itdnet keys create` while the server runs works at once. Every read needs a
+//! key with the read scope, and every write one with the write scope (which includes
+//! reading), unless the server was started with open reads (`--open-reads`): then reads
+//! need no key. A fresh server is readable and writable by no one until a key exists.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
@@ -17,6 +18,7 @@ use super::keys::{KeyError, KeyStore, Scope};
 /// The accepted keys, kept in step with the key file.
 pub struct Keys {
     path: PathBuf,
+    open_reads: bool,
     current: RwLock<(Option<Stamp>, Arc<KeyStore>)>,
 }
 
@@ -31,7 +33,7 @@ fn stamp(path: &Path) -> Option<Stamp> {
 /// Who made a request, for the log (by the key's name, never the key).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Caller {
-    /// No key was presented, and none was needed.
+    /// No key was presented, and none was needed (open reads).
     Anonymous,
     /// A key of this name.
     Key(String),
@@ -45,12 +47,14 @@ fn bearer_token(value: &str) -> Option<&str> {
 }
 
 impl Keys {
-    /// Reads the key file (a missing one is no keys); a malformed one is refused.
-    pub fn open(path: &Path) -> Result<Self, KeyError> {
+    /// Reads the key file (a missing one is no keys); a malformed one is refused. With
+    /// `open_reads`, reads need no key.
+    pub fn open(path: &Path, open_reads: bool) -> Result<Self, KeyError> {
         let stamp = stamp(path);
         let store = KeyStore::read(path)?;
         Ok(Self {
             path: path.to_owned(),
+            open_reads,
             current: RwLock::new((stamp, Arc::new(store))),
         })
     }
@@ -113,17 +117,22 @@ impl Keys {
             }
         };
         let Some(key) = presented else {
-            return match need {
-                Scope::Read if store.is_empty() => Ok(Caller::Anonymous),
-                Scope::Read => Err(ApiError::unauthorized(
-                    "this endpoint needs a key with the read scope (Authorization: Bearer <key>)",
-                )
-                .with_field("authorization")),
-                Scope::Write => Err(ApiError::unauthorized(
-                    "this endpoint needs a key with the write scope (Authorization: Bearer <key>)",
-                )
-                .with_field("authorization")),
+            if need == Scope::Read && self.open_reads {
+                return Ok(Caller::Anonymous);
+            }
+            let scope = match need {
+                Scope::Read => "read",
+                Scope::Write => "write",
             };
+            let hint = if store.is_empty() {
+                " (no key exists yet: make one with `itdnet keys create`)"
+            } else {
+                ""
+            };
+            return Err(ApiError::unauthorized(format!(
+                "this endpoint needs a key with the {scope} scope (Authorization: Bearer <key>){hint}"
+            ))
+            .with_field("authorization"));
         };
         let Some(record) = store.find(key) else {
             return Err(ApiError::unauthorized("unknown key").with_field("authorization"));
@@ -163,16 +172,17 @@ mod tests {
     fn scopes_and_reloads() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
-        let keys = Keys::open(&path).unwrap();
+        let keys = Keys::open(&path, false).unwrap();
         let none = HeaderMap::new();
-        assert_eq!(
-            keys.authorize(&none, Scope::Read).unwrap(),
-            Caller::Anonymous
-        );
-        assert_eq!(
-            keys.authorize(&none, Scope::Write).unwrap_err().status(),
-            401
-        );
+        // No key yet: nothing is open.
+        for scope in [Scope::Read, Scope::Write] {
+            let refused = keys.authorize(&none, scope).unwrap_err();
+            assert_eq!(refused.status(), 401);
+            assert!(
+                refused.to_string().contains("itdnet keys create"),
+                "{refused}"
+            );
+        }
 
         let reader = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
         let writer = KeyStore::create(&path, "mapper", &[Scope::Write]).unwrap();
@@ -202,11 +212,33 @@ mod tests {
     }
 
     #[test]
+    fn open_reads_need_no_key_and_writes_still_do() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        let keys = Keys::open(&path, true).unwrap();
+        let none = HeaderMap::new();
+        assert_eq!(
+            keys.authorize(&none, Scope::Read).unwrap(),
+            Caller::Anonymous
+        );
+        assert_eq!(
+            keys.authorize(&none, Scope::Write).unwrap_err().status(),
+            401
+        );
+        let writer = KeyStore::create(&path, "mapper", &[Scope::Write]).unwrap();
+        assert_eq!(
+            keys.authorize(&none, Scope::Read).unwrap(),
+            Caller::Anonymous
+        );
+        assert!(keys.authorize(&bearer(&writer), Scope::Write).is_ok());
+    }
+
+    #[test]
     fn the_bearer_scheme_is_case_insensitive() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
         let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
-        let keys = Keys::open(&path).unwrap();
+        let keys = Keys::open(&path, false).unwrap();
         for scheme in ["Bearer", "bearer", "BEARER"] {
             let mut h = HeaderMap::new();
             h.insert(
@@ -222,7 +254,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
         let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
-        let keys = Keys::open(&path).unwrap();
+        let keys = Keys::open(&path, false).unwrap();
         let none = HeaderMap::new();
         for change in ["[]", "", "remove"] {
             match change {

@@ -86,7 +86,9 @@ pub async fn access_log(State(state): State<AppState>, request: Request, next: N
     response
 }
 
-/// JSON log lines on stderr, with the request's span fields in each line.
+/// JSON log lines on stderr, with the request's span fields in each line. A line that
+/// cannot be written (stderr on a full disk) is dropped: the subscriber's own report of
+/// it would go through `eprintln!`, which panics on the same full disk.
 pub fn init_json() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,ort=warn".into());
@@ -96,5 +98,6 @@ pub fn init_json() {
         .with_span_list(false)
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .log_internal_errors(false)
         .try_init();
 }

@@ -34,7 +34,6 @@ pub mod state;
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use axum::Router;
 use axum::body::Body;
@@ -76,6 +75,8 @@ pub struct Config {
     pub limits: Limits,
     /// A map to build on first start.
     pub seed: Option<Seed>,
+    /// Reads need no key (`--open-reads`); writes always do.
+    pub open_reads: bool,
 }
 
 /// Why the server could not start or stopped.
@@ -154,12 +155,13 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// The middleware of the heavy routes: a declared body over the route's limit is refused
-/// before anything is read; then a slot from the gate, then the handler, whose body must
-/// arrive at the floor rate ([`slow_body`], 408 past it, freeing the slot); all within the
-/// request's deadline (504 past it). A timed-out
-/// upload may still commit: it is idempotent by frame id, so the client's retry is safe.
-/// An error answer may leave the body unread in the socket, so it closes the connection
-/// rather than read a stranger's bytes as the next request.
+/// before anything is read; then the body is read whole, within the body budget and at
+/// the floor rate ([`slow_body`], 408 past it), before the request asks the gate for a
+/// slot, so a slow sender never holds one; then the handler; all within the request's
+/// deadline (504 past it). A timed-out upload may still commit: it is idempotent by frame
+/// id, so the client's retry is safe. An error answer may leave the body unread in the
+/// socket, so it closes the connection rather than read a stranger's bytes as the next
+/// request.
 async fn guard(
     State((state, max_body)): State<(AppState, usize)>,
     request: Request,
@@ -169,7 +171,6 @@ async fn guard(
         .headers()
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
-    let cut = Arc::new(AtomicBool::new(false));
     let work = async {
         if let Some(length) = declared.filter(|n| *n > max_body as u64) {
             return Err(ApiError::too_large(format!(
@@ -177,25 +178,27 @@ async fn guard(
             ))
             .with_field("body"));
         }
+        let _room = state
+            .bodies
+            .reserve(declared.unwrap_or(max_body as u64))
+            .await?;
+        let (parts, body) = request.into_parts();
+        let limits = &state.limits;
+        let bytes = slow_body::read_whole(
+            body,
+            max_body,
+            declared,
+            limits.min_body_rate,
+            limits.body_grace,
+        )
+        .await?;
         let _slot = state.gate.enter().await?;
-        let (limits, cut) = (&state.limits, cut.clone());
-        let request = request.map(|body| {
-            Body::new(slow_body::RateFloor::new(
-                body,
-                limits.min_body_rate,
-                limits.body_grace,
-                cut,
-            ))
-        });
-        Ok::<_, ApiError>(next.run(request).await)
+        Ok::<_, ApiError>(
+            next.run(Request::from_parts(parts, Body::from(bytes)))
+                .await,
+        )
     };
     let mut response = match tokio::time::timeout(state.limits.timeout, work).await {
-        Ok(Ok(_)) if cut.load(Ordering::Relaxed) => ApiError::too_slow(format!(
-            "the body arrived at less than {} bytes/s",
-            state.limits.min_body_rate
-        ))
-        .with_field("body")
-        .into_response(),
         Ok(Ok(response)) => response,
         Ok(Err(e)) => e.into_response(),
         Err(_) => ApiError::timeout(format!(
@@ -217,17 +220,18 @@ async fn guard(
 async fn load(state: AppState, config: Config) -> Result<(), ServeError> {
     let metrics = state.metrics.clone();
     let limits = state.limits.clone();
-    let (data, models, session) = (
+    let (data, models, session, open_reads) = (
         config.data.clone(),
         config.models.clone(),
         config.session.clone(),
+        config.open_reads,
     );
     let core = tokio::task::spawn_blocking(move || -> Result<Core, ServeError> {
         crate::fsutil::create_private_dir(&data).map_err(|cause| ServeError::Io {
             what: format!("creating {}", data.display()),
             cause,
         })?;
-        let keys = auth::Keys::open(&data.join("keys.json"))?;
+        let keys = auth::Keys::open(&data.join("keys.json"), open_reads)?;
         let maps = MapService::open(&data.join("maps"), metrics.clone())?;
         let engine = match models {
             None => None,

@@ -1,7 +1,8 @@
 //! A floor under the rate a request body arrives at. A client that trickles its body
 //! (1 kB every 2 s) would otherwise hold its connection and the memory read so far until
 //! the request's deadline; past a short grace, a body must keep arriving at the floor on
-//! average, or it is cut off and the request answered 408.
+//! average, or it is cut off and the request answered 408. [`read_whole`] reads a body
+//! under that floor and a size limit.
 
 use std::pin::Pin;
 use std::sync::Arc;
@@ -10,8 +11,10 @@ use std::task::{Context, Poll};
 use std::time::Duration;
 
 use axum::body::{Body, Bytes};
-use http_body::{Frame, SizeHint};
+use http_body::{Body as _, Frame, SizeHint};
 use tokio::time::{Instant, Sleep};
+
+use super::error::ApiError;
 
 /// A body cut off when it arrives slower than `min_rate` bytes/s on average, counted after
 /// `grace`; `cut` says that it was.
@@ -82,6 +85,41 @@ impl http_body::Body for RateFloor {
     }
 }
 
+/// The whole of `body`, arriving at `min_rate` bytes/s on average after `grace`: 408 when
+/// it trickles, 413 past `max` bytes, 400 when the client breaks off. `declared` (the
+/// Content-Length) sizes the buffer once.
+pub async fn read_whole(
+    body: Body,
+    max: usize,
+    declared: Option<u64>,
+    min_rate: f64,
+    grace: Duration,
+) -> Result<Bytes, ApiError> {
+    let cut = Arc::new(AtomicBool::new(false));
+    let mut body = std::pin::pin!(RateFloor::new(body, min_rate, grace, cut.clone()));
+    let mut buffer = Vec::with_capacity(declared.unwrap_or(0).min(max as u64) as usize);
+    while let Some(frame) = std::future::poll_fn(|cx| body.as_mut().poll_frame(cx)).await {
+        let frame = frame.map_err(|e| {
+            if cut.load(Ordering::Relaxed) {
+                ApiError::too_slow(format!("the body arrived at less than {min_rate} bytes/s"))
+            } else {
+                ApiError::bad_request(format!("the body could not be read: {e}"))
+            }
+            .with_field("body")
+        })?;
+        if let Ok(data) = frame.into_data() {
+            if buffer.len() + data.len() > max {
+                return Err(ApiError::too_large(format!(
+                    "the body is over {max} bytes, the most this endpoint takes"
+                ))
+                .with_field("body"));
+            }
+            buffer.extend_from_slice(&data);
+        }
+    }
+    Ok(Bytes::from(buffer))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -114,5 +152,17 @@ mod tests {
         assert_eq!(read(Body::new(Silent)).await, (false, true));
         assert!(started.elapsed() < Duration::from_secs(2));
         assert_eq!(read(Body::from(vec![0u8; 4096])).await, (true, false));
+    }
+
+    #[tokio::test]
+    async fn a_whole_body_is_read_and_one_too_slow_or_too_large_is_refused() {
+        let whole =
+            |body: Body, max: usize| read_whole(body, max, None, 1e6, Duration::from_millis(50));
+        let bytes = whole(Body::from(vec![7u8; 4096]), 4096).await.unwrap();
+        assert_eq!(bytes.len(), 4096);
+        let large = whole(Body::from(vec![7u8; 4097]), 4096).await.unwrap_err();
+        assert_eq!(large.status(), 413);
+        let slow = whole(Body::new(Silent), 4096).await.unwrap_err();
+        assert_eq!(slow.status(), 408);
     }
 }

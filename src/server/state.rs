@@ -1,4 +1,5 @@
-//! What every handler shares: metrics, limits and the concurrency gate from the start,
+//! What every handler shares: metrics, limits, the body budget and the concurrency gate
+//! from the start,
 //! and the loaded maps, keys and graphs (the "core") once loading has finished.
 
 use std::ops::Deref;
@@ -8,7 +9,7 @@ use std::sync::{Arc, OnceLock};
 use super::auth::Keys;
 use super::error::ApiError;
 use super::infer::Graphs;
-use super::limits::{Gate, Limits};
+use super::limits::{BodyBudget, Gate, Limits};
 use super::maps::MapService;
 use super::metrics::Metrics;
 
@@ -34,6 +35,8 @@ pub struct Shared {
     pub limits: Limits,
     /// The concurrency limit of the heavy routes.
     pub gate: Gate,
+    /// The bytes of heavy routes' bodies in memory at once.
+    pub bodies: BodyBudget,
     core: OnceLock<Arc<Core>>,
     draining: AtomicBool,
     storage_full: AtomicBool,
@@ -51,6 +54,12 @@ impl AppState {
     pub fn new(limits: Limits, metrics: Arc<Metrics>) -> Self {
         Self(Arc::new(Shared {
             gate: Gate::new(limits.concurrency, limits.queue),
+            bodies: BodyBudget::new(
+                limits
+                    .max_buffered_bytes
+                    .max(limits.max_upload_bytes)
+                    .max(limits.max_body_bytes),
+            ),
             metrics,
             limits,
             core: OnceLock::new(),

@@ -197,6 +197,19 @@ impl Server {
 
     /// Starts it without waiting for readiness.
     pub fn spawn(data: &Path, models: Option<&Path>, extra: &[&str]) -> Server {
+        Self::launch(data, models, extra, None)
+    }
+
+    /// Starts it (Scan Context only) with its limit on open files at `fd_limit`, soft and
+    /// hard, as `ulimit -n` would set it; waits until it is ready.
+    #[cfg(unix)]
+    pub fn start_with_fd_limit(data: &Path, extra: &[&str], fd_limit: u64) -> Server {
+        let server = Self::launch(data, None, extra, Some(fd_limit));
+        server.wait_ready(Duration::from_secs(120));
+        server
+    }
+
+    fn launch(data: &Path, models: Option<&Path>, extra: &[&str], fd_limit: Option<u64>) -> Server {
         let log = data.with_extension("log");
         let stderr = std::fs::OpenOptions::new()
             .create(true)
@@ -212,6 +225,24 @@ impl Server {
             Some(dir) => command.arg("--models").arg(dir),
             None => command.arg("--no-models"),
         };
+        #[cfg(unix)]
+        if let Some(limit) = fd_limit {
+            use std::os::unix::process::CommandExt;
+            // SAFETY: only setrlimit(2) runs between fork and exec.
+            unsafe {
+                command.pre_exec(move || {
+                    let limit = libc::rlimit {
+                        rlim_cur: limit,
+                        rlim_max: limit,
+                    };
+                    if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) == 0 {
+                        Ok(())
+                    } else {
+                        Err(std::io::Error::last_os_error())
+                    }
+                });
+            }
+        }
         let mut child = command
             .args(extra)
             .stdout(Stdio::piped())
@@ -314,6 +345,20 @@ impl Drop for Server {
             let _ = child.wait();
         }
     }
+}
+
+/// Opens a query to map `m` declaring a body of `length` bytes and sends only `first` of
+/// them: what a slow or stalled client does.
+pub fn start_query(addr: SocketAddr, key: &str, length: u64, first: &[u8]) -> TcpStream {
+    let mut stream = TcpStream::connect(addr).unwrap();
+    write!(
+        stream,
+        "POST /v1/maps/m/query HTTP/1.1\r\nhost: x\r\ncontent-type: application/octet-stream\r\n\
+         authorization: Bearer {key}\r\ncontent-length: {length}\r\n\r\n"
+    )
+    .unwrap();
+    stream.write_all(first).unwrap();
+    stream
 }
 
 /// Makes a key with `itdnet keys create`; returns it.

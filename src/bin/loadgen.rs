@@ -1,0 +1,343 @@
+//! The service's HTTP load generator; one JSON line per client count or rate, with the
+//! requests, the answers by status (0: no answer), and the latency percentiles.
+//!
+//! - Closed loop (`--clients 1,4,16`): N clients, each on its own keep-alive connection,
+//!   send requests back to back. A slow answer delays the next request, so the figures
+//!   show what N patient clients see, not what a given arrival rate gets.
+//! - Open loop (`--rate 20,50`): requests fall due at a fixed rate whatever the answers do,
+//!   and a pool of `--clients` connections sends them; each latency counts from when the
+//!   request was due, so time spent queued behind a slow answer is counted (no
+//!   coordinated omission).
+//!
+//! ```text
+//! itdnet-loadgen --addr 127.0.0.1:8080 --map kitti-07 --key itd_... \
+//!     --scan ../shared/data/kitti/sequences/07/velodyne/000000.bin --clients 1,4,16 --seconds 20
+//! itdnet-loadgen ... --rate 20,50,100 --clients 64
+//! itdnet-loadgen ... --mode upload
+//! ```
+//!
+//! Uploads send each request with a frame id of its own (`load-<pid>-<n>`), so every one
+//! is a new scan that the store must make durable.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, mpsc};
+use std::time::{Duration, Instant};
+
+struct Args {
+    addr: SocketAddr,
+    map: String,
+    scan: Vec<u8>,
+    key: Option<String>,
+    clients: Vec<usize>,
+    rates: Vec<f64>,
+    seconds: f64,
+    mode: String,
+    params: String,
+    /// Requests made so far, for unique frame ids.
+    sent: AtomicU64,
+}
+
+fn list<T: std::str::FromStr>(text: &str, flag: &str) -> Result<Vec<T>, String>
+where
+    T::Err: std::fmt::Display,
+{
+    text.split(',')
+        .map(|c| c.trim().parse().map_err(|e| format!("--{flag}: {e}")))
+        .collect()
+}
+
+fn parse() -> Result<Args, String> {
+    let mut raw: BTreeMap<String, String> = BTreeMap::new();
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let name = flag
+            .strip_prefix("--")
+            .ok_or_else(|| format!("unexpected '{flag}'"))?;
+        let value = it.next().ok_or_else(|| format!("--{name} needs a value"))?;
+        raw.insert(name.to_owned(), value);
+    }
+    let get = |n: &str, default: &str| raw.get(n).cloned().unwrap_or_else(|| default.to_owned());
+    let scan_path = raw.get("scan").ok_or("--scan FILE is required")?;
+    let rates: Vec<f64> = match raw.get("rate") {
+        Some(r) => list(r, "rate")?,
+        None => Vec::new(),
+    };
+    if rates.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+        return Err("--rate: each rate must be a positive number of requests/s".into());
+    }
+    let mode = get("mode", "query");
+    if mode != "query" && mode != "upload" {
+        return Err(format!("--mode: 'query' or 'upload', not '{mode}'"));
+    }
+    Ok(Args {
+        addr: get("addr", "127.0.0.1:8080")
+            .parse()
+            .map_err(|e| format!("--addr: {e}"))?,
+        map: get("map", "kitti-07"),
+        scan: std::fs::read(scan_path).map_err(|e| format!("{scan_path}: {e}"))?,
+        key: raw.get("key").cloned(),
+        clients: list(
+            &get("clients", if rates.is_empty() { "1,4,16" } else { "64" }),
+            "clients",
+        )?,
+        rates,
+        seconds: get("seconds", "10")
+            .parse()
+            .map_err(|e| format!("--seconds: {e}"))?,
+        mode,
+        params: get("params", "k=5"),
+        sent: AtomicU64::new(0),
+    })
+}
+
+/// One request on a keep-alive connection; returns the status, and whether the server
+/// closes the connection after it (`Connection: close`).
+fn call(
+    stream: &mut BufReader<TcpStream>,
+    head: &str,
+    body: &[u8],
+) -> std::io::Result<(u16, bool)> {
+    let out = stream.get_mut();
+    out.write_all(head.as_bytes())?;
+    out.write_all(body)?;
+    let mut line = String::new();
+    stream.read_line(&mut line)?;
+    let status = line
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| std::io::Error::other(format!("status line {line:?}")))?;
+    let (mut length, mut close) = (0, false);
+    loop {
+        line.clear();
+        stream.read_line(&mut line)?;
+        let l = line.trim_end();
+        if l.is_empty() {
+            break;
+        }
+        if let Some((n, v)) = l.split_once(':') {
+            if n.eq_ignore_ascii_case("content-length") {
+                length = v.trim().parse().unwrap_or(0);
+            } else if n.eq_ignore_ascii_case("connection") {
+                close = v.trim().eq_ignore_ascii_case("close");
+            }
+        }
+    }
+    let mut sink = vec![0; length];
+    stream.read_exact(&mut sink)?;
+    Ok((status, close))
+}
+
+/// The next request's head.
+fn head(args: &Args) -> String {
+    let n = args.sent.fetch_add(1, Ordering::Relaxed);
+    let path = match args.mode.as_str() {
+        "upload" => format!(
+            "/v1/maps/{}/scans?frame_id=load-{}-{n}&pose=1,0,0,{n},0,1,0,0,0,0,1,0",
+            args.map,
+            std::process::id()
+        ),
+        _ => format!("/v1/maps/{}/query?{}", args.map, args.params),
+    };
+    let auth = args
+        .key
+        .as_ref()
+        .map(|k| format!("authorization: Bearer {k}\r\n"))
+        .unwrap_or_default();
+    format!(
+        "POST {path} HTTP/1.1\r\nhost: {}\r\ncontent-type: application/octet-stream\r\n\
+         content-length: {}\r\n{auth}\r\n",
+        args.addr,
+        args.scan.len()
+    )
+}
+
+/// A keep-alive connection, opened again after an error or a `Connection: close`.
+struct Connection<'a> {
+    args: &'a Args,
+    stream: Option<BufReader<TcpStream>>,
+}
+
+impl Connection<'_> {
+    /// Sends the next request; its status, or 0 when no answer came.
+    fn send(&mut self) -> u16 {
+        let args = self.args;
+        let answer = (|| {
+            if self.stream.is_none() {
+                let s = TcpStream::connect(args.addr)?;
+                s.set_nodelay(true)?;
+                s.set_read_timeout(Some(Duration::from_secs(60)))?;
+                self.stream = Some(BufReader::new(s));
+            }
+            let stream = self.stream.as_mut().expect("connected above");
+            call(stream, &head(args), &args.scan)
+        })();
+        match answer {
+            Ok((status, close)) => {
+                if close {
+                    self.stream = None;
+                }
+                status
+            }
+            Err(_) => {
+                self.stream = None;
+                // Do not spin when the server is down.
+                std::thread::sleep(Duration::from_millis(10));
+                0
+            }
+        }
+    }
+}
+
+#[derive(Default)]
+struct Outcome {
+    latencies: Vec<f64>,
+    statuses: BTreeMap<u16, usize>,
+}
+
+impl Outcome {
+    fn record(&mut self, since: Instant, status: u16) {
+        self.latencies.push(since.elapsed().as_secs_f64() * 1e3);
+        *self.statuses.entry(status).or_default() += 1;
+    }
+
+    fn merge(&mut self, other: Outcome) {
+        self.latencies.extend(other.latencies);
+        for (s, n) in other.statuses {
+            *self.statuses.entry(s).or_default() += n;
+        }
+    }
+}
+
+/// N clients back to back for `args.seconds`.
+fn closed_loop(args: &Args, clients: usize) -> Outcome {
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let threads: Vec<_> = (0..clients)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut outcome = Outcome::default();
+                    let mut connection = Connection { args, stream: None };
+                    while !stop.load(Ordering::Relaxed) {
+                        let started = Instant::now();
+                        let status = connection.send();
+                        outcome.record(started, status);
+                    }
+                    outcome
+                })
+            })
+            .collect();
+        std::thread::sleep(Duration::from_secs_f64(args.seconds));
+        stop.store(true, Ordering::Relaxed);
+        let mut all = Outcome::default();
+        for t in threads {
+            all.merge(t.join().expect("a client thread"));
+        }
+        all
+    })
+}
+
+/// Requests due at `rate` per second for `args.seconds`, sent by `pool` connections;
+/// every request that fell due is sent and counted.
+fn open_loop(args: &Args, rate: f64, pool: usize) -> Outcome {
+    let (due, jobs) = mpsc::channel::<Instant>();
+    let jobs = Mutex::new(jobs);
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..pool.max(1))
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut outcome = Outcome::default();
+                    let mut connection = Connection { args, stream: None };
+                    loop {
+                        let job = jobs.lock().unwrap_or_else(|e| e.into_inner()).recv();
+                        let Ok(when) = job else { break };
+                        let status = connection.send();
+                        outcome.record(when, status);
+                    }
+                    outcome
+                })
+            })
+            .collect();
+        let started = Instant::now();
+        let count = (args.seconds * rate).round() as u64;
+        for n in 0..count {
+            let when = started + Duration::from_secs_f64(n as f64 / rate);
+            std::thread::sleep(when.saturating_duration_since(Instant::now()));
+            if due.send(when).is_err() {
+                break;
+            }
+        }
+        drop(due);
+        let mut all = Outcome::default();
+        for w in workers {
+            all.merge(w.join().expect("a worker thread"));
+        }
+        all
+    })
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn tenths(x: f64) -> f64 {
+    (x * 10.0).round() / 10.0
+}
+
+/// The JSON line of one run.
+fn report(args: &Args, load: serde_json::Value, mut outcome: Outcome, elapsed: f64) {
+    outcome.latencies.sort_by(f64::total_cmp);
+    let ok = outcome.statuses.get(&200).copied().unwrap_or(0);
+    let statuses: BTreeMap<String, usize> = outcome
+        .statuses
+        .into_iter()
+        .map(|(s, n)| (s.to_string(), n))
+        .collect();
+    let mut line = serde_json::json!({
+        "mode": args.mode,
+        "seconds": tenths(elapsed),
+        "requests": outcome.latencies.len(),
+        "ok": ok,
+        "ok_per_s": tenths(ok as f64 / elapsed),
+        "p50_ms": tenths(percentile(&outcome.latencies, 0.5)),
+        "p99_ms": tenths(percentile(&outcome.latencies, 0.99)),
+        "max_ms": tenths(outcome.latencies.last().copied().unwrap_or(f64::NAN)),
+        "statuses": statuses,
+    });
+    if let (Some(line), Some(load)) = (line.as_object_mut(), load.as_object()) {
+        line.extend(load.clone());
+    }
+    println!("{line}");
+}
+
+fn main() {
+    let args = match parse() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("itdnet-loadgen: {e}");
+            std::process::exit(2);
+        }
+    };
+    if args.rates.is_empty() {
+        for &clients in &args.clients {
+            let started = Instant::now();
+            let outcome = closed_loop(&args, clients);
+            let load = serde_json::json!({"loop": "closed", "clients": clients});
+            report(&args, load, outcome, started.elapsed().as_secs_f64());
+        }
+    } else {
+        let pool = args.clients.iter().copied().max().unwrap_or(64);
+        for &rate in &args.rates {
+            let started = Instant::now();
+            let outcome = open_loop(&args, rate, pool);
+            let load = serde_json::json!({"loop": "open", "rate": rate, "clients": pool});
+            report(&args, load, outcome, started.elapsed().as_secs_f64());
+        }
+    }
+}

@@ -1,5 +1,6 @@
-//! The service's router in process (tower's `oneshot`, no socket, no binary): the
-//! bad-input table, and learned maps answered through a fake engine. What only a process
+//! The service's router in process (tower's `oneshot`, no socket, no binary): maps,
+//! uploads and queries, the bad-input table, and learned maps answered through a fake
+//! engine. What only a process
 //! can show (signals, kill -9, slow sockets) stays in tests/server.rs.
 
 mod common;
@@ -145,6 +146,100 @@ impl App {
         assert_eq!(r.status, 200, "{}", r.json());
         r.json()["scans"].as_u64().unwrap()
     }
+}
+
+#[tokio::test]
+async fn maps_crud_uploads_and_scancontext_queries() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    app.create_map("town", "scancontext").await;
+    let spec = json!({"id": "town", "descriptor": "scancontext"}).to_string();
+    app.post("/v1/maps", JSON, spec.into())
+        .await
+        .assert_error(409, Some("id"));
+    let spec = r#"{"id":"hnsw","descriptor":"scancontext","index":"HNSW16"}"#;
+    let r = app.post("/v1/maps", JSON, spec.into()).await;
+    assert_eq!(r.status, 201, "{}", r.json());
+    assert_eq!(r.json()["index"], "IDMap2,HNSW16");
+
+    let r = app.call("GET", "/v1/maps", JSON, Vec::new()).await;
+    let ids: Vec<_> = r.json()["maps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["id"].as_str().unwrap().to_owned())
+        .collect();
+    assert_eq!(ids, ["hnsw", "town"]);
+
+    // Five single uploads, then a batch of three; the batch's re-send changes nothing.
+    for place in 0..5 {
+        let r = app.upload("town", &format!("f{place}"), scan(place)).await;
+        assert_eq!(r.json(), json!({"added": 1, "unchanged": 0}));
+    }
+    let manifest = json!([
+        {"frame_id": "f5", "pose": [1,0,0,5,0,1,0,0,0,0,1,0], "timestamp": 0.5, "frame": 5},
+        {"frame_id": "f6", "pose": [1,0,0,6,0,1,0,0,0,0,1,0,0,0,0,1]},
+        {"frame_id": "f7", "pose": [1,0,0,7,0,1,0,0,0,0,1,0], "format": "kitti"},
+    ]);
+    for added in [3, 0] {
+        let (content_type, body) = multipart(&manifest, &[scan(5), scan(6), scan(7)]);
+        let r = app.post("/v1/maps/town/scans", &content_type, body).await;
+        assert_eq!(r.json(), json!({"added": added, "unchanged": 3 - added}));
+    }
+    assert_eq!(app.map_scans("town").await, 8);
+
+    // Idempotent by frame id: the same scan again is unchanged, another scan a conflict.
+    assert_eq!(
+        app.upload("town", "f2", scan(2)).await.json()["unchanged"],
+        1
+    );
+    app.upload("town", "f2", scan(9))
+        .await
+        .assert_error(409, Some("frame_id"));
+
+    let r = app.post("/v1/maps/town/query?k=3", OCTET, scan(6)).await;
+    let answer = r.json();
+    assert_eq!(r.status, 200, "{answer}");
+    assert_eq!(answer["places"][0]["frame_id"], "f6");
+    assert_eq!(answer["places"][0]["pose"][3], 6.0);
+    assert!(answer["places"][0]["distance"].as_f64().unwrap() < 1e-6);
+    assert_eq!(answer["places"].as_array().unwrap().len(), 3);
+    assert_eq!(
+        (answer["match"].as_bool(), answer["restored"].as_bool()),
+        (Some(true), Some(false))
+    );
+    for stage in ["decode", "describe", "search"] {
+        assert!(
+            answer["timings_ms"][stage].as_f64().unwrap() >= 0.0,
+            "{answer}"
+        );
+    }
+    // A place not in the map is no match.
+    let r = app.post("/v1/maps/town/query?k=1", OCTET, scan(30)).await;
+    assert!(r.json()["places"][0]["distance"].as_f64().unwrap() > 0.0);
+
+    // A PCD query of the same place finds it too.
+    let cloud = common::service::cloud(3);
+    let mut pcd = format!(
+        "VERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n\
+         WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n",
+        n = cloud.points.len()
+    );
+    for p in &cloud.points {
+        pcd.push_str(&format!("{} {} {} {}\n", p.x, p.y, p.z, p.intensity));
+    }
+    let path = "/v1/maps/town/query?k=1&descriptor=scancontext";
+    let r = app.post(path, "application/x-pcd", pcd.into()).await;
+    assert_eq!(r.json()["places"][0]["frame_id"], "f3", "{}", r.json());
+
+    let r = app.call("DELETE", "/v1/maps/town", JSON, Vec::new()).await;
+    assert_eq!((r.status, r.body.len()), (204, 0));
+    app.call("GET", "/v1/maps/town", JSON, Vec::new())
+        .await
+        .assert_error(404, None);
+    app.upload("town", "f0", scan(0))
+        .await
+        .assert_error(404, None);
 }
 
 #[tokio::test]

@@ -222,7 +222,9 @@ impl Server {
             .arg(data)
             .args(["--workers", "2"]);
         match models {
-            Some(dir) => command.arg("--models").arg(dir),
+            // The CPU provider: OpenVINO starts ~0.5 s slower, and tests/engine.rs checks
+            // that it agrees with this one.
+            Some(dir) => command.arg("--models").arg(dir).args(["--provider", "cpu"]),
             None => command.arg("--no-models"),
         };
         #[cfg(unix)]

@@ -9,7 +9,12 @@ info:
     places and a match decision.
 
     Scans are sent as raw bytes: KITTI `.bin` (`application/octet-stream`, float32 x y z
-    reflectance records) or PCD (`application/x-pcd`, ASCII or binary). Write endpoints need
+    reflectance records), PCD (`application/x-pcd`: ascii, binary or binary_compressed),
+    or a NumPy `.npy` array of N x 4 float32 or float64 columns x y z intensity
+    (`application/x-npy`, further columns dropped). Points with a NaN or infinite value
+    (missing returns) are left out and counted in `dropped_points`. Raw records that begin
+    with another format's signature (PCD, PLY, NumPy .npy, gzip, zstd) are refused with
+    400 naming the format found. Write endpoints need
     a key with the `write` scope (which includes `read`); reads (listing and querying maps)
     need the `read` scope, unless the server runs with `--open-reads`. Keys go in
     `Authorization: Bearer <key>` and are made with `itdnet keys create`.
@@ -166,6 +171,8 @@ paths:
             schema: {type: string, format: binary}
           application/x-pcd:
             schema: {type: string, format: binary}
+          application/x-npy:
+            schema: {type: string, format: binary}
           multipart/form-data:
             schema:
               type: object
@@ -218,6 +225,8 @@ paths:
           application/octet-stream:
             schema: {type: string, format: binary}
           application/x-pcd:
+            schema: {type: string, format: binary}
+          application/x-npy:
             schema: {type: string, format: binary}
       responses:
         "200":
@@ -304,13 +313,14 @@ components:
         timestamp: {type: number}
         sequence: {type: string}
         frame: {type: integer, minimum: 0}
-        format: {type: string, enum: [kitti, pcd], default: kitti}
+        format: {type: string, enum: [kitti, pcd, npy], default: kitti}
     AddReport:
       type: object
       required: [added, unchanged]
       properties:
         added: {type: integer}
         unchanged: {type: integer}
+        dropped_points: {type: integer, minimum: 1, description: "Points left out for a NaN or infinite value (missing returns of an organized cloud), over the scans sent; absent when none was."}
     Place:
       type: object
       required: [frame_id, pose, distance]
@@ -343,6 +353,7 @@ components:
             data at this threshold (the manifest's match_precision, or fusion_precision for
             itdnet-sc); absent when the graphs' threshold was set by hand.
         restored: {type: boolean}
+        dropped_points: {type: integer, minimum: 1, description: "Points of the scan left out for a NaN or infinite value (missing returns of an organized cloud); absent when none was."}
         descriptor: {type: string}
         timings_ms:
           type: object

@@ -1,5 +1,6 @@
-//! Reading and writing little-endian f32 arrays in numpy's `.npy` format (version 1.0),
-//! the exchange format between the Rust and Python halves (range images, fixtures).
+//! Reading and writing little-endian float arrays in numpy's `.npy` format (f32 written,
+//! f32 or f64 read), the exchange format between the Rust and Python halves (range
+//! images, fixtures) and a scan format (N x 4 points, `lidar::points`).
 
 use std::path::{Path, PathBuf};
 
@@ -56,7 +57,7 @@ pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError>
     Ok(())
 }
 
-/// Reads an f32 (`<f4`), C-order `.npy` file.
+/// Reads a float32 or float64 (`<f4`, `<f8`), C-order `.npy` file; values as f32.
 pub fn read(path: &Path) -> Result<Array, NpyError> {
     let bytes = std::fs::read(path).map_err(IoError::at(path))?;
     parse(&bytes).map_err(|reason| NpyError::Format {
@@ -65,7 +66,8 @@ pub fn read(path: &Path) -> Result<Array, NpyError> {
     })
 }
 
-fn parse(bytes: &[u8]) -> Result<Array, String> {
+/// Parses `.npy` bytes (float32 or float64, little-endian, C order); values as f32.
+pub fn parse(bytes: &[u8]) -> Result<Array, String> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err("not an .npy file (magic bytes missing)".into());
     }
@@ -81,11 +83,15 @@ fn parse(bytes: &[u8]) -> Result<Array, String> {
         .get(start..start + header_len)
         .and_then(|h| std::str::from_utf8(h).ok())
         .ok_or("header truncated or not text")?;
-    if !header.contains("'descr': '<f4'") {
+    let width = if header.contains("'descr': '<f4'") {
+        4
+    } else if header.contains("'descr': '<f8'") {
+        8
+    } else {
         return Err(format!(
-            "only little-endian float32 arrays are read, header is {header}"
+            "only little-endian float32 and float64 arrays are read, header is {header}"
         ));
-    }
+    };
     if header.contains("'fortran_order': True") {
         return Err("Fortran-order arrays are not read".into());
     }
@@ -104,18 +110,27 @@ fn parse(bytes: &[u8]) -> Result<Array, String> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     let body = &bytes[start + header_len..];
-    let count: usize = shape.iter().product();
-    if body.len() != count * 4 {
+    let count = shape
+        .iter()
+        .try_fold(1usize, |n, d| n.checked_mul(*d))
+        .ok_or("the shape's size overflows")?;
+    if Some(body.len()) != count.checked_mul(width) {
         return Err(format!(
-            "shape {shape:?} needs {} bytes, the file has {}",
-            count * 4,
+            "shape {shape:?} of {width}-byte values needs {} bytes, the file has {}",
+            count.saturating_mul(width),
             body.len()
         ));
     }
-    let data = body
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
+    let data = match width {
+        4 => body
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
+        _ => body
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")) as f32)
+            .collect(),
+    };
     Ok(Array { shape, data })
 }
 

@@ -96,7 +96,10 @@ fn nan_filled_scan_is_refused_clearly() {
     let bytes: Vec<u8> = std::iter::repeat_n(f32::NAN.to_le_bytes(), 400)
         .flatten()
         .collect();
-    refused(&bytes, "point 0: x is NaN");
+    refused(
+        &bytes,
+        "every one of its 100 points has a NaN or infinite value",
+    );
 }
 
 #[test]

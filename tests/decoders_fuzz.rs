@@ -59,7 +59,7 @@ proptest! {
             .chunks_exact(4)
             .map(|c| Point { x: c[0], y: c[1], z: c[2], intensity: c[3] })
             .collect();
-        let cloud = PointCloud { points };
+        let cloud = PointCloud::new(points);
         prop_assert_eq!(decode(&encode_kitti(&cloud), Format::KittiBin, small_limits()).unwrap(), cloud);
     }
 }

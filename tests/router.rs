@@ -214,6 +214,17 @@ async fn maps_crud_uploads_and_scancontext_queries() {
             "{answer}"
         );
     }
+    // Missing returns (NaN) are left out and counted; the rest still finds the place.
+    let mut holes = scan(6);
+    for record in [0, 17, 300] {
+        holes[record * 16..record * 16 + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    }
+    let answer = app
+        .post("/v1/maps/town/query?k=1", OCTET, holes)
+        .await
+        .json();
+    assert_eq!(answer["dropped_points"], 3, "{answer}");
+    assert_eq!(answer["places"][0]["frame_id"], "f6", "{answer}");
     // A place not in the map is no match.
     let r = app.post("/v1/maps/town/query?k=1", OCTET, scan(30)).await;
     assert!(r.json()["places"][0]["distance"].as_f64().unwrap() > 0.0);
@@ -231,6 +242,19 @@ async fn maps_crud_uploads_and_scancontext_queries() {
     let path = "/v1/maps/town/query?k=1&descriptor=scancontext";
     let r = app.post(path, "application/x-pcd", pcd.into()).await;
     assert_eq!(r.json()["places"][0]["frame_id"], "f3", "{}", r.json());
+    // And a NumPy array of it (N x 4 float32).
+    let npy = dir.path().join("f4.npy");
+    let values: Vec<f32> = common::service::cloud(4)
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect();
+    itdnet::npy::write(&npy, &[values.len() / 4, 4], &values).unwrap();
+    let npy = std::fs::read(&npy).unwrap();
+    let r = app
+        .post("/v1/maps/town/query?k=1", "application/x-npy", npy)
+        .await;
+    assert_eq!(r.json()["places"][0]["frame_id"], "f4", "{}", r.json());
 
     let r = app.call("DELETE", "/v1/maps/town", JSON, Vec::new()).await;
     assert_eq!((r.status, r.body.len()), (204, 0));
@@ -268,8 +292,12 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     app.post(ok_query, OCTET, Vec::new())
         .await
         .assert_error(422, Some("body"));
-    let mut nan = scan(1);
-    nan[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    // A scan of missing returns only (NaN, as organized clouds mark them) has no point.
+    let nan: Vec<u8> = [f32::NAN, 0.0, 0.0, 0.0]
+        .repeat(4)
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     app.post(ok_query, OCTET, nan)
         .await
         .assert_error(422, Some("body"));
@@ -286,6 +314,15 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     )
     .await
     .assert_error(400, Some("body"));
+    // A PCD sent as raw records, its size a whole number of them: refused, named.
+    let pcd = format!("{:<4096}", "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\n");
+    let r = app.post(ok_query, OCTET, pcd.into_bytes()).await;
+    r.assert_error(400, Some("body"));
+    assert!(
+        r.json()["message"].as_str().unwrap().contains("PCD"),
+        "{}",
+        r.json()
+    );
     let long = "x".repeat(201);
     let p0 = pose(0.0);
     let cases: Vec<(String, u16, Option<&str>)> = vec![

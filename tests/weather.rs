@@ -173,7 +173,7 @@ fn arbitrary_cloud() -> impl Strategy<Value = PointCloud> {
             z: (r * pitch.sin()) as f32,
             intensity,
         });
-    proptest::collection::vec(point, 1..400).prop_map(|points| PointCloud { points })
+    proptest::collection::vec(point, 1..400).prop_map(PointCloud::new)
 }
 
 fn arbitrary_weather() -> impl Strategy<Value = Weather> {

@@ -31,6 +31,7 @@ pub enum FormatArg {
     Kitti,
     Boreas,
     Pcd,
+    Npy,
 }
 
 pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
@@ -39,6 +40,7 @@ pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
         Some(FormatArg::Kitti) => Format::KittiBin,
         Some(FormatArg::Boreas) => Format::BoreasBin,
         Some(FormatArg::Pcd) => Format::Pcd,
+        Some(FormatArg::Npy) => Format::Npy,
         None => Format::from_path(&args.scan),
     };
     let limits = Limits {

@@ -264,21 +264,19 @@ mod tests {
                 });
             }
         }
-        PointCloud { points }
+        PointCloud::new(points)
     }
 
     #[test]
     fn point_lands_in_its_ring_and_sector_with_height_above_ground() {
         let sc = ScanContext::default();
         // 10 m ahead (ring 2 of 4 m rings), 1 m below the sensor: 1 m above the ground.
-        let cloud = PointCloud {
-            points: vec![Point {
-                x: 10.0,
-                y: 0.0,
-                z: -1.0,
-                intensity: 0.0,
-            }],
-        };
+        let cloud = PointCloud::new(vec![Point {
+            x: 10.0,
+            y: 0.0,
+            z: -1.0,
+            intensity: 0.0,
+        }]);
         let m = sc.matrix(&cloud);
         // Straight ahead is 180 deg from sector 0's start: sector 30.
         assert_eq!(m[2 * 60 + 30], 1.0);
@@ -366,12 +364,10 @@ mod tests {
 
     #[test]
     fn scan_with_nothing_in_range_is_refused() {
-        let far = PointCloud {
-            points: vec![Point {
-                x: 100.0,
-                ..Point::default()
-            }],
-        };
+        let far = PointCloud::new(vec![Point {
+            x: 100.0,
+            ..Point::default()
+        }]);
         let err = ScanContext::default().describe(&far).unwrap_err();
         assert!(matches!(err, DescribeError::NothingInRange { .. }), "{err}");
     }

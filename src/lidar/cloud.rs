@@ -33,6 +33,17 @@ impl Point {
 pub struct PointCloud {
     /// The returns, in the order the file stores them.
     pub points: Vec<Point>,
+    /// Records the decoder left out for a NaN or infinite value: organized clouds (PCL's
+    /// `is_dense = false`, the usual output of Ouster and Velodyne drivers) mark missing
+    /// returns so.
+    pub dropped: usize,
+}
+
+impl PointCloud {
+    /// A cloud of these points, none dropped.
+    pub fn new(points: Vec<Point>) -> Self {
+        Self { points, dropped: 0 }
+    }
 }
 
 /// Bounds a decoder enforces before it allocates.
@@ -65,15 +76,11 @@ pub enum PointsError {
         /// Bytes past the last whole record.
         rest: usize,
     },
-    /// A coordinate or intensity is NaN or infinite.
-    #[error("point {index}: {field} is {value} (NaN and infinite values are refused)")]
-    NonFinite {
-        /// Index of the point in the file.
-        index: usize,
-        /// Which value: x, y, z or intensity.
-        field: &'static str,
-        /// The value found.
-        value: f32,
+    /// Every record has a NaN or infinite value: no return at all.
+    #[error("every one of its {count} points has a NaN or infinite value: no return to use")]
+    AllNonFinite {
+        /// Records in the scan.
+        count: usize,
     },
     /// The scan holds no point.
     #[error("the scan holds no point")]
@@ -99,6 +106,24 @@ pub enum PointsError {
     PcdData {
         /// What is wrong, with the declared and the actual sizes.
         reason: String,
+    },
+    /// A NumPy `.npy` scan that is not an N x 4 float array.
+    #[error(".npy: {reason}")]
+    Npy {
+        /// What is wrong.
+        reason: String,
+    },
+    /// The bytes begin as another format does: a PCD or PLY header, a NumPy array, a
+    /// compressed stream, read as raw float records they would be garbage points.
+    #[error(
+        "the scan was given as {declared}, but its first bytes are those of {detected}: \
+         send it with that format's content type, or convert it"
+    )]
+    Mislabelled {
+        /// The format the scan was sent or named as.
+        declared: &'static str,
+        /// The format its first bytes show.
+        detected: &'static str,
     },
     /// The file could not be read or written.
     #[error(transparent)]
@@ -128,21 +153,26 @@ pub(crate) fn check_count(count: usize, limits: Limits) -> Result<(), PointsErro
     Ok(())
 }
 
-/// Refuses a point with a NaN or infinite value, naming the value.
-pub(crate) fn check_finite(index: usize, p: &Point) -> Result<(), PointsError> {
-    for (field, value) in [
-        ("x", p.x),
-        ("y", p.y),
-        ("z", p.z),
-        ("intensity", p.intensity),
-    ] {
-        if !value.is_finite() {
-            return Err(PointsError::NonFinite {
-                index,
-                field,
-                value,
-            });
-        }
+/// The cloud of `points` without those that have a NaN or infinite value (counted in
+/// [`PointCloud::dropped`]); refused when none is left.
+pub(crate) fn without_non_finite(mut points: Vec<Point>) -> Result<PointCloud, PointsError> {
+    let finite = |p: &Point| {
+        p.x.is_finite() && p.y.is_finite() && p.z.is_finite() && p.intensity.is_finite()
+    };
+    // A sum is non-finite if any term is (or if it overflows): one cheap pass first.
+    if points
+        .iter()
+        .all(|p| (p.x + p.y + p.z + p.intensity).is_finite())
+    {
+        return Ok(PointCloud::new(points));
     }
-    Ok(())
+    let count = points.len();
+    points.retain(finite);
+    if points.is_empty() {
+        return Err(PointsError::AllNonFinite { count });
+    }
+    Ok(PointCloud {
+        dropped: count - points.len(),
+        points,
+    })
 }

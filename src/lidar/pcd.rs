@@ -4,7 +4,7 @@
 //! in any order and of any numeric type; other fields are skipped. The header must
 //! agree with the body: `WIDTH x HEIGHT = POINTS` and a body of exactly that many records.
 
-use super::cloud::{Limits, Point, PointCloud, PointsError, check_count, check_finite};
+use super::cloud::{Limits, Point, PointCloud, PointsError, check_count, without_non_finite};
 
 #[derive(Clone, Copy, Debug)]
 enum Kind {
@@ -25,6 +25,8 @@ struct Field {
 enum Body {
     Ascii,
     Binary,
+    /// LZF-compressed, field-major: every point's first field, then every point's second.
+    BinaryCompressed,
 }
 
 struct Header {
@@ -122,16 +124,14 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PointsError> {
                 let body = match values.first().copied() {
                     Some("ascii") => Body::Ascii,
                     Some("binary") => Body::Binary,
-                    Some("binary_compressed") => {
-                        return Err(header_error(
-                            line_no,
-                            "DATA binary_compressed is not supported: convert the file to binary or ascii",
-                        ));
-                    }
+                    Some("binary_compressed") => Body::BinaryCompressed,
                     other => {
                         return Err(header_error(
                             line_no,
-                            format!("DATA '{}' is not ascii or binary", other.unwrap_or("")),
+                            format!(
+                                "DATA '{}' is not ascii, binary or binary_compressed",
+                                other.unwrap_or("")
+                            ),
                         ));
                     }
                 };
@@ -267,6 +267,105 @@ fn read_binary(bytes: &[u8], field: &Field) -> f32 {
     }
 }
 
+/// LZF's largest expansion: a 3-byte back reference stands for at most 264 bytes.
+const LZF_MAX_RATIO: usize = 88;
+
+/// Decompresses liblzf's format: a control byte below 32 starts a run of that many plus
+/// one literal bytes; above, its top 3 bits (7: plus the next byte) plus 2 are the length
+/// of a copy from earlier output, at the distance its low 5 bits and the next byte give.
+fn lzf_decompress(input: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    let mut out = Vec::with_capacity(size);
+    let mut i = 0;
+    while i < input.len() {
+        let ctrl = input[i] as usize;
+        i += 1;
+        if ctrl < 32 {
+            let run = input
+                .get(i..i + ctrl + 1)
+                .ok_or("a literal run past the end of the data")?;
+            out.extend_from_slice(run);
+            i += ctrl + 1;
+        } else {
+            let mut len = ctrl >> 5;
+            if len == 7 {
+                len += *input.get(i).ok_or("a back reference past the end")? as usize;
+                i += 1;
+            }
+            let low = *input.get(i).ok_or("a back reference past the end")? as usize;
+            i += 1;
+            let distance = ((ctrl & 0x1f) << 8) + low + 1;
+            let start = out
+                .len()
+                .checked_sub(distance)
+                .ok_or("a back reference before the start")?;
+            for k in 0..len + 2 {
+                out.push(out[start + k]);
+            }
+        }
+        if out.len() > size {
+            return Err(format!("more than the {size} bytes declared"));
+        }
+    }
+    if out.len() != size {
+        return Err(format!("{} bytes where {size} are declared", out.len()));
+    }
+    Ok(out)
+}
+
+/// The point records of a `binary_compressed` body (its compressed and uncompressed
+/// sizes, then the LZF data of the field-major values), rearranged point by point.
+fn records_of_compressed(
+    body: &[u8],
+    fields: &[Field],
+    points: usize,
+    layout: &Layout,
+) -> Result<Vec<u8>, PointsError> {
+    let bad = |reason: String| PointsError::PcdData {
+        reason: format!("binary_compressed: {reason}"),
+    };
+    let word = |at: usize| {
+        body.get(at..at + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+            .ok_or_else(|| bad("the body is shorter than its two sizes".into()))
+    };
+    let (compressed, size) = (word(0)?, word(4)?);
+    let data = body.get(8..8 + compressed).ok_or_else(|| {
+        bad(format!(
+            "{compressed} compressed bytes declared, {} there",
+            body.len().saturating_sub(8)
+        ))
+    })?;
+    let expected = points.checked_mul(layout.record_size);
+    if expected != Some(size) {
+        return Err(bad(format!(
+            "{size} bytes uncompressed, where {points} points of {} bytes are {}",
+            layout.record_size,
+            expected.map_or("too many".into(), |n| n.to_string())
+        )));
+    }
+    if size > compressed.saturating_mul(LZF_MAX_RATIO).saturating_add(8) {
+        return Err(bad(format!(
+            "{size} bytes cannot come out of {compressed} compressed ones"
+        )));
+    }
+    let columns = lzf_decompress(data, size).map_err(bad)?;
+    // Field-major to point-major: field f's values for every point lie together.
+    let mut records = vec![0u8; size];
+    let mut column_start = 0;
+    let mut record_offset = 0;
+    for field in fields {
+        let width = field.size * field.count;
+        for point in 0..points {
+            let from = column_start + point * width;
+            let to = point * layout.record_size + record_offset;
+            records[to..to + width].copy_from_slice(&columns[from..from + width]);
+        }
+        column_start += points * width;
+        record_offset += width;
+    }
+    Ok(records)
+}
+
 /// Decodes a PCD file's bytes.
 pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsError> {
     let header = parse_header(bytes)?;
@@ -274,8 +373,16 @@ pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
     check_count(header.points, limits)?;
     let body = &bytes[header.body_start..];
     let mut points = Vec::with_capacity(header.points);
+    let uncompressed;
+    let body = match header.body {
+        Body::BinaryCompressed => {
+            uncompressed = records_of_compressed(body, &header.fields, header.points, &layout)?;
+            &uncompressed[..]
+        }
+        _ => body,
+    };
     match header.body {
-        Body::Binary => {
+        Body::Binary | Body::BinaryCompressed => {
             let expected = header
                 .points
                 .checked_mul(layout.record_size)
@@ -292,7 +399,7 @@ pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
                     ),
                 });
             }
-            for (index, record) in body.chunks_exact(layout.record_size).enumerate() {
+            for record in body.chunks_exact(layout.record_size) {
                 let mut v = [0f32; 4];
                 for (out, slot) in v.iter_mut().zip(layout.slots) {
                     if let Some((f, byte_offset, _)) = slot {
@@ -305,7 +412,6 @@ pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
                     z: v[2],
                     intensity: v[3],
                 };
-                check_finite(index, &p)?;
                 points.push(p);
             }
         }
@@ -354,7 +460,6 @@ pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
                     z: v[2],
                     intensity: v[3],
                 };
-                check_finite(index, &p)?;
                 points.push(p);
             }
             if points.len() != header.points {
@@ -368,7 +473,7 @@ pub fn decode_pcd(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
             }
         }
     }
-    Ok(PointCloud { points })
+    without_non_finite(points)
 }
 
 #[cfg(test)]
@@ -485,32 +590,64 @@ mod tests {
         assert!(err.to_string().contains("no 'z'"), "{err}");
     }
 
-    #[test]
-    fn compressed_body_is_refused_clearly() {
-        let text = header("x y z", "4 4 4", "F F F", 1, "binary_compressed");
-        let err = decode_pcd(text.as_bytes(), Limits::default()).unwrap_err();
-        assert!(
-            err.to_string()
-                .contains("binary_compressed is not supported"),
-            "{err}"
-        );
+    /// A `binary_compressed` file of `points`' x y z as f32: LZF of the field-major values,
+    /// as literal runs of at most 32 bytes (valid LZF, if not small).
+    fn compressed(points: &[[f32; 3]]) -> Vec<u8> {
+        let mut columns = Vec::new();
+        for axis in 0..3 {
+            for p in points {
+                columns.extend_from_slice(&p[axis].to_le_bytes());
+            }
+        }
+        let mut lzf = Vec::new();
+        for run in columns.chunks(32) {
+            lzf.push(run.len() as u8 - 1);
+            lzf.extend_from_slice(run);
+        }
+        let mut bytes =
+            header("x y z", "4 4 4", "F F F", points.len(), "binary_compressed").into_bytes();
+        bytes.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&(columns.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&lzf);
+        bytes
     }
 
     #[test]
-    fn ascii_nan_is_refused() {
-        let text = header("x y z", "4 4 4", "F F F", 1, "ascii") + "nan 2 3\n";
-        let err = decode_pcd(text.as_bytes(), Limits::default()).unwrap_err();
+    fn a_compressed_body_is_decompressed_and_read_point_by_point() {
+        let points = [[1.0, 2.0, 3.0], [-4.0, 5.5, -6.0], [7.0, 8.0, 9.25]];
+        let cloud = decode_pcd(&compressed(&points), Limits::default()).unwrap();
+        let got: Vec<[f32; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        assert_eq!(got, points);
+    }
+
+    #[test]
+    fn lzf_back_references_repeat_earlier_output_even_overlapping() {
+        // "abc", then a copy of 5 from distance 3: "abcabcab"; then a long copy (len 7 + 3
+        // = 10, + 2) of distance 1: twelve more "b".
+        let input = [2, b'a', b'b', b'c', (3 << 5), 2, (7 << 5), 3, 0];
+        let out = lzf_decompress(&input, 8 + 12).unwrap();
+        assert_eq!(out, b"abcabcabbbbbbbbbbbbb");
         assert!(
-            matches!(
-                err,
-                PointsError::NonFinite {
-                    index: 0,
-                    field: "x",
-                    ..
-                }
-            ),
-            "{err}"
+            lzf_decompress(&[(1 << 5), 9], 3).is_err(),
+            "a reference before the start"
         );
+        assert!(lzf_decompress(&[5, b'a'], 6).is_err(), "a run past the end");
+    }
+
+    #[test]
+    fn a_compressed_body_that_lies_about_its_sizes_is_refused() {
+        let mut bytes = compressed(&[[1.0, 2.0, 3.0]]);
+        let at = bytes.len() - 1 - 12 - 8 + 4; // the uncompressed size
+        bytes[at..at + 4].copy_from_slice(&4000u32.to_le_bytes());
+        let err = decode_pcd(&bytes, Limits::default()).unwrap_err();
+        assert!(err.to_string().contains("binary_compressed"), "{err}");
+    }
+
+    #[test]
+    fn ascii_nan_points_are_dropped_and_counted() {
+        let text = header("x y z", "4 4 4", "F F F", 2, "ascii") + "nan 2 3\n1 2 3\n";
+        let cloud = decode_pcd(text.as_bytes(), Limits::default()).unwrap();
+        assert_eq!((cloud.points.len(), cloud.dropped), (1, 1));
     }
 
     #[test]

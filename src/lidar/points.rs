@@ -1,7 +1,9 @@
-//! Point clouds: decoding KITTI `.bin`, Boreas `.bin` and PCD, encoding KITTI `.bin`.
+//! Point clouds: decoding KITTI `.bin`, Boreas `.bin`, PCD and NumPy `.npy` (N x 4),
+//! encoding KITTI `.bin`.
 //!
-//! Every decoder validates what it returns: a whole number of records, finite values,
-//! at least one point, at most [`Limits::max_points`] points. Bad input is a
+//! Every decoder validates what it returns: a whole number of records, at least one point
+//! with finite values (records with a NaN or infinite value are dropped and counted in
+//! [`PointCloud::dropped`]), at most [`Limits::max_points`] points. Bad input is a
 //! [`PointsError`] that says what is wrong and where, never a panic.
 
 use std::path::Path;
@@ -9,7 +11,7 @@ use std::path::Path;
 use crate::fsutil::IoError;
 
 pub use super::cloud::{Limits, Point, PointCloud, PointsError};
-use super::cloud::{check_count, check_finite};
+use super::cloud::{check_count, without_non_finite};
 
 /// The on-disk formats this module reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -20,14 +22,18 @@ pub enum Format {
     BoreasBin,
     /// Point Cloud Data, ASCII or binary.
     Pcd,
+    /// A NumPy `.npy` array of N x 4 (or more) float32 or float64 columns: x, y, z,
+    /// intensity, then any others (dropped).
+    Npy,
 }
 
 impl Format {
-    /// The format a file name implies: `.pcd` is PCD, anything else KITTI `.bin`
-    /// (Boreas `.bin` files cannot be told apart by name and must be asked for).
+    /// The format a file name implies: `.pcd` is PCD, `.npy` NumPy, anything else KITTI
+    /// `.bin` (Boreas `.bin` files cannot be told apart by name and must be asked for).
     pub fn from_path(path: &Path) -> Format {
         match path.extension().and_then(|e| e.to_str()) {
             Some(ext) if ext.eq_ignore_ascii_case("pcd") => Format::Pcd,
+            Some(ext) if ext.eq_ignore_ascii_case("npy") => Format::Npy,
             _ => Format::KittiBin,
         }
     }
@@ -44,13 +50,90 @@ pub fn decode_boreas(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsE
     decode_f32_records(bytes, 6, limits)
 }
 
-/// Decodes `bytes` in the given format.
+/// Formats whose files begin with a signature, and what the signature is. Raw float
+/// records have none, and each signature read as the first coordinate (a little-endian
+/// f32) is absurd: `# .P` is 1.2e10 m, `VERS` 9e11 m, `ply\n` 1e-32 m, the NumPy magic
+/// 2e8 m, gzip's (with no flag or a file name) 8e-40 or 4e-34 m, zstd's -1.5e37 m. So no
+/// real scan is refused by them.
+const SIGNATURES: [(&[u8], &str); 8] = [
+    (b"# .PCD", "PCD"),
+    (b"VERSION ", "PCD"),
+    (b"ply\nformat ", "PLY"),
+    (b"ply\r\nformat ", "PLY"),
+    (b"\x93NUMPY", "a NumPy .npy array"),
+    (b"\x1f\x8b\x08\x00", "gzip"),
+    (b"\x1f\x8b\x08\x08", "gzip"),
+    (b"\x28\xb5\x2f\xfd", "zstd"),
+];
+
+/// The format whose signature `bytes` begin with, if any.
+pub fn detect(bytes: &[u8]) -> Option<&'static str> {
+    SIGNATURES
+        .iter()
+        .find(|(magic, _)| bytes.starts_with(magic))
+        .map(|(_, name)| *name)
+}
+
+impl Format {
+    /// What the format is called in messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::KittiBin => "KITTI .bin (float32 x y z reflectance)",
+            Format::BoreasBin => "Boreas .bin (float32 x y z intensity laser time)",
+            Format::Pcd => "PCD",
+            Format::Npy => "a NumPy .npy array",
+        }
+    }
+}
+
+/// Decodes `bytes` in the given format. Raw records that begin with another format's
+/// signature are refused, naming it (`PointsError::Mislabelled`).
 pub fn decode(bytes: &[u8], format: Format, limits: Limits) -> Result<PointCloud, PointsError> {
+    if matches!(format, Format::KittiBin | Format::BoreasBin)
+        && let Some(detected) = detect(bytes)
+    {
+        return Err(PointsError::Mislabelled {
+            declared: format.name(),
+            detected,
+        });
+    }
     match format {
         Format::KittiBin => decode_kitti(bytes, limits),
         Format::BoreasBin => decode_boreas(bytes, limits),
         Format::Pcd => super::pcd::decode_pcd(bytes, limits),
+        Format::Npy => decode_npy(bytes, limits),
     }
+}
+
+/// Decodes a NumPy `.npy` array of N rows of x, y, z, intensity (and any further columns,
+/// dropped), float32 or float64.
+pub fn decode_npy(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsError> {
+    let array = crate::npy::parse(bytes).map_err(|reason| PointsError::Npy { reason })?;
+    let [rows, columns] = array.shape[..] else {
+        return Err(PointsError::Npy {
+            reason: format!(
+                "shape {:?}: a scan is a 2-D array of N rows of x y z intensity",
+                array.shape
+            ),
+        });
+    };
+    if columns < 4 {
+        return Err(PointsError::Npy {
+            reason: format!("{columns} columns: a scan has 4 (x y z intensity) or more"),
+        });
+    }
+    check_count(rows, limits)?;
+    let points: Vec<Point> = array
+        .data
+        .chunks_exact(columns)
+        .map(|r| Point {
+            x: r[0],
+            y: r[1],
+            z: r[2],
+            intensity: r[3],
+        })
+        .collect();
+    without_non_finite(points)
 }
 
 /// Reads and decodes a scan file; errors name the file.
@@ -107,17 +190,7 @@ fn decode_f32_records(
             intensity: f(r, 3),
         })
         .collect();
-    // A sum is non-finite if any term is (or if it overflows): one cheap pass, and only
-    // then the exact search for the offending value.
-    let all_finite = points
-        .iter()
-        .all(|p| (p.x + p.y + p.z + p.intensity).is_finite());
-    if !all_finite {
-        for (index, p) in points.iter().enumerate() {
-            check_finite(index, p)?;
-        }
-    }
-    Ok(PointCloud { points })
+    without_non_finite(points)
 }
 
 #[cfg(test)]
@@ -129,23 +202,56 @@ mod tests {
     }
 
     #[test]
+    fn another_formats_file_sent_as_raw_records_is_refused_naming_it() {
+        let pcd = format!(
+            "{:<64}",
+            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
+        );
+        let ply = format!("{:<64}", "ply\nformat binary_little_endian 1.0\n");
+        let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+        npy.resize(128, b' ');
+        for (bytes, detected) in [
+            (pcd.into_bytes(), "PCD"),
+            (ply.into_bytes(), "PLY"),
+            (npy, "a NumPy .npy array"),
+        ] {
+            assert_eq!(bytes.len() % 16, 0, "a whole number of KITTI records");
+            for format in [Format::KittiBin, Format::BoreasBin] {
+                let err = decode(&bytes, format, Limits::default()).unwrap_err();
+                assert!(
+                    matches!(err, PointsError::Mislabelled { detected: d, .. } if d == detected),
+                    "{err}"
+                );
+                assert!(err.to_string().contains(detected), "{err}");
+            }
+        }
+        // Real records pass, whatever their first value.
+        let bytes = kitti_bytes(&[1.25e-3, 2.0, -1.7, 0.3]);
+        assert_eq!(
+            decode(&bytes, Format::KittiBin, Limits::default())
+                .unwrap()
+                .points
+                .len(),
+            1
+        );
+    }
+
+    #[test]
     fn kitti_round_trip_keeps_every_value() {
-        let cloud = PointCloud {
-            points: vec![
-                Point {
-                    x: 1.0,
-                    y: -2.0,
-                    z: 0.5,
-                    intensity: 0.25,
-                },
-                Point {
-                    x: -30.0,
-                    y: 4.0,
-                    z: -1.75,
-                    intensity: 1.0,
-                },
-            ],
-        };
+        let cloud = PointCloud::new(vec![
+            Point {
+                x: 1.0,
+                y: -2.0,
+                z: 0.5,
+                intensity: 0.25,
+            },
+            Point {
+                x: -30.0,
+                y: 4.0,
+                z: -1.75,
+                intensity: 1.0,
+            },
+        ]);
         let decoded = decode_kitti(&encode_kitti(&cloud), Limits::default()).unwrap();
         assert_eq!(decoded, cloud);
     }
@@ -164,30 +270,17 @@ mod tests {
     }
 
     #[test]
-    fn non_finite_value_is_refused_with_its_index_and_field() {
+    fn non_finite_records_are_dropped_and_counted_and_a_scan_of_only_them_refused() {
         let bytes = kitti_bytes(&[1.0, 2.0, 3.0, 0.5, 1.0, f32::NAN, 3.0, 0.5]);
+        let cloud = decode_kitti(&bytes, Limits::default()).unwrap();
+        assert_eq!((cloud.points.len(), cloud.dropped), (1, 1));
+        assert_eq!(cloud.points[0].x, 1.0);
+        let bytes = kitti_bytes(&[1.0, 2.0, 3.0, f32::INFINITY, f32::NAN, 0.0, 0.0, 0.0]);
         let err = decode_kitti(&bytes, Limits::default()).unwrap_err();
         assert!(
-            matches!(
-                err,
-                PointsError::NonFinite {
-                    index: 1,
-                    field: "y",
-                    ..
-                }
-            ),
+            matches!(err, PointsError::AllNonFinite { count: 2 }),
             "{err}"
         );
-        let bytes = kitti_bytes(&[1.0, 2.0, 3.0, f32::INFINITY]);
-        let err = decode_kitti(&bytes, Limits::default()).unwrap_err();
-        assert!(matches!(
-            err,
-            PointsError::NonFinite {
-                index: 0,
-                field: "intensity",
-                ..
-            }
-        ));
     }
 
     #[test]

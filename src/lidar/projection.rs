@@ -182,7 +182,7 @@ impl Projection {
                 });
             }
         }
-        PointCloud { points }
+        PointCloud::new(points)
     }
 }
 
@@ -362,13 +362,11 @@ mod tests {
     #[test]
     fn nearest_point_wins_and_first_wins_a_tie() {
         let spec = Projection::hdl64();
-        let cloud = PointCloud {
-            points: vec![
-                point(20.0, 0.0, 0.0, 0.1),
-                point(10.0, 0.0, 0.0, 0.2),
-                point(10.0, 0.0, 0.0, 0.3),
-            ],
-        };
+        let cloud = PointCloud::new(vec![
+            point(20.0, 0.0, 0.0, 0.1),
+            point(10.0, 0.0, 0.0, 0.2),
+            point(10.0, 0.0, 0.0, 0.3),
+        ]);
         let image = spec.project(&cloud);
         let (row, col, _) = spec.pixel(&cloud.points[0]).unwrap();
         assert_eq!(image.range(row, col), (10.0 / 80.0) as f32);
@@ -379,9 +377,10 @@ mod tests {
     #[test]
     fn unproject_returns_points_near_the_originals() {
         let spec = Projection::hdl64();
-        let cloud = PointCloud {
-            points: vec![point(10.0, 5.0, -1.0, 0.5), point(-30.0, 2.0, 0.5, 1.0)],
-        };
+        let cloud = PointCloud::new(vec![
+            point(10.0, 5.0, -1.0, 0.5),
+            point(-30.0, 2.0, 0.5, 1.0),
+        ]);
         let back = spec.unproject(&spec.project(&cloud));
         assert_eq!(back.points.len(), 2);
         for original in &cloud.points {

@@ -155,5 +155,12 @@ pub fn query_dir(
     };
     let mut describer = descriptor::by_name(&maps.spec(&map)?.descriptor, models)?;
     let cloud = points::read(scan, Format::from_path(scan), Limits::default())?;
+    if cloud.dropped > 0 {
+        tracing::warn!(
+            scan = %scan.display(),
+            dropped = cloud.dropped,
+            "points with a NaN or infinite value left out"
+        );
+    }
     query(&mut maps, &map, describer.as_mut(), &cloud, k, threshold)
 }

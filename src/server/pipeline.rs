@@ -62,7 +62,7 @@ pub struct RawScan {
 pub fn points_error(e: PointsError, field: &str) -> ApiError {
     match e {
         PointsError::TooManyPoints { .. } => ApiError::too_large(e.to_string()),
-        PointsError::NonFinite { .. } | PointsError::Empty => {
+        PointsError::AllNonFinite { .. } | PointsError::Empty => {
             ApiError::unprocessable(e.to_string())
         }
         PointsError::InFile { cause, .. } => points_error(*cause, field),
@@ -131,6 +131,17 @@ struct Prepared {
     image: Option<RangeImage>,
 }
 
+/// What describing scans gave: their descriptors in order, the time of each stage, and
+/// the records left out for a NaN or infinite value (over all the scans).
+pub struct Described {
+    /// One per scan, in order.
+    pub descriptors: Vec<Vec<f32>>,
+    /// Per stage.
+    pub timings: Timings,
+    /// Records dropped at decoding (`PointCloud::dropped`), summed.
+    pub dropped_points: usize,
+}
+
 /// The descriptors of scans, in order, as `kind` makes them.
 ///
 /// With `restore` the LDR restores what the descriptor sees: a learned descriptor's
@@ -144,7 +155,7 @@ pub async fn describe(
     kind: Kind,
     restore: bool,
     scans: Vec<RawScan>,
-) -> Result<(Vec<Vec<f32>>, Timings), ApiError> {
+) -> Result<Described, ApiError> {
     let graphs: Option<Arc<dyn Graphs>> = match (kind.is_learned() || restore, &core.engine) {
         (false, _) => None,
         (true, Some(graphs)) => Some(graphs.clone()),
@@ -152,15 +163,17 @@ pub async fn describe(
     };
     let restores_cloud = restore && !kind.is_learned();
     let metrics = state.metrics.clone();
-    let (mut prepared, mut timings) = {
+    let (mut prepared, mut timings, dropped_points) = {
         let (graphs, metrics, max_points) =
             (graphs.clone(), metrics.clone(), state.limits.max_points);
         blocking(move || {
             let mut timings = Timings::default();
+            let mut dropped = 0;
             let prepared = scans
                 .iter()
                 .map(|raw| {
                     let cloud = decode(raw, max_points, &mut timings, &metrics)?;
+                    dropped += cloud.dropped;
                     let matrix = (kind.has_scan_context() && !restores_cloud)
                         .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
                         .transpose()?;
@@ -174,7 +187,7 @@ pub async fn describe(
                     })
                 })
                 .collect::<Result<Vec<_>, ApiError>>()?;
-            Ok((prepared, timings))
+            Ok((prepared, timings, dropped))
         })
         .await?
     };
@@ -232,7 +245,11 @@ pub async fn describe(
         })
         .collect::<Option<Vec<_>>>()
         .ok_or_else(|| ApiError::internal("the engine returned fewer descriptors than images"))?;
-    Ok((descriptors, timings))
+    Ok(Described {
+        descriptors,
+        timings,
+        dropped_points,
+    })
 }
 
 fn place_error(e: PlaceError) -> ApiError {
@@ -244,7 +261,8 @@ fn place_error(e: PlaceError) -> ApiError {
 
 /// The `k` nearest places to a scan in map `map` (whose descriptor is `kind`), and
 /// whether the nearest is a match: [`crate::place::query::answer`] on the scan described
-/// here, ranked and decided by the registry's ranking.
+/// here, ranked and decided by the registry's ranking; with the stages' times and the
+/// records dropped at decoding.
 pub async fn query(
     state: &AppState,
     core: &Core,
@@ -253,9 +271,13 @@ pub async fn query(
     restore: bool,
     raw: RawScan,
     k: usize,
-) -> Result<(Answer, Timings), ApiError> {
+) -> Result<(Answer, Timings, usize), ApiError> {
     let rank = ranking(core, kind)?;
-    let (mut descriptors, timings) = describe(state, core, kind, restore, vec![raw]).await?;
+    let Described {
+        mut descriptors,
+        timings,
+        dropped_points,
+    } = describe(state, core, kind, restore, vec![raw]).await?;
     let descriptor = descriptors
         .pop()
         .ok_or_else(|| ApiError::internal("the query scan was not described"))?;
@@ -270,11 +292,12 @@ pub async fn query(
             (answer, timings)
         })
         .await?;
-    Ok((answer.map_err(place_error)?, timings))
+    Ok((answer.map_err(place_error)?, timings, dropped_points))
 }
 
 /// Describes uploaded scans with the map's descriptor (no restoration: map scans are the
-/// clean reference) and adds them with their places; durable when this returns.
+/// clean reference) and adds them with their places; durable when this returns. With
+/// the records dropped at decoding.
 pub async fn add(
     state: &AppState,
     core: &Core,
@@ -282,9 +305,13 @@ pub async fn add(
     kind: Kind,
     places: Vec<Place>,
     raws: Vec<RawScan>,
-) -> Result<AddReport, ApiError> {
+) -> Result<(AddReport, usize), ApiError> {
     let rank = ranking(core, kind)?;
-    let (descriptors, _) = describe(state, core, kind, false, raws).await?;
+    let Described {
+        descriptors,
+        dropped_points,
+        ..
+    } = describe(state, core, kind, false, raws).await?;
     let scans = places
         .into_iter()
         .zip(descriptors)
@@ -296,5 +323,5 @@ pub async fn add(
         Err(e) if e.code() == "insufficient_storage" => state.set_storage_full(true),
         Err(_) => {}
     }
-    added
+    Ok((added?, dropped_points))
 }

@@ -25,6 +25,7 @@ pub enum BodyKind {
 pub fn body_kind(headers: &HeaderMap, accepted: &[BodyKind]) -> Result<BodyKind, ApiError> {
     let names = |k: &BodyKind| match k {
         BodyKind::Scan(Format::Pcd) => "application/x-pcd",
+        BodyKind::Scan(Format::Npy) => "application/x-npy",
         BodyKind::Scan(_) => "application/octet-stream",
         BodyKind::Multipart => "multipart/form-data",
         BodyKind::Json => "application/json",

@@ -299,6 +299,14 @@ pub struct QueryAnswer {
     answer: Answer,
     restored: bool,
     timings_ms: std::collections::BTreeMap<&'static str, f64>,
+    /// Points of the scan left out for a NaN or infinite value (missing returns of an
+    /// organized cloud); absent when none was.
+    #[serde(skip_serializing_if = "is_zero")]
+    dropped_points: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// `POST /v1/maps/{id}/query`.
@@ -328,6 +336,7 @@ pub async fn query(
         &[
             BodyKind::Scan(Format::KittiBin),
             BodyKind::Scan(Format::Pcd),
+            BodyKind::Scan(Format::Npy),
         ],
     )?);
     let raw = RawScan {
@@ -348,11 +357,13 @@ pub async fn query(
         true => params.restore != Restore::Never,
         false => params.restore == Restore::Always,
     };
-    let (answer, timings) = pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
+    let (answer, timings, dropped_points) =
+        pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
     Ok(Json(QueryAnswer {
         answer,
         restored: restore,
         timings_ms: timings.0,
+        dropped_points,
     }))
 }
 
@@ -386,6 +397,7 @@ enum ScanFormat {
     #[default]
     Kitti,
     Pcd,
+    Npy,
 }
 
 /// A place from a client's metadata; `field` prefixes the names in errors.
@@ -482,6 +494,9 @@ fn single_meta(params: ScanParams) -> Result<ScanMeta, ApiError> {
 pub struct AddReport {
     added: usize,
     unchanged: usize,
+    /// Points left out for a NaN or infinite value, over the scans sent; absent when none.
+    #[serde(skip_serializing_if = "is_zero")]
+    dropped_points: usize,
 }
 
 /// `POST /v1/maps/{id}/scans`: one scan (body + query parameters) or a multipart batch.
@@ -499,6 +514,7 @@ pub async fn upload(
         &[
             BodyKind::Scan(Format::KittiBin),
             BodyKind::Scan(Format::Pcd),
+            BodyKind::Scan(Format::Npy),
             BodyKind::Multipart,
         ],
     )?;
@@ -521,10 +537,12 @@ pub async fn upload(
             )
         }
     };
-    let report = pipeline::add(&state, &core, &id, descriptor, places, raws).await?;
+    let (report, dropped_points) =
+        pipeline::add(&state, &core, &id, descriptor, places, raws).await?;
     Ok(Json(AddReport {
         added: report.added,
         unchanged: report.present,
+        dropped_points,
     }))
 }
 
@@ -560,6 +578,7 @@ async fn batch(request: Request, max_scans: usize) -> Result<(Vec<Place>, Vec<Ra
         let format = match meta.format {
             ScanFormat::Kitti => Format::KittiBin,
             ScanFormat::Pcd => Format::Pcd,
+            ScanFormat::Npy => Format::Npy,
         };
         places.push(place(meta, &format!("manifest[{i}]."))?);
         raws.push(RawScan {

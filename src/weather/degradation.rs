@@ -152,14 +152,12 @@ mod tests {
 
     #[test]
     fn intensity_outside_reflectance_range_is_refused() {
-        let cloud = PointCloud {
-            points: vec![Point {
-                x: 10.0,
-                y: 0.0,
-                z: 0.0,
-                intensity: 37.0,
-            }],
-        };
+        let cloud = PointCloud::new(vec![Point {
+            x: 10.0,
+            y: 0.0,
+            z: 0.0,
+            intensity: 37.0,
+        }]);
         let fog = Weather::preset(Kind::Fog, Severity::Light);
         assert_eq!(
             apply(&cloud, &fog, &Sensor::hdl64(), 0),
@@ -173,15 +171,17 @@ mod tests {
 
     #[test]
     fn eight_bit_intensities_are_degraded_as_reflectance_and_written_back_in_their_scale() {
-        let cloud = |intensity: f32| PointCloud {
-            points: (0..400)
-                .map(|i| Point {
-                    x: 3.0 + i as f32 * 0.1,
-                    y: (i % 7) as f32 - 3.0,
-                    z: -1.0,
-                    intensity,
-                })
-                .collect(),
+        let cloud = |intensity: f32| {
+            PointCloud::new(
+                (0..400)
+                    .map(|i| Point {
+                        x: 3.0 + i as f32 * 0.1,
+                        y: (i % 7) as f32 - 3.0,
+                        z: -1.0,
+                        intensity,
+                    })
+                    .collect(),
+            )
         };
         let fog = Weather::preset(Kind::Fog, Severity::Heavy);
         let in_reflectance = Sensor {

@@ -27,9 +27,7 @@ impl Output {
     /// An empty output for `capacity` points from `sensor`.
     pub(super) fn new(sensor: &Sensor, capacity: usize) -> Self {
         let degraded = Degraded {
-            cloud: PointCloud {
-                points: Vec::with_capacity(capacity),
-            },
+            cloud: PointCloud::new(Vec::with_capacity(capacity)),
             labels: Vec::with_capacity(capacity),
             source: Vec::with_capacity(capacity),
         };

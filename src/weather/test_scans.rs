@@ -5,8 +5,8 @@ use crate::lidar::points::{Point, PointCloud};
 /// One point per (range, reflectance) pair, straight ahead and slightly down so that no
 /// two share a direction: a beam each.
 pub(crate) fn beams(ranges: &[f64], reflectance: f32) -> PointCloud {
-    PointCloud {
-        points: ranges
+    PointCloud::new(
+        ranges
             .iter()
             .enumerate()
             .map(|(i, &r)| {
@@ -20,7 +20,7 @@ pub(crate) fn beams(ranges: &[f64], reflectance: f32) -> PointCloud {
                 }
             })
             .collect(),
-    }
+    )
 }
 
 /// `rings` rings of `per_ring` points, starting at azimuth `start` (rad).
@@ -38,7 +38,7 @@ pub(crate) fn ordered_scan(rings: usize, per_ring: usize, start: f64) -> PointCl
             });
         }
     }
-    PointCloud { points }
+    PointCloud::new(points)
 }
 
 /// Asserts that `q` lies in the direction of `p` (to float precision).

@@ -239,7 +239,7 @@ mod tests {
                 intensity: reflectance,
             });
         }
-        PointCloud { points }
+        PointCloud::new(points)
     }
 
     #[test]

@@ -466,7 +466,7 @@ pub fn cloud(place: u64) -> PointCloud {
             intensity: 0.2,
         });
     }
-    PointCloud { points }
+    PointCloud::new(points)
 }
 
 /// A KITTI pose: the identity moved to (x, 0, 0), as the 12 numbers of the query form.

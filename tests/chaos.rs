@@ -571,7 +571,7 @@ fn a_full_disk_answers_507_says_degraded_exits_0_and_keeps_what_it_acknowledged(
     create_map(&server, &key, "m");
     // Leave about 300 kB: a few dozen scans' rows and their journal.
     let filler = data.join("filler");
-    let free = nix_free_bytes(&disk.0);
+    let free = free_bytes(&disk.0);
     std::fs::write(&filler, vec![1u8; free.saturating_sub(300 << 10) as usize]).unwrap();
 
     let mut acked = Vec::new();
@@ -623,7 +623,7 @@ fn a_full_disk_answers_507_says_degraded_exits_0_and_keeps_what_it_acknowledged(
 }
 
 /// Free bytes on the file system of `path` (statvfs).
-fn nix_free_bytes(path: &Path) -> u64 {
+fn free_bytes(path: &Path) -> u64 {
     let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).unwrap();
     let mut stat: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: statvfs(3) fills the struct we own from a NUL-terminated path.

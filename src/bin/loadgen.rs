@@ -164,18 +164,7 @@ struct Connection<'a> {
 impl Connection<'_> {
     /// Sends the next request; its status, or 0 when no answer came.
     fn send(&mut self) -> u16 {
-        let args = self.args;
-        let answer = (|| {
-            if self.stream.is_none() {
-                let s = TcpStream::connect(args.addr)?;
-                s.set_nodelay(true)?;
-                s.set_read_timeout(Some(Duration::from_secs(60)))?;
-                self.stream = Some(BufReader::new(s));
-            }
-            let stream = self.stream.as_mut().expect("connected above");
-            call(stream, &head(args), &args.scan)
-        })();
-        match answer {
+        match self.exchange() {
             Ok((status, close)) => {
                 if close {
                     self.stream = None;
@@ -189,6 +178,21 @@ impl Connection<'_> {
                 0
             }
         }
+    }
+
+    /// One request and its answer, connecting first where no connection is open.
+    fn exchange(&mut self) -> std::io::Result<(u16, bool)> {
+        let args = self.args;
+        let stream = match &mut self.stream {
+            Some(stream) => stream,
+            None => {
+                let s = TcpStream::connect(args.addr)?;
+                s.set_nodelay(true)?;
+                s.set_read_timeout(Some(Duration::from_secs(60)))?;
+                self.stream.insert(BufReader::new(s))
+            }
+        };
+        call(stream, &head(args), &args.scan)
     }
 }
 

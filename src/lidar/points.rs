@@ -67,7 +67,7 @@ const SIGNATURES: [(&[u8], &str); 8] = [
 ];
 
 /// The format whose signature `bytes` begin with, if any.
-pub fn detect(bytes: &[u8]) -> Option<&'static str> {
+fn detect(bytes: &[u8]) -> Option<&'static str> {
     SIGNATURES
         .iter()
         .find(|(magic, _)| bytes.starts_with(magic))

@@ -222,8 +222,8 @@ impl Server {
             .arg(data)
             .args(["--workers", "2"]);
         match models {
-            // The CPU provider: OpenVINO starts ~0.5 s slower, and tests/engine.rs checks
-            // that it agrees with this one.
+            // The CPU provider: with OpenVINO the service tests take half as long again
+            // (BENCHMARKS.md), and tests/engine.rs checks that it agrees with this one.
             Some(dir) => command.arg("--models").arg(dir).args(["--provider", "cpu"]),
             None => command.arg("--no-models"),
         };

@@ -16,7 +16,7 @@ ADDR ?= 127.0.0.1:8080
 QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
 ITDNET := ./target/release/itdnet
 
-.PHONY: run test lint system venv build fixtures bench clean
+.PHONY: run test lint system venv client build fixtures bench clean
 
 # Idempotent: the twin and the map are made on the first start only; a second start
 # loads the map's snapshot. Ctrl-C (or SIGTERM) drains and stops the server.
@@ -36,15 +36,16 @@ run: build
 	echo; echo "(docs/service.md has more; Ctrl-C stops the server.)"; \
 	wait $$pid
 
-test: lint
+test: lint client
 	cargo test
 	cd training && ../$(PYTHON) -m pytest -q
+	cd clients/python && ../../$(PYTHON) -m pytest -q
 
 lint: system venv
 	cargo fmt --check
 	cargo clippy --all-targets -- -D warnings
-	$(VENV)/bin/ruff check training scripts
-	$(VENV)/bin/ruff format --check training scripts
+	$(VENV)/bin/ruff check training scripts clients
+	$(VENV)/bin/ruff format --check training scripts clients
 
 # Installs only what is missing; apt-get update runs only then.
 system:
@@ -61,6 +62,15 @@ venv: system $(VENV)/.installed
 $(VENV)/.installed: training/requirements.txt
 	test -x $(PYTHON) || python3 -m venv $(VENV)
 	$(PYTHON) -m pip install -q --disable-pip-version-check -r training/requirements.txt
+	touch $@
+
+# The Python client (clients/python), installed as a user would, with its bag reader's
+# rosbags at the version its tests ran with; again whenever its sources change.
+CLIENT_SOURCES := $(shell find clients/python/src -name '*.py') clients/python/pyproject.toml
+client: venv $(VENV)/.client-installed
+
+$(VENV)/.client-installed: $(CLIENT_SOURCES)
+	$(PYTHON) -m pip install -q --disable-pip-version-check ./clients/python[bag] rosbags==0.11.9
 	touch $@
 
 build: system venv

@@ -1,0 +1,105 @@
+"""`itdnet-client`: the service from a shell.
+
+    itdnet-client --server http://127.0.0.1:8080 --key KEY push kitti-07 dataset/sequences/07
+    itdnet-client push drive-1 drive.bag --points-topic /ouster/points --poses-topic /odom
+    itdnet-client query kitti-07 scan.bin --k 3
+    itdnet-client maps
+
+The server and key also come from ITDNET_URL and ITDNET_KEY. A push creates its map when it
+is missing (`--descriptor`, `--index`) and resumes where an earlier push stopped.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .bag import Bag, BagError
+from .client import Client, ItdnetError
+from .kitti import SequenceError, read_sequence
+from .push import ensure_map, push
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="itdnet-client", description=__doc__.split("\n\n")[0])
+    p.add_argument("--server", default=os.environ.get("ITDNET_URL", "http://127.0.0.1:8080"))
+    p.add_argument("--key", default=os.environ.get("ITDNET_KEY"), help="from `itdnet keys create`")
+    commands = p.add_subparsers(dest="command", required=True)
+
+    c = commands.add_parser("push", help="upload a KITTI sequence folder or a ROS 2 bag into a map")
+    c.add_argument("map")
+    c.add_argument("source", type=Path, help="SEQ folder (velodyne/, poses.txt, calib.txt) or a bag")
+    c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
+    c.add_argument("--index", help="faiss index of a new map (Flat by default)")
+    c.add_argument("--batch", type=int, default=16, help="scans per upload")
+    c.add_argument("--state", type=Path, help="acknowledged frame ids (default: .itdnet-push-MAP.txt)")
+    c.add_argument("--points-topic", help="bag: the PointCloud2 topic (default: the only one)")
+    c.add_argument("--poses-topic", help="bag: the Odometry or PoseStamped topic (default: the only one)")
+    c.add_argument(
+        "--lidar-in-body", help="bag: 12 comma-separated numbers, the LiDAR's [R | t] in the poses' frame"
+    )
+
+    c = commands.add_parser("query", help="the nearest places to one or more scan files")
+    c.add_argument("map")
+    c.add_argument("scans", nargs="+", type=Path)
+    c.add_argument("--k", type=int, default=5)
+    c.add_argument("--restore", default="auto", choices=["auto", "always", "never"])
+
+    commands.add_parser("maps", help="list the maps")
+    c = commands.add_parser("create-map", help="create an empty map")
+    c.add_argument("map")
+    c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
+    c.add_argument("--index")
+    c = commands.add_parser("delete-map", help="delete a map and all its scans")
+    c.add_argument("map")
+    return p
+
+
+def mounting(text: str | None) -> np.ndarray | None:
+    if text is None:
+        return None
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 12:
+        raise ValueError(f"--lidar-in-body is 12 numbers, got {len(values)}")
+    return np.vstack([np.reshape(values, (3, 4)), [0, 0, 0, 1]])
+
+
+def run(args: argparse.Namespace) -> object:
+    client = Client(args.server, args.key)
+    if args.command == "maps":
+        return client.maps()
+    if args.command == "create-map":
+        return client.create_map(args.map, args.descriptor, args.index)
+    if args.command == "delete-map":
+        client.delete_map(args.map)
+        return {"deleted": args.map}
+    if args.command == "query":
+        return [{"scan": str(s)} | client.query(args.map, s, args.k, args.restore) for s in args.scans]
+    if args.source.is_dir() and (args.source / "velodyne").is_dir():
+        scans = read_sequence(args.source)
+    else:
+        scans = Bag(args.source, args.points_topic, args.poses_topic, mounting(args.lidar_in_body))
+    created = ensure_map(client, args.map, args.descriptor, args.index)
+    state = args.state or Path(f".itdnet-push-{args.map}.txt")
+    report = push(client, args.map, scans, len(scans), state, args.batch, fresh=created)
+    return {"map": args.map, "created": created} | vars(report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        print(json.dumps(run(args), indent=2))
+    except (ItdnetError, SequenceError, BagError, ValueError, OSError) as e:
+        print(f"itdnet-client: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("itdnet-client: stopped; run the same push again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

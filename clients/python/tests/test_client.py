@@ -1,0 +1,260 @@
+"""The client against the real server: a ROS 2 bag made here from twin scans, pushed by the
+installed `itdnet-client`, answers its own scans at top-1; pushes resume; errors say what.
+
+The server is the repository's `itdnet` binary (ITDNET_BIN, else target/debug or
+target/release), with the shipped graphs in onnx/.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from itdnet_client import Bag, BagError, Client, ItdnetError, Scan, points_of, read_sequence
+
+ROOT = Path(__file__).resolve().parents[3]
+CLIENT = Path(sys.executable).with_name("itdnet-client")
+
+
+def itdnet() -> Path:
+    for candidate in (
+        os.environ.get("ITDNET_BIN"),
+        ROOT / "target/debug/itdnet",
+        ROOT / "target/release/itdnet",
+    ):
+        if candidate and Path(candidate).is_file():
+            return Path(candidate)
+    pytest.fail("no itdnet binary: cargo build (or set ITDNET_BIN)")
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory) -> Path:
+    """Ten scans of the twin of KITTI 07, 60 frames apart: ten places."""
+    out = tmp_path_factory.mktemp("twin")
+    subprocess.run(
+        [
+            itdnet(),
+            "simulate",
+            "--world",
+            "kitti",
+            "--seq",
+            "07",
+            "--frames",
+            "0..600",
+            "--stride",
+            "60",
+            "--out",
+            out,
+        ],
+        check=True,
+        capture_output=True,
+        cwd=ROOT,  # the real KITTI poses are found from there, ../shared/data/kitti
+    )
+    return out / "sequences" / "07"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """(url, write key) of a server on a free loopback port."""
+    data = tmp_path_factory.mktemp("serve")
+    key = subprocess.run(
+        [itdnet(), "keys", "create", "--data", data, "--name", "client-test", "--scope", "write"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    with open(data / "server.log", "w") as log:
+        process = subprocess.Popen(
+            [itdnet(), "serve", "--addr", "127.0.0.1:0", "--data", data, "--models", ROOT / "onnx"]
+            + ["--provider", "cpu", "--workers", "2"],
+            stdout=subprocess.PIPE,
+            stderr=log,
+            text=True,
+        )
+        line = process.stdout.readline().strip()
+        assert line.startswith("listening on "), f"{line!r}; log: {(data / 'server.log').read_text()}"
+        url = line.removeprefix("listening on ")
+        client = Client(url, key)
+        for _ in range(240):
+            try:
+                client.ready()
+                break
+            except (ItdnetError, OSError):
+                time.sleep(0.5)
+        yield url, key
+        process.terminate()
+        process.wait(30)
+
+
+def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (its trace is positive for these poses or not)."""
+    m = rotation
+    w = np.sqrt(max(0.0, 1 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
+    x = np.copysign(np.sqrt(max(0.0, 1 + m[0, 0] - m[1, 1] - m[2, 2])) / 2, m[2, 1] - m[1, 2])
+    y = np.copysign(np.sqrt(max(0.0, 1 - m[0, 0] + m[1, 1] - m[2, 2])) / 2, m[0, 2] - m[2, 0])
+    z = np.copysign(np.sqrt(max(0.0, 1 - m[0, 0] - m[1, 1] + m[2, 2])) / 2, m[1, 0] - m[0, 1])
+    return float(x), float(y), float(z), float(w)
+
+
+def write_bag(path: Path, scans: list[Scan]) -> None:
+    """The scans as an Ouster-like PointCloud2 topic (48-byte points, intensity at byte 16,
+    other fields between) and a nav_msgs/Odometry topic at the same stamps."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    t = store.types
+    field = t["sensor_msgs/msg/PointField"]
+    fields = [
+        field("x", 0, 7, 1),
+        field("y", 4, 7, 1),
+        field("z", 8, 7, 1),
+        field("intensity", 16, 7, 1),
+        field("t", 20, 6, 1),
+        field("ring", 26, 4, 1),
+        field("range", 32, 6, 1),
+    ]
+    with Writer(path, version=9) as writer:
+        clouds = writer.add_connection("/ouster/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        odometry = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        for n, scan in enumerate(scans):
+            kitti = np.fromfile(scan.points, dtype=np.float32).reshape(-1, 4)
+            records = np.zeros((len(kitti), 48), dtype=np.uint8)
+            records[:, 0:12] = kitti[:, :3].view(np.uint8).reshape(-1, 12)
+            records[:, 16:20] = kitti[:, 3:4].view(np.uint8).reshape(-1, 4)
+            stamp = t["builtin_interfaces/msg/Time"](sec=n // 10, nanosec=(n % 10) * 100_000_000)
+            header = t["std_msgs/msg/Header"](stamp=stamp, frame_id="os_sensor")
+            cloud = t["sensor_msgs/msg/PointCloud2"](
+                header=header,
+                height=1,
+                width=len(kitti),
+                fields=fields,
+                is_bigendian=False,
+                point_step=48,
+                row_step=48 * len(kitti),
+                data=records.ravel(),
+                is_dense=True,
+            )
+            x, y, z, w = quaternion(scan.pose[:3, :3])
+            position = t["geometry_msgs/msg/Point"](x=scan.pose[0, 3], y=scan.pose[1, 3], z=scan.pose[2, 3])
+            pose = t["geometry_msgs/msg/Pose"](
+                position=position, orientation=t["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
+            )
+            covariance = np.zeros(36)
+            twist = t["geometry_msgs/msg/Twist"](
+                linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            )
+            message = t["nav_msgs/msg/Odometry"](
+                header=header,
+                child_frame_id="os_sensor",
+                pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
+                twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance),
+            )
+            ns = n * 100_000_000
+            writer.write(clouds, ns, store.serialize_cdr(cloud, cloud.__msgtype__))
+            writer.write(odometry, ns, store.serialize_cdr(message, message.__msgtype__))
+
+
+def push(url: str, key: str, *args: str, cwd: Path) -> dict:
+    result = subprocess.run(
+        [CLIENT, "--server", url, "--key", key, "push", *args], capture_output=True, text=True, cwd=cwd
+    )
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+def test_a_pushed_ros2_bag_builds_a_map_that_answers_its_own_scans_at_top_1(twin, server, tmp_path):
+    url, key = server
+    scans = read_sequence(twin)
+    bag = tmp_path / "drive"
+    write_bag(bag, scans)
+    report = push(url, key, "drive", str(bag), "--batch", "4", cwd=tmp_path)
+    assert (report["created"], report["added"], report["skipped"]) == (True, len(scans), 0)
+    client = Client(url, key)
+    assert client.map("drive")["scans"] == len(scans)
+    for n, scan in enumerate(scans):
+        answer = client.query("drive", scan.points, k=1)
+        assert answer["places"][0]["frame_id"] == f"drive/{n * 100_000_000}", answer
+        assert answer["match"], answer
+        np.testing.assert_allclose(
+            np.reshape(answer["places"][0]["pose"], (4, 4)), scan.pose, atol=1e-3
+        )  # KITTI's Tr is not quite a rotation
+
+
+def test_a_second_push_skips_what_the_first_stored_and_without_its_state_changes_nothing(
+    twin, server, tmp_path
+):
+    url, key = server
+    again = push(url, key, "kitti-07", str(twin), "--descriptor", "scancontext", cwd=tmp_path)
+    assert (again["created"], again["added"]) == (True, 10)
+    assert push(url, key, "kitti-07", str(twin), cwd=tmp_path)["skipped"] == 10
+    (tmp_path / ".itdnet-push-kitti-07.txt").unlink()
+    assert push(url, key, "kitti-07", str(twin), cwd=tmp_path)["unchanged"] == 10
+
+
+def test_server_errors_carry_their_code_and_field(twin, server):
+    url, key = server
+    with pytest.raises(ItdnetError) as refused:
+        Client(url, "itd_not-a-key").maps()
+    assert refused.value.status == 401
+    with pytest.raises(ItdnetError) as missing:
+        Client(url, key).query("no-such-map", np.zeros((10, 4), dtype=np.float32))
+    assert (missing.value.status, missing.value.code) == (404, "not_found")
+
+
+def test_a_bag_without_a_poses_topic_is_refused_naming_what_it_has(twin, tmp_path):
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(tmp_path / "no-poses", version=9) as writer:
+        writer.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+    with pytest.raises(BagError, match="0 poses topics"):
+        Bag(tmp_path / "no-poses")
+
+
+def cloud(records: np.ndarray, fields, big: bool, row_padding: int = 0) -> SimpleNamespace:
+    step = records.dtype.itemsize
+    rows = records.view(np.uint8).reshape(2, -1)
+    padded = np.concatenate([rows, np.zeros((2, row_padding), dtype=np.uint8)], axis=1)
+    return SimpleNamespace(
+        fields=[SimpleNamespace(name=n, offset=o, datatype=d, count=1) for n, o, d in fields],
+        is_bigendian=big,
+        point_step=step,
+        row_step=padded.shape[1],
+        width=len(records) // 2,
+        height=2,
+        data=padded.ravel(),
+    )
+
+
+def test_pointcloud2_is_read_from_its_field_list_in_either_byte_order_with_padding():
+    for big in (False, True):
+        order = ">" if big else "<"
+        dtype = np.dtype({"names": ["x", "y", "z", "intensity"], "formats": [order + "f8"] * 3 + ["u1"],
+                          "offsets": [8, 16, 24, 0], "itemsize": 40})  # fmt: skip
+        records = np.zeros(6, dtype=dtype)
+        records["x"], records["y"], records["z"] = np.arange(6), -np.arange(6), 0.5
+        records["intensity"] = [0, 10, 20, 30, 40, 255]
+        fields = [("x", 8, 8), ("y", 16, 8), ("z", 24, 8), ("intensity", 0, 2)]
+        points = points_of(cloud(records, fields, big, row_padding=5))
+        assert points.dtype == np.float32 and points.shape == (6, 4)
+        np.testing.assert_array_equal(points[:, 0], np.arange(6))
+        np.testing.assert_array_equal(points[:, 3], [0, 10, 20, 30, 40, 255])
+
+
+def test_a_cloud_without_intensity_gets_zero_and_one_without_z_is_refused():
+    dtype = np.dtype({"names": ["x", "y", "z"], "formats": ["<f4"] * 3, "offsets": [0, 4, 8], "itemsize": 16})
+    records = np.ones(4, dtype=dtype)
+    points = points_of(cloud(records, [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)], big=False))
+    assert (points[:, 3] == 0).all() and (points[:, :3] == 1).all()
+    with pytest.raises(BagError, match="no field z"):
+        points_of(cloud(records, [("x", 0, 7), ("y", 4, 7)], big=False))

@@ -10,6 +10,7 @@ info:
 
     Scans are sent as raw bytes: KITTI `.bin` (`application/octet-stream`, float32 x y z
     reflectance records), PCD (`application/x-pcd`: ascii, binary or binary_compressed),
+    PLY (`application/x-ply`: ascii or binary, the `vertex` element's x y z and intensity),
     or a NumPy `.npy` array of N x 4 float32 or float64 columns x y z intensity
     (`application/x-npy`, further columns dropped). Points with a NaN or infinite value
     (missing returns) are left out and counted in `dropped_points`. Raw records that begin
@@ -171,6 +172,8 @@ paths:
             schema: {type: string, format: binary}
           application/x-pcd:
             schema: {type: string, format: binary}
+          application/x-ply:
+            schema: {type: string, format: binary}
           application/x-npy:
             schema: {type: string, format: binary}
           multipart/form-data:
@@ -225,6 +228,8 @@ paths:
           application/octet-stream:
             schema: {type: string, format: binary}
           application/x-pcd:
+            schema: {type: string, format: binary}
+          application/x-ply:
             schema: {type: string, format: binary}
           application/x-npy:
             schema: {type: string, format: binary}
@@ -313,7 +318,7 @@ components:
         timestamp: {type: number}
         sequence: {type: string}
         frame: {type: integer, minimum: 0}
-        format: {type: string, enum: [kitti, pcd, npy], default: kitti}
+        format: {type: string, enum: [kitti, pcd, ply, npy], default: kitti}
     AddReport:
       type: object
       required: [added, unchanged]

@@ -1,41 +1,112 @@
 //! Scan formats as well-known libraries write them: NumPy's `.npy` (float64, numpy's
-//! default, and float32; extra columns), read by the library as the KITTI scan they came
-//! from, and another format's file given as raw records refused, naming it.
+//! default, and float32; extra columns), plyfile's PLY (binary either way, ASCII, with a
+//! mesh's faces after the vertices) and pypcd4's PCD (ascii, binary, binary_compressed),
+//! read by the library as the KITTI scan they came from, and another format's file given
+//! as raw records refused, naming it.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use itdnet::lidar::points::{self, Format, Limits, PointsError};
+use itdnet::lidar::points::{self, Format, Limits, PointCloud, PointsError};
 
 /// The real scan `00/000000.bin` saved by numpy as `dtype`, with `columns` columns (a
 /// fifth is a ring number); its path.
 fn numpy_scan(dir: &Path, dtype: &str, columns: usize) -> PathBuf {
+    let script = "a = a.astype(sys.argv[3])\n\
+        if int(sys.argv[4]) > 4: a = np.hstack([a, np.arange(len(a))[:, None] % 64])\n\
+        np.save(sys.argv[2], a.astype(sys.argv[3]))";
+    let name = format!("scan-{dtype}-{columns}.npy");
+    written_by(dir, &name, script, &[dtype, &columns.to_string()])
+}
+
+/// The real scan `00/000000.bin` written by a Python `script` that gets the KITTI path and
+/// the output path as `sys.argv[1:3]`, then `args`.
+fn written_by(dir: &Path, name: &str, script: &str, args: &[&str]) -> PathBuf {
     let (_, _, bin) = common::real_scans().remove(0);
-    let out = dir.join(format!("scan-{dtype}-{columns}.npy"));
+    let out = dir.join(name);
     let status = Command::new(common::python())
-        .args([
-            "-c",
+        .arg("-c")
+        .arg(format!(
             "import sys, numpy as np\n\
-             a = np.fromfile(sys.argv[1], dtype='<f4').reshape(-1, 4).astype(sys.argv[3])\n\
-             if int(sys.argv[4]) > 4: a = np.hstack([a, np.arange(len(a))[:, None] % 64])\n\
-             np.save(sys.argv[2], a.astype(sys.argv[3]))",
-        ])
+             a = np.fromfile(sys.argv[1], dtype='<f4').reshape(-1, 4)\n{script}"
+        ))
         .arg(&bin)
         .arg(&out)
-        .args([dtype, &columns.to_string()])
+        .args(args)
         .status()
         .expect("run .venv/bin/python (make venv)");
-    assert!(status.success(), "numpy could not write {}", out.display());
+    assert!(status.success(), "{name} could not be written");
     out
+}
+
+/// The real scan `00/000000.bin`, as the library reads it.
+fn first_real_scan() -> PointCloud {
+    let (_, _, bin) = common::real_scans().remove(0);
+    points::read(&bin, Format::KittiBin, Limits::default()).unwrap()
+}
+
+/// The scan at `path`, read by the format its name implies.
+fn read_by_name(path: &Path) -> PointCloud {
+    points::read(path, Format::from_path(path), Limits::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn plyfile_writes_ply_that_reads_as_the_scan_it_holds_in_every_encoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let kitti = first_real_scan();
+    // A vertex element as drivers write it (float coordinates, a float intensity, a ring
+    // number), then a face element, which a cloud does not use.
+    let script = "from plyfile import PlyData, PlyElement\n\
+        v = np.empty(len(a), dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('ring', 'u1'), ('intensity', '<f4')])\n\
+        v['x'], v['y'], v['z'], v['intensity'], v['ring'] = a[:, 0], a[:, 1], a[:, 2], a[:, 3], 7\n\
+        f = np.array([([0, 1, 2],)], dtype=[('vertex_indices', 'i4', (3,))])\n\
+        text, order = sys.argv[3] == 'ascii', {'ascii': '=', 'big': '>', 'little': '<'}[sys.argv[3]]\n\
+        PlyData([PlyElement.describe(v, 'vertex'), PlyElement.describe(f, 'face')], text=text, byte_order=order).write(sys.argv[2])";
+    for encoding in ["little", "big", "ascii"] {
+        let path = written_by(dir.path(), &format!("{encoding}.ply"), script, &[encoding]);
+        // plyfile's ascii prints each float32's exact decimal value: the same points.
+        assert_eq!(read_by_name(&path), kitti, "{encoding}");
+    }
+    let err = points::read(
+        &dir.path().join("big.ply"),
+        Format::KittiBin,
+        Limits::default(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("PLY"), "{err}");
+}
+
+#[test]
+fn pypcd4_writes_pcd_that_reads_as_the_scan_it_holds_in_every_encoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let kitti = first_real_scan();
+    let script = "from pypcd4 import PointCloud, Encoding\n\
+        PointCloud.from_xyzi_points(a).save(sys.argv[2], encoding=Encoding(sys.argv[3]))";
+    for encoding in ["ascii", "binary", "binary_compressed"] {
+        let path = written_by(dir.path(), &format!("{encoding}.pcd"), script, &[encoding]);
+        let cloud = read_by_name(&path);
+        if encoding == "ascii" {
+            // pypcd4 writes ascii floats with 10 decimals, not bit for bit.
+            assert_eq!(cloud.points.len(), kitti.points.len());
+            let worst = cloud
+                .points
+                .iter()
+                .zip(&kitti.points)
+                .map(|(a, b)| (a.x - b.x).abs().max((a.intensity - b.intensity).abs()))
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "{worst}");
+        } else {
+            assert_eq!(cloud, kitti, "{encoding}");
+        }
+    }
 }
 
 #[test]
 fn numpy_arrays_of_float64_and_float32_read_as_the_scan_they_hold() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, _, bin) = common::real_scans().remove(0);
-    let kitti = points::read(&bin, Format::KittiBin, Limits::default()).unwrap();
+    let kitti = first_real_scan();
     for (dtype, columns) in [("float64", 4), ("float32", 4), ("float32", 5)] {
         let path = numpy_scan(dir.path(), dtype, columns);
         assert_eq!(Format::from_path(&path), Format::Npy);

@@ -255,6 +255,23 @@ async fn maps_crud_uploads_and_scancontext_queries() {
         .post("/v1/maps/town/query?k=1", "application/x-npy", npy)
         .await;
     assert_eq!(r.json()["places"][0]["frame_id"], "f4", "{}", r.json());
+    // And a binary PLY of it (float vertices, intensity before the coordinates).
+    let cloud = common::service::cloud(5);
+    let mut ply = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float intensity\n\
+         property float x\nproperty float y\nproperty float z\nend_header\n",
+        cloud.points.len()
+    )
+    .into_bytes();
+    for p in &cloud.points {
+        for v in [p.intensity, p.x, p.y, p.z] {
+            ply.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let r = app
+        .post("/v1/maps/town/query?k=1", "application/x-ply", ply)
+        .await;
+    assert_eq!(r.json()["places"][0]["frame_id"], "f5", "{}", r.json());
 
     let r = app.call("DELETE", "/v1/maps/town", JSON, Vec::new()).await;
     assert_eq!((r.status, r.body.len()), (204, 0));

@@ -31,6 +31,7 @@ pub enum FormatArg {
     Kitti,
     Boreas,
     Pcd,
+    Ply,
     Npy,
 }
 
@@ -40,6 +41,7 @@ pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
         Some(FormatArg::Kitti) => Format::KittiBin,
         Some(FormatArg::Boreas) => Format::BoreasBin,
         Some(FormatArg::Pcd) => Format::Pcd,
+        Some(FormatArg::Ply) => Format::Ply,
         Some(FormatArg::Npy) => Format::Npy,
         None => Format::from_path(&args.scan),
     };

@@ -107,6 +107,20 @@ pub enum PointsError {
         /// What is wrong, with the declared and the actual sizes.
         reason: String,
     },
+    /// A PLY header line is malformed, or it declares no usable vertices.
+    #[error("PLY header, line {line}: {reason}")]
+    PlyHeader {
+        /// 1-based line number in the file.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A PLY body disagrees with its header.
+    #[error("PLY data: {reason}")]
+    PlyData {
+        /// What is wrong.
+        reason: String,
+    },
     /// A NumPy `.npy` scan that is not an N x 4 float array.
     #[error(".npy: {reason}")]
     Npy {
@@ -137,6 +151,26 @@ pub enum PointsError {
         #[source]
         cause: Box<PointsError>,
     },
+}
+
+/// The lines of a text header at the start of `bytes`, as PCD and PLY begin: each line's
+/// 1-based number, its text without the newline, trimmed (`None` where it is not UTF-8),
+/// and the offset just past it (where a body that follows it starts).
+pub(crate) fn header_lines(bytes: &[u8]) -> impl Iterator<Item = (usize, Option<&str>, usize)> {
+    let (mut offset, mut number) = (0, 0);
+    std::iter::from_fn(move || {
+        if offset >= bytes.len() {
+            return None;
+        }
+        number += 1;
+        let end = bytes[offset..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(bytes.len(), |i| offset + i);
+        let line = std::str::from_utf8(&bytes[offset..end]).ok().map(str::trim);
+        offset = (end + 1).min(bytes.len());
+        Some((number, line, offset))
+    })
 }
 
 /// Checks the count against the limits before anything is allocated.

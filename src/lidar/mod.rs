@@ -3,6 +3,7 @@
 pub mod cloud;
 pub mod kitti;
 pub mod pcd;
+pub mod ply;
 pub mod points;
 pub mod pose;
 pub mod projection;

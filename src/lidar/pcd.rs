@@ -4,7 +4,9 @@
 //! in any order and of any numeric type; other fields are skipped. The header must
 //! agree with the body: `WIDTH x HEIGHT = POINTS` and a body of exactly that many records.
 
-use super::cloud::{Limits, Point, PointCloud, PointsError, check_count, without_non_finite};
+use super::cloud::{
+    Limits, Point, PointCloud, PointsError, check_count, header_lines, without_non_finite,
+};
 
 #[derive(Clone, Copy, Debug)]
 enum Kind {
@@ -62,18 +64,10 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PointsError> {
     let mut counts: Option<Vec<usize>> = None;
     let (mut width, mut height, mut points) = (None, None, None::<(usize, usize)>);
     let mut fields_line = 0;
-    let mut offset = 0;
     let mut line_no = 0;
-    while offset < bytes.len() {
-        line_no += 1;
-        let end = bytes[offset..]
-            .iter()
-            .position(|&b| b == b'\n')
-            .map_or(bytes.len(), |i| offset + i);
-        let line = std::str::from_utf8(&bytes[offset..end])
-            .map_err(|_| header_error(line_no, "not valid UTF-8 text"))?
-            .trim();
-        offset = (end + 1).min(bytes.len());
+    for (number, line, offset) in header_lines(bytes) {
+        line_no = number;
+        let line = line.ok_or_else(|| header_error(line_no, "not valid UTF-8 text"))?;
         if line.is_empty() || line.starts_with('#') {
             continue;
         }

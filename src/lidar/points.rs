@@ -1,4 +1,4 @@
-//! Point clouds: decoding KITTI `.bin`, Boreas `.bin`, PCD and NumPy `.npy` (N x 4),
+//! Point clouds: decoding KITTI `.bin`, Boreas `.bin`, PCD, PLY and NumPy `.npy` (N x 4),
 //! encoding KITTI `.bin`.
 //!
 //! Every decoder validates what it returns: a whole number of records, at least one point
@@ -22,17 +22,20 @@ pub enum Format {
     BoreasBin,
     /// Point Cloud Data, ASCII or binary.
     Pcd,
+    /// PLY, ASCII or binary: the `vertex` element.
+    Ply,
     /// A NumPy `.npy` array of N x 4 (or more) float32 or float64 columns: x, y, z,
     /// intensity, then any others (dropped).
     Npy,
 }
 
 impl Format {
-    /// The format a file name implies: `.pcd` is PCD, `.npy` NumPy, anything else KITTI
+    /// The format a file name implies: `.pcd` is PCD, `.ply` PLY, `.npy` NumPy, anything else KITTI
     /// `.bin` (Boreas `.bin` files cannot be told apart by name and must be asked for).
     pub fn from_path(path: &Path) -> Format {
         match path.extension().and_then(|e| e.to_str()) {
             Some(ext) if ext.eq_ignore_ascii_case("pcd") => Format::Pcd,
+            Some(ext) if ext.eq_ignore_ascii_case("ply") => Format::Ply,
             Some(ext) if ext.eq_ignore_ascii_case("npy") => Format::Npy,
             _ => Format::KittiBin,
         }
@@ -81,6 +84,7 @@ impl Format {
             Format::KittiBin => "KITTI .bin (float32 x y z reflectance)",
             Format::BoreasBin => "Boreas .bin (float32 x y z intensity laser time)",
             Format::Pcd => "PCD",
+            Format::Ply => "PLY",
             Format::Npy => "a NumPy .npy array",
         }
     }
@@ -101,6 +105,7 @@ pub fn decode(bytes: &[u8], format: Format, limits: Limits) -> Result<PointCloud
         Format::KittiBin => decode_kitti(bytes, limits),
         Format::BoreasBin => decode_boreas(bytes, limits),
         Format::Pcd => super::pcd::decode_pcd(bytes, limits),
+        Format::Ply => super::ply::decode_ply(bytes, limits),
         Format::Npy => decode_npy(bytes, limits),
     }
 }
@@ -346,6 +351,7 @@ mod tests {
     #[test]
     fn format_is_guessed_from_extension() {
         assert_eq!(Format::from_path(Path::new("a/b.PCD")), Format::Pcd);
+        assert_eq!(Format::from_path(Path::new("mesh.ply")), Format::Ply);
         assert_eq!(
             Format::from_path(Path::new("a/000001.bin")),
             Format::KittiBin

@@ -26,6 +26,7 @@ pub fn body_kind(headers: &HeaderMap, accepted: &[BodyKind]) -> Result<BodyKind,
     let names = |k: &BodyKind| match k {
         BodyKind::Scan(Format::Pcd) => "application/x-pcd",
         BodyKind::Scan(Format::Npy) => "application/x-npy",
+        BodyKind::Scan(Format::Ply) => "application/x-ply",
         BodyKind::Scan(_) => "application/octet-stream",
         BodyKind::Multipart => "multipart/form-data",
         BodyKind::Json => "application/json",

@@ -331,14 +331,7 @@ pub async fn query(
     }
     // The body is read before the map's checks answer: an answer sent while the client
     // still writes its scan reaches it as a broken pipe, not as the error.
-    let format = scan_format(request::body_kind(
-        &headers,
-        &[
-            BodyKind::Scan(Format::KittiBin),
-            BodyKind::Scan(Format::Pcd),
-            BodyKind::Scan(Format::Npy),
-        ],
-    )?);
+    let format = scan_format(request::body_kind(&headers, &SCAN_KINDS)?);
     let raw = RawScan {
         bytes: request::bytes(request).await?,
         format,
@@ -366,6 +359,14 @@ pub async fn query(
         dropped_points,
     }))
 }
+
+/// The scan bodies a query or an upload takes.
+const SCAN_KINDS: [BodyKind; 4] = [
+    BodyKind::Scan(Format::KittiBin),
+    BodyKind::Scan(Format::Pcd),
+    BodyKind::Scan(Format::Ply),
+    BodyKind::Scan(Format::Npy),
+];
 
 /// The scan format of a body kind (a multipart batch names its parts' own).
 fn scan_format(kind: BodyKind) -> Format {
@@ -397,6 +398,7 @@ enum ScanFormat {
     #[default]
     Kitti,
     Pcd,
+    Ply,
     Npy,
 }
 
@@ -511,12 +513,7 @@ pub async fn upload(
     let core = auth.core;
     let kind = request::body_kind(
         &headers,
-        &[
-            BodyKind::Scan(Format::KittiBin),
-            BodyKind::Scan(Format::Pcd),
-            BodyKind::Scan(Format::Npy),
-            BodyKind::Multipart,
-        ],
+        &[SCAN_KINDS.as_slice(), &[BodyKind::Multipart]].concat(),
     )?;
     let descriptor = map_kind(&spec(&core, &id).await?)?;
     let (places, raws) = match kind {
@@ -578,6 +575,7 @@ async fn batch(request: Request, max_scans: usize) -> Result<(Vec<Place>, Vec<Ra
         let format = match meta.format {
             ScanFormat::Kitti => Format::KittiBin,
             ScanFormat::Pcd => Format::Pcd,
+            ScanFormat::Ply => Format::Ply,
             ScanFormat::Npy => Format::Npy,
         };
         places.push(place(meta, &format!("manifest[{i}]."))?);

@@ -29,6 +29,7 @@ import numpy as np
 FORMATS = {
     ".bin": ("kitti", "application/octet-stream"),
     ".pcd": ("pcd", "application/x-pcd"),
+    ".ply": ("ply", "application/x-ply"),
     ".npy": ("npy", "application/x-npy"),
 }
 RETRIED = (503, 507)
@@ -53,7 +54,7 @@ class Body:
 
     @classmethod
     def of(cls, scan: "np.ndarray | str | Path | Body") -> "Body":
-        """An (N, 4) array (x y z intensity, as .npy) or a file by its suffix (.bin, .pcd, .npy)."""
+        """An (N, 4) array (x y z intensity, as .npy) or a file by its suffix (.bin, .pcd, .ply, .npy)."""
         if isinstance(scan, Body):
             return scan
         if isinstance(scan, np.ndarray):

@@ -3,13 +3,13 @@ bev.py), and how far a training-free spectrum of that grid gets: docs/training.m
 in the bird's-eye grid".
 
     .venv/bin/python scripts/grid_weather.py --twin data/heldout11 \\
-        --weather data/heldout11_weather --seq 00 --exclude 10 [--rings 0:20,4:15]
+        --weather data/heldout11_weather --seq 00 --exclude 10 [--rings 0:20,4:15] [--frequencies 8]
 
 For the sequence's clean scans and the same scans under each moderate weather, prints the
 mean height (m) and occupancy of each ring of the polar grid, computed from the 64 x 256 range
 image exactly as the graph computes it; then R@1 of a training-free descriptor per ring
-range: the |DFT| along the azimuth of each ring's maximum heights (8 lowest bins, the
-branch's), L2-normalised, nearest clean scan by euclidean distance, true within 5 m, frames
+range: the |DFT| along the azimuth of each ring's maximum heights (the 8 lowest bins, the
+branch's, or `--frequencies`), L2-normalised, nearest clean scan by euclidean distance, true within 5 m, frames
 within `--exclude` of the query excluded.
 """
 
@@ -73,6 +73,9 @@ def main() -> None:
     parser.add_argument(
         "--rings", default="0:20,4:15", help="ring ranges lo:hi for the spectrum"
     )
+    parser.add_argument(
+        "--frequencies", type=int, default=8, help="azimuth DFT bins kept"
+    )
     args = parser.parse_args()
     projection = dataclasses.replace(Projection.preset("hdl64"), width=256)
     folder = args.twin / "sequences" / args.seq
@@ -90,8 +93,8 @@ def main() -> None:
     ranges = [slice(*map(int, r.split(":"))) for r in args.rings.split(",")]
     print("| rings | " + " | ".join(("clean", *WEATHERS)) + " |")
     for rings in ranges:
-        database = spectrum(clean[:, 0], rings)
-        cells = [recall_at_1(spectrum(g[:, 0], rings), database, positions, args.exclude)
+        database = spectrum(clean[:, 0], rings, args.frequencies)
+        cells = [recall_at_1(spectrum(g[:, 0], rings, args.frequencies), database, positions, args.exclude)
                  for g in (clean, *weathered.values())]  # fmt: skip
         print(
             f"| {rings.start}-{rings.stop - 1} | "

@@ -51,8 +51,8 @@ from . import losses, metrics, plots, precision
 from .data import ImageCache, Places, Split, crop_pair
 from .datasets import ADAPTERS, open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
+from .projection import EMPTY, Projection
 from .projection import PRESETS as SENSORS
-from .projection import Projection
 
 # The place-recognition networks a run can train: (module, its config).
 LPR_MODELS = {"itdnet": (LPR, LPRConfig), "ot": (OverlapTransformer, OTConfig)}
@@ -77,6 +77,7 @@ CHOICES = {
 # What a resumed run takes from its checkpoint: the networks' architecture, the images
 # they take, and which module each epoch trains.
 RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
+RESUMED += ("bev_span", "bev_rings", "bev_frequencies")
 
 
 class ConfigError(ValueError):
@@ -88,8 +89,10 @@ class ConfigError(ValueError):
 class TrainConfig:
     # data
     dataset: str = "kitti"  # adapter (datasets.ADAPTERS)
-    clean: str = "data/kitti"  # tree of clean scans: the database, the LDR's targets
-    degraded: str = ""  # weather-degraded trees, comma-separated, same frames as clean ("" = clean)
+    clean: str = "data/kitti"  # tree of clean scans: the database, the LDR's targets; several
+    # worlds (twins of other seeds) comma-separated, the first holding the validation sequence
+    degraded: str = ""  # weather-degraded trees, comma-separated, same frames as clean ("" = clean);
+    # with several clean trees, one group per tree, the groups separated by ";"
     val_degraded: str = ""  # the validation sequence's degraded tree ("" = the first of `degraded`)
     train_sequences: str = "03,04,05,06,08,09,10"  # the paper's Weather-KITTI training split
     val_sequence: str = "07"  # "" skips validation
@@ -103,6 +106,8 @@ class TrainConfig:
     pos_m: float = 10.0  # positives within (the authors' KITTI threshold)
     neg_m: float = 50.0  # negatives beyond
     revisit_share: float = 0.5  # LPR places drawn among the frames that have a revisit
+    far_loss: float = 0.0  # share of revisit views whose returns beyond a random range are cut
+    far_loss_m: float = 40.0  # the nearest such cut, metres (fog empties the far rings first)
     hard_negatives: bool = True  # half the places: the nearest far frames in descriptor space
     crop_rows: int = 0  # LDR crops; 0 = all rows (L_LTD's LPR needs every row)
     crop_columns: int = 512  # a multiple of the LPR's column period (256 for small)
@@ -114,6 +119,9 @@ class TrainConfig:
     preset: str = "small"
     lpr_model: str = "itdnet"  # itdnet (the preset's LPR) | ot (the OverlapTransformer baseline)
     ablate: str = ""  # components switched off, comma-separated: fmx, sag (LDR), mft, wpn (LPR)
+    bev_span: str = ""  # the bird's-eye rings, "NEAR:FAR" metres ("" = the preset's: 0 to r_max)
+    bev_rings: int = 0  # their number (0 = the preset's)
+    bev_frequencies: int = 0  # azimuth DFT bins kept (0 = the preset's)
     ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
     # optimisation
     mode: str = "union"  # direct | separate | union
@@ -205,9 +213,13 @@ def lpr_step(lpr, ldr, places: Places, config: TrainConfig, rng: np.random.Gener
     (direct), restored by the frozen LDR (union) or clean (separate); the others clean."""
     views = places.draw(rng, config.batch)
     degraded = config.mode != "separate"
-    images = tensor(
-        [places.splits[v.split].image(v.index, v.degraded and degraded) for v in views], config.device
-    )
+    arrays = [places.splits[v.split].image(v.index, v.degraded and degraded) for v in views]
+    projection = places.splits[0].projection
+    for n in range(2, len(arrays), 3):  # every place's third view, its clean positive
+        if rng.random() < config.far_loss:
+            cut = rng.uniform(config.far_loss_m, projection.r_max)
+            arrays[n] = without_far(arrays[n], cut, projection.r_max)
+    images = tensor(arrays, config.device)
     if config.mode == "union":
         queries = [n for n, v in enumerate(views) if v.degraded]
         with torch.no_grad():
@@ -217,6 +229,25 @@ def lpr_step(lpr, ldr, places: Places, config: TrainConfig, rng: np.random.Gener
     if config.lpr_loss == "triplet":
         return losses.triplet_loss(d, positive, negative, config.margin)
     return losses.multi_similarity_loss(d, positive, negative)
+
+
+def without_far(image: np.ndarray, metres: float, r_max: float) -> np.ndarray:
+    """A copy of a range image with the returns beyond `metres` empty: what fog takes first
+    (docs/training.md), so that the LPR learns not to lean on the far rings."""
+    far = image[0] * r_max > metres
+    return np.where(far[None], EMPTY, image)
+
+
+def worlds(config: TrainConfig) -> list[tuple[str, list[str]]]:
+    """(clean tree, its degraded trees) per world of `config.clean` and `config.degraded`."""
+    cleans = config.clean.split(",")
+    groups = config.degraded.split(";") if config.degraded else [""] * len(cleans)
+    if len(groups) != len(cleans):
+        raise ConfigError(
+            f"--degraded has {len(groups)} groups of trees for {len(cleans)} clean trees: "
+            "give one group per clean tree, separated by ';'"
+        )
+    return [(c, group.split(",") if group else [c]) for c, group in zip(cleans, groups, strict=True)]
 
 
 def nearest_frames(lpr, places: Places, config: TrainConfig, count: int = 10) -> list[np.ndarray]:
@@ -307,11 +338,22 @@ def lpr_config_of(config: TrainConfig, projection: Projection):
             raise ConfigError(f"--ablate={config.ablate}: mft and wpn are ITDNet's LPR components, not OT's")
         return OTConfig(height=height)
     preset = PRESETS[config.preset].lpr
+    changes = {}
+    if config.bev_span:
+        try:
+            changes["near_m"], changes["far_m"] = map(float, config.bev_span.split(":"))
+        except ValueError:
+            raise ConfigError(f"--bev_span={config.bev_span}: NEAR:FAR in metres, e.g. 16:60") from None
+    if config.bev_rings:
+        changes["rings"] = config.bev_rings
+    if config.bev_frequencies:
+        changes["frequencies"] = config.bev_frequencies
     geometry = dataclasses.replace(
         preset.bev_config,
         fov_up_deg=projection.fov_up_deg,
         fov_down_deg=projection.fov_down_deg,
         r_max=projection.r_max,
+        **changes,
     )
     return ablated(config, "lpr", dataclasses.replace(preset, height=height, bev_config=geometry))
 
@@ -367,18 +409,21 @@ def run(config: TrainConfig) -> list[dict]:
             raise ConfigError(f"--ldr_from {config.ldr_from}: the checkpoint has no LDR (a direct run)")
 
     projection = projection_of(config)
-    degraded_roots = config.degraded.split(",") if config.degraded else [config.clean]
+    trees = worlds(config)
     images = ImageCache(projection, config.cache)
 
-    def split(sequence: str, degraded_root: str, stride: int) -> Split:
-        clean = open_sequence(config.dataset, config.clean, sequence)
+    def split(clean_root: str, sequence: str, degraded_root: str, stride: int) -> Split:
+        clean = open_sequence(config.dataset, clean_root, sequence)
         degraded = open_sequence(config.dataset, degraded_root, sequence)
         return Split(clean, degraded, images, stride)
 
     sequences = config.train_sequences.split(",")
-    splits = [split(s, root, config.stride) for root in degraded_roots for s in sequences]
-    val_root = config.val_degraded or degraded_roots[0]
-    val = split(config.val_sequence, val_root, config.val_stride) if config.val_sequence else None
+    splits = [split(c, s, root, config.stride) for c, roots in trees for root in roots for s in sequences]
+    first_clean, first_degraded = trees[0]
+    val_root = config.val_degraded or first_degraded[0]
+    val = None
+    if config.val_sequence:
+        val = split(first_clean, config.val_sequence, val_root, config.val_stride)
     places = Places(splits, config.pos_m, config.neg_m, config.revisit_gap, config.revisit_share)
     if config.workers:
         images.warm([scan for s in [*splits, *([val] if val else [])] for scan in s.scans()], config.workers)

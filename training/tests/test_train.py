@@ -31,6 +31,8 @@ from itdnet_training.train import (
     parse_overrides,
     projection_of,
     run,
+    without_far,
+    worlds,
 )
 
 TRAINING = Path(__file__).resolve().parents[1]
@@ -169,6 +171,38 @@ def test_direct_and_separate_modes_run(tmp_path, tiny_kitti, mode, kinds, restor
     assert [r["trained"] for r in history] == kinds
     assert ("ssim" in history[-1]) == restores
     assert (torch.load(tmp_path / "ckpt.pt")["ldr"] is not None) == restores
+
+
+def test_several_worlds_pair_each_clean_tree_with_its_group_of_weathers(tmp_path, tiny_kitti):
+    clean, fog = tiny_kitti
+    config = tiny_config(tiny_kitti, tmp_path, clean=f"{clean},{fog}", degraded=f"{fog};{fog},{clean}")
+    assert worlds(config) == [(str(clean), [str(fog)]), (str(fog), [str(fog), str(clean)])]
+    alone = [(str(clean), [str(clean)]), (str(fog), [str(fog)])]
+    assert worlds(dataclasses.replace(config, degraded="")) == alone
+    with pytest.raises(ConfigError, match="2 clean trees"):
+        worlds(dataclasses.replace(config, degraded=f"{fog},{clean}"))
+    history = run(dataclasses.replace(config, mode="direct", epochs=1, steps=2, far_loss=1.0))
+    assert history[-1]["trained"] == "lpr"
+
+
+def test_the_bird_eye_rings_span_and_spectrum_are_options_of_a_run():
+    projection = Projection.preset("hdl64")
+    base = TrainConfig(preset="bev")
+    config = dataclasses.replace(base, bev_span="16:60", bev_rings=11, bev_frequencies=16)
+    bev = lpr_config_of(config, projection).bev_config
+    assert (bev.near_m, bev.far_m, bev.rings, bev.frequencies) == (16.0, 60.0, 11, 16)
+    assert lpr_config_of(base, projection).bev_config.rings == 20  # the preset's, 0 to r_max
+    with pytest.raises(ConfigError, match="NEAR:FAR"):
+        lpr_config_of(dataclasses.replace(base, bev_span="16-60"), projection)
+
+
+def test_far_loss_empties_the_returns_beyond_the_cut_and_keeps_the_rest():
+    image = np.full((2, 2, 3), 0.5, dtype=np.float32)  # 40 m at r_max 80
+    image[0, 0] = [0.25, 0.75, -1.0]  # 20 m, 60 m, empty
+    cut = without_far(image, 50.0, 80.0)
+    assert cut[:, 0, 1].tolist() == [-1.0, -1.0]  # 60 m is gone, both channels
+    assert cut[0, 0, 0] == 0.25 and cut[0, 0, 2] == -1.0 and (cut[:, 1] == 0.5).all()
+    assert image[0, 0, 1] == 0.75  # the cached image is left as it was
 
 
 def test_separate_with_a_given_ldr_trains_only_the_lpr_and_keeps_that_ldr(tmp_path, tiny_kitti):

@@ -35,7 +35,10 @@ class BEVConfig:
     fov_down_deg: float = -25.0
     r_max: float = 80.0  # the projection's range scale: the range channel is range / r_max
     sensor_height: float = 2.0  # metres above the ground (Scan Context's)
-    rings: int = 20  # over r_max along the ground
+    # The rings span near_m..far_m along the ground (far_m 0: r_max), in `rings` of equal width.
+    near_m: float = 0.0
+    far_m: float = 0.0
+    rings: int = 20
     sector_pool: int = 4  # columns max-pooled into one sector before the convolutions
     channels: tuple[int, ...] = (16, 32, 32)  # one 3 x 3 circular convolution per entry
     frequencies: int = 8  # lowest azimuth DFT bins kept (DC included)
@@ -58,8 +61,9 @@ class PolarGrid(nn.Module):
         self.register_buffer(
             "cos", (torch.cos(pitch) * config.r_max).float().view(1, height, 1), persistent=False
         )
-        ring = config.r_max / config.rings
-        edges = torch.arange(config.rings + 1, dtype=torch.float32) * ring
+        far = config.far_m or config.r_max
+        ring = (far - config.near_m) / config.rings
+        edges = config.near_m + torch.arange(config.rings + 1, dtype=torch.float32) * ring
         self.register_buffer("inner", edges[:-1].view(1, -1, 1, 1), persistent=False)
         self.register_buffer("outer", edges[1:].view(1, -1, 1, 1), persistent=False)
 

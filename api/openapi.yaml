@@ -33,6 +33,15 @@ info:
 
     Every error is a JSON object `{code, message, field?}`; a full queue answers 503 with
     `Retry-After`.
+tags:
+  - name: operations
+    description: Liveness, readiness, metrics and this contract; no key needed.
+  - name: maps
+    description: Maps of described scans with poses.
+  - name: scans
+    description: Adding scans to a map.
+  - name: queries
+    description: Where a scan was taken.
 servers:
   - url: http://127.0.0.1:8080
 security:
@@ -40,6 +49,8 @@ security:
 paths:
   /healthz:
     get:
+      operationId: health
+      tags: [operations]
       summary: The process is up.
       security: []
       responses:
@@ -50,6 +61,8 @@ paths:
               schema: {$ref: "#/components/schemas/Health"}
   /readyz:
     get:
+      operationId: ready
+      tags: [operations]
       summary: Graphs and maps are loaded; queries can be answered.
       security: []
       responses:
@@ -62,6 +75,8 @@ paths:
           $ref: "#/components/responses/Error"
   /metrics:
     get:
+      operationId: metrics
+      tags: [operations]
       summary: Prometheus metrics (request and stage latency, in-flight, queue depth, map sizes, rejections).
       security: []
       responses:
@@ -72,6 +87,8 @@ paths:
               schema: {type: string}
   /openapi.yaml:
     get:
+      operationId: openapi
+      tags: [operations]
       summary: This document.
       security: []
       responses:
@@ -82,6 +99,8 @@ paths:
               schema: {type: string}
   /v1/maps:
     get:
+      operationId: listMaps
+      tags: [maps]
       summary: List maps.
       responses:
         "200":
@@ -99,6 +118,8 @@ paths:
         "403": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     post:
+      operationId: createMap
+      tags: [maps]
       summary: Create a map.
       requestBody:
         required: true
@@ -108,6 +129,10 @@ paths:
       responses:
         "201":
           description: Created.
+          headers:
+            Location:
+              description: The new map's address, /v1/maps/{id}.
+              schema: {type: string}
           content:
             application/json:
               schema: {$ref: "#/components/schemas/MapInfo"}
@@ -123,6 +148,8 @@ paths:
     parameters:
       - $ref: "#/components/parameters/MapId"
     get:
+      operationId: getMap
+      tags: [maps]
       summary: One map.
       responses:
         "200":
@@ -135,6 +162,8 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     delete:
+      operationId: deleteMap
+      tags: [maps]
       summary: Delete a map and all its scans.
       responses:
         "204":
@@ -147,6 +176,8 @@ paths:
     parameters:
       - $ref: "#/components/parameters/MapId"
     post:
+      operationId: addScans
+      tags: [scans]
       summary: Add scans with poses; idempotent by the client's frame id.
       description: |
         One scan: the body is the scan's bytes, with the frame id, pose and time as query
@@ -205,6 +236,8 @@ paths:
     parameters:
       - $ref: "#/components/parameters/MapId"
     post:
+      operationId: queryMap
+      tags: [queries]
       summary: Where am I? One scan to the top-k places of a map.
       description: |
         `restore=auto` restores with the LDR whenever the map's descriptor is `itdnet` or

@@ -119,16 +119,11 @@ impl App {
     }
 
     async fn create_map(&self, id: &str, descriptor: &str) {
-        let r = self
-            .post(
-                "/v1/maps",
-                JSON,
-                json!({"id": id, "descriptor": descriptor})
-                    .to_string()
-                    .into(),
-            )
-            .await;
+        let body = json!({"id": id, "descriptor": descriptor}).to_string();
+        let request = self.request("POST", "/v1/maps", JSON);
+        let (r, headers) = self.send(request.body(Body::from(body)).unwrap()).await;
         assert_eq!(r.status, 201, "{}", r.json());
+        assert_eq!(headers[header::LOCATION], format!("/v1/maps/{id}"));
     }
 
     async fn upload(&self, map: &str, frame_id: &str, bytes: Vec<u8>) -> Answer {

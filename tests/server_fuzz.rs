@@ -429,3 +429,38 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
         assert!(ok, "no success for {name}: {:?}", statuses.borrow());
     }
 }
+
+#[test]
+fn every_operation_has_a_unique_operation_id_and_a_declared_tag() {
+    // Generated clients name their methods and group them by these.
+    let spec = spec();
+    let declared: Vec<&str> = spec["tags"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    let mut ids = Vec::new();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for (method, operation) in item.as_object().unwrap() {
+            if method == "parameters" {
+                continue;
+            }
+            let id = operation["operationId"].as_str();
+            assert!(id.is_some(), "{method} {path} has no operationId");
+            ids.push(id.unwrap().to_owned());
+            let tags = operation["tags"]
+                .as_array()
+                .map(Vec::as_slice)
+                .unwrap_or(&[]);
+            assert!(
+                !tags.is_empty() && tags.iter().all(|t| declared.contains(&t.as_str().unwrap())),
+                "{method} {path}: tags {tags:?}, declared {declared:?}"
+            );
+        }
+    }
+    let count = ids.len();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), count, "operationIds repeat");
+}

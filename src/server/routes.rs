@@ -231,7 +231,7 @@ pub async fn create_map(
     auth: Authorized<Write>,
     headers: HeaderMap,
     request: Request,
-) -> Result<(StatusCode, Json<MapInfo>), ApiError> {
+) -> Result<(StatusCode, [(header::HeaderName, String); 1], Json<MapInfo>), ApiError> {
     let core = auth.core;
     request::body_kind(&headers, &[BodyKind::Json])?;
     let new: NewMap = request::json(&request::bytes(request).await?)?;
@@ -251,6 +251,7 @@ pub async fn create_map(
         index: index_spec(new.index.as_deref())?,
     };
     let id = new.id;
+    let location = format!("/v1/maps/{id}");
     let created = core
         .maps
         .with(move |maps| {
@@ -263,7 +264,11 @@ pub async fn create_map(
             Ok(info(maps, &id)?)
         })
         .await??;
-    Ok((StatusCode::CREATED, Json(created)))
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(created),
+    ))
 }
 
 /// `restore` of a query.

@@ -19,7 +19,7 @@ import json
 import time
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote, urlencode, urlsplit
 
@@ -79,7 +79,6 @@ class Scan:
     timestamp: float | None = None
     sequence: str | None = None
     frame: int | None = None
-    extra: dict = field(default_factory=dict)
 
     def meta(self, fmt: str) -> dict:
         """The scan's entry of a batch upload's manifest."""

@@ -40,12 +40,13 @@ test: lint client
 	cargo test
 	cd training && ../$(PYTHON) -m pytest -q
 	cd clients/python && ../../$(PYTHON) -m pytest -q
+	$(PYTHON) -m pytest -q deploy
 
 lint: system venv
 	cargo fmt --check
 	cargo clippy --all-targets -- -D warnings
-	$(VENV)/bin/ruff check training scripts clients
-	$(VENV)/bin/ruff format --check training scripts clients
+	$(VENV)/bin/ruff check training scripts clients deploy
+	$(VENV)/bin/ruff format --check training scripts clients deploy
 
 # Installs only what is missing; apt-get update runs only then.
 system:

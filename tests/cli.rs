@@ -114,3 +114,82 @@ fn unknown_sensor_is_refused_clearly() {
     assert_eq!(output.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&output.stderr).contains("unknown sensor 'hdl32'"));
 }
+
+/// `itdnet serve --help`'s options that read an environment variable: (flag, variable, default).
+fn serve_options() -> Vec<(String, String, String)> {
+    let out = common::itdnet().args(["serve", "--help"]).output().unwrap();
+    let help = String::from_utf8(out.stdout).unwrap();
+    let mut options = Vec::new();
+    let mut flag = None;
+    for line in help.lines().map(str::trim) {
+        if let Some(rest) = line.strip_prefix("--") {
+            flag = rest.split_whitespace().next().map(|f| format!("--{f}"));
+        } else if let (Some(f), Some((_, env))) = (&flag, line.split_once("[env: ")) {
+            let variable = env.split('=').next().unwrap().to_owned();
+            let default = line
+                .split_once("[default: ")
+                .map_or("", |(_, d)| d.trim_end_matches(']'));
+            options.push((f.clone(), variable, default.to_owned()));
+        }
+    }
+    options
+}
+
+#[test]
+fn every_serve_option_is_in_the_configuration_table_with_its_variable_and_default() {
+    let docs = std::fs::read_to_string(common::root().join("docs/service.md")).unwrap();
+    let options = serve_options();
+    assert!(options.len() > 20, "{options:?}");
+    for (flag, variable, default) in options {
+        let row = format!("| `{flag}` | `{variable}` | {default} |");
+        assert!(docs.contains(&row), "docs/service.md has no row '{row}'");
+    }
+}
+
+#[test]
+fn serve_reads_its_options_from_the_environment() {
+    let dir = tempfile::tempdir().unwrap();
+    let refused = common::itdnet()
+        .args(["serve", "--no-models"])
+        .env("ITDNET_DATA", dir.path())
+        .env("ITDNET_MAX_BATCH", "eight")
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("'eight'") && stderr.contains("--max-batch"),
+        "{stderr}"
+    );
+
+    let mut server = common::itdnet()
+        .arg("serve")
+        .env("ITDNET_ADDR", "127.0.0.1:0")
+        .env("ITDNET_DATA", dir.path().join("data"))
+        .env("ITDNET_NO_MODELS", "true")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    // The data folder is made by the loading that follows the listening line.
+    let data = dir.path().join("data");
+    for _ in 0..100 {
+        if data.join("maps").is_dir() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    server.kill().unwrap();
+    server.wait().unwrap();
+    assert!(
+        line.starts_with("listening on http://127.0.0.1:"),
+        "{line:?}"
+    );
+    assert!(data.join("maps").is_dir());
+}

@@ -110,7 +110,7 @@ fn health_readiness_contract_and_metrics() {
         "itdnet_rejections_total{reason=\"not_found\"} 1",
         "itdnet_map_scans{map=\"m\"} 1",
         "itdnet_inference_queue_depth 0",
-        "itdnet_http_in_flight 1",
+        "itdnet_http_requests_in_flight 1",
     ] {
         assert!(text.contains(needle), "no '{needle}' in:\n{text}");
     }
@@ -124,6 +124,106 @@ fn health_readiness_contract_and_metrics() {
         .expect("the request's log line");
     assert_eq!(line["span"]["route"], "/healthz");
     assert_eq!(line["fields"]["status"], 200);
+}
+
+/// The metric names an expression of deploy/ reads (`itdnet_...`, `process_...`).
+fn metric_names(expression: &str) -> Vec<String> {
+    let mut names = Vec::new();
+    for (start, _) in expression.match_indices(['i', 'p']) {
+        let rest = &expression[start..];
+        let preceded = expression[..start]
+            .chars()
+            .next_back()
+            .is_some_and(|c| c.is_ascii_alphanumeric() || c == '_');
+        if preceded || !(rest.starts_with("itdnet_") || rest.starts_with("process_")) {
+            continue;
+        }
+        let end = rest
+            .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+            .unwrap_or(rest.len());
+        names.push(rest[..end].to_owned());
+    }
+    names
+}
+
+#[test]
+fn the_dashboard_and_alert_rules_read_only_metrics_the_server_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    let scans = upload_three_real_scans(&server, &key, "m");
+    let r = server.call(
+        Request::new("POST", "/v1/maps/m/query")
+            .key(&key)
+            .body(OCTET, scans[0].clone()),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["match"], true, "{}", r.text());
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    for needle in [
+        "itdnet_query_answers_total{map=\"m\",match=\"true\"} 1",
+        "itdnet_query_top1_distance_count{map=\"m\"} 1",
+        &format!(
+            "itdnet_build_info{{version=\"{}\"}} 1",
+            env!("CARGO_PKG_VERSION")
+        ),
+    ] {
+        assert!(text.contains(needle), "no '{needle}' in:\n{text}");
+    }
+    // Every family the text declares, and each histogram's series.
+    let mut exported = std::collections::BTreeSet::new();
+    for line in text.lines() {
+        if let Some([name, kind]) = line
+            .strip_prefix("# TYPE ")
+            .and_then(|l| l.split_once(' '))
+            .map(|(n, k)| [n, k])
+        {
+            exported.insert(name.to_owned());
+            if kind == "histogram" {
+                for suffix in ["_bucket", "_sum", "_count"] {
+                    exported.insert(format!("{name}{suffix}"));
+                }
+            }
+        }
+    }
+    let dashboard: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(common::root().join("deploy/grafana/itdnet.json")).unwrap(),
+    )
+    .unwrap();
+    let rules: serde_json::Value = serde_yaml_ng::from_str(
+        &std::fs::read_to_string(common::root().join("deploy/prometheus/alerts.yml")).unwrap(),
+    )
+    .unwrap();
+    let expressions: Vec<String> = dashboard["panels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|p| p["targets"].as_array().unwrap().iter())
+        .chain(rules["groups"][0]["rules"].as_array().unwrap())
+        .map(|t| t["expr"].as_str().unwrap().to_owned())
+        .collect();
+    assert!(expressions.len() > 20, "{expressions:?}");
+    let mut read = 0;
+    for expression in &expressions {
+        for name in metric_names(expression) {
+            assert!(
+                exported.contains(&name),
+                "{name} (in '{expression}') is not on /metrics:\n{text}"
+            );
+            read += 1;
+        }
+    }
+    assert!(
+        read >= expressions.len() - 1,
+        "only {read} names in {expressions:?}"
+    ); // `up` is Prometheus's
+
+    // A deleted map's outcome series go with it.
+    let r = server.call(Request::new("DELETE", "/v1/maps/m").key(&key));
+    assert_eq!(r.status, 204, "{}", r.text());
+    let text = server.call(Request::new("GET", "/metrics")).text();
+    assert!(!text.contains("map=\"m\""), "{text}");
 }
 
 #[test]
@@ -275,7 +375,7 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
             .unwrap()
         })
     };
-    wait_for_metric(&server, "itdnet_concurrency_waiting 1");
+    wait_for_metric(&server, "itdnet_concurrency_waiting_requests 1");
     // ... the next is refused at once.
     let r = server.call(
         Request::new("POST", "/v1/maps/m/query")
@@ -292,7 +392,10 @@ fn concurrency_limit_answers_503_with_retry_after_and_deadline_504() {
         text.contains("itdnet_rejections_total{reason=\"overloaded\"} 1"),
         "{text}"
     );
-    assert!(text.contains("itdnet_concurrency_waiting 1"), "{text}");
+    assert!(
+        text.contains("itdnet_concurrency_waiting_requests 1"),
+        "{text}"
+    );
 
     // The batch ends (or runs past its deadline: it may still commit, uploads are
     // idempotent), and the waiter gets in.

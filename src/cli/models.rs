@@ -9,14 +9,14 @@ use itdnet::model::runtime::{Provider, SessionConfig};
 #[derive(clap::Args, Clone, Debug)]
 pub struct ModelArgs {
     /// The export folder (manifest.json, ldr.onnx, lpr.onnx) of the "itdnet" descriptor.
-    #[arg(long, default_value = "onnx")]
+    #[arg(long, env = "ITDNET_MODELS", default_value = "onnx")]
     pub models: PathBuf,
     /// ONNX Runtime execution provider: openvino (bf16 where the CPU has bf16 instructions,
     /// else f32; falls back to cpu with a warning when it does not register) or cpu (fp32).
-    #[arg(long, default_value = "openvino")]
+    #[arg(long, env = "ITDNET_PROVIDER", default_value = "openvino")]
     pub provider: Provider,
     /// ONNX Runtime threads per graph.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, env = "ITDNET_THREADS", default_value_t = 2)]
     pub threads: usize,
 }
 

@@ -15,72 +15,72 @@ use super::models::ModelArgs;
 #[derive(clap::Args)]
 pub struct ServeArgs {
     /// Address to listen on (port 0: any free port, printed on stdout).
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    #[arg(long, env = "ITDNET_ADDR", default_value = "127.0.0.1:8080")]
     addr: SocketAddr,
     /// Data folder: keys.json and maps/ (created if missing).
-    #[arg(long)]
+    #[arg(long, env = "ITDNET_DATA")]
     data: PathBuf,
     #[command(flatten)]
     model: ModelArgs,
     /// Serve Scan Context maps only, without graphs.
-    #[arg(long, conflicts_with = "models")]
+    #[arg(long, env = "ITDNET_NO_MODELS", conflicts_with = "models")]
     no_models: bool,
     /// On first start, build a map from this KITTI-layout dataset (with --seed-seq).
-    #[arg(long, requires = "seed_seq")]
+    #[arg(long, env = "ITDNET_SEED_DATASET", requires = "seed_seq")]
     seed_dataset: Option<PathBuf>,
     /// The sequence of --seed-dataset; the map is named kitti-SEQ.
-    #[arg(long, requires = "seed_dataset")]
+    #[arg(long, env = "ITDNET_SEED_SEQ", requires = "seed_dataset")]
     seed_seq: Option<String>,
     /// Largest query body, MiB.
-    #[arg(long, default_value_t = Limits::default().max_body_bytes >> 20)]
+    #[arg(long, env = "ITDNET_MAX_BODY_MIB", default_value_t = Limits::default().max_body_bytes >> 20)]
     max_body_mib: usize,
     /// Largest upload body (a whole batch), MiB.
-    #[arg(long, default_value_t = Limits::default().max_upload_bytes >> 20)]
+    #[arg(long, env = "ITDNET_MAX_UPLOAD_MIB", default_value_t = Limits::default().max_upload_bytes >> 20)]
     max_upload_mib: usize,
     /// Most scans in one batch upload.
-    #[arg(long, default_value_t = Limits::default().max_batch_scans)]
+    #[arg(long, env = "ITDNET_MAX_BATCH_SCANS", default_value_t = Limits::default().max_batch_scans)]
     max_batch_scans: usize,
     /// Most points in one scan.
-    #[arg(long, default_value_t = Limits::default().max_points)]
+    #[arg(long, env = "ITDNET_MAX_POINTS", default_value_t = Limits::default().max_points)]
     max_points: usize,
     /// Deadline of a request, seconds.
-    #[arg(long, default_value_t = Limits::default().timeout.as_secs_f64())]
+    #[arg(long, env = "ITDNET_TIMEOUT_S", default_value_t = Limits::default().timeout.as_secs_f64())]
     timeout_s: f64,
     /// Uploads and queries worked on at once.
-    #[arg(long, default_value_t = Limits::default().concurrency)]
+    #[arg(long, env = "ITDNET_CONCURRENCY", default_value_t = Limits::default().concurrency)]
     concurrency: usize,
     /// Requests that may wait for a slot before the server answers 503.
-    #[arg(long, default_value_t = Limits::default().queue)]
+    #[arg(long, env = "ITDNET_QUEUE", default_value_t = Limits::default().queue)]
     queue: usize,
     /// Jobs that may wait for the inference thread before it answers 503.
-    #[arg(long, default_value_t = Limits::default().inference_queue)]
+    #[arg(long, env = "ITDNET_INFERENCE_QUEUE", default_value_t = Limits::default().inference_queue)]
     inference_queue: usize,
     /// Most images per inference batch (1: no batching).
-    #[arg(long, default_value_t = Limits::default().max_batch)]
+    #[arg(long, env = "ITDNET_MAX_BATCH", default_value_t = Limits::default().max_batch)]
     max_batch: usize,
     /// Seconds a connection may take to send a request's headers, or stay idle.
-    #[arg(long, default_value_t = Limits::default().header_timeout.as_secs_f64())]
+    #[arg(long, env = "ITDNET_HEADER_TIMEOUT_S", default_value_t = Limits::default().header_timeout.as_secs_f64())]
     header_timeout_s: f64,
     /// Connections open at once.
-    #[arg(long, default_value_t = Limits::default().max_connections)]
+    #[arg(long, env = "ITDNET_MAX_CONNECTIONS", default_value_t = Limits::default().max_connections)]
     max_connections: usize,
     /// Seconds a shutdown waits for the requests in flight.
-    #[arg(long, default_value_t = Limits::default().grace.as_secs_f64())]
+    #[arg(long, env = "ITDNET_GRACE_S", default_value_t = Limits::default().grace.as_secs_f64())]
     grace_s: f64,
     /// Request bodies held in memory at once, MiB (at least --max-upload-mib).
-    #[arg(long, default_value_t = Limits::default().max_buffered_bytes >> 20)]
+    #[arg(long, env = "ITDNET_MAX_BUFFERED_MIB", default_value_t = Limits::default().max_buffered_bytes >> 20)]
     max_buffered_mib: usize,
     /// The slowest a request body may arrive after --body-grace-s, kB/s on average.
-    #[arg(long, default_value_t = Limits::default().min_body_rate / 1e3)]
+    #[arg(long, env = "ITDNET_MIN_BODY_KB_S", default_value_t = Limits::default().min_body_rate / 1e3)]
     min_body_kb_s: f64,
     /// Seconds a body may take before --min-body-kb-s counts.
-    #[arg(long, default_value_t = Limits::default().body_grace.as_secs_f64())]
+    #[arg(long, env = "ITDNET_BODY_GRACE_S", default_value_t = Limits::default().body_grace.as_secs_f64())]
     body_grace_s: f64,
     /// Tokio worker threads.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, env = "ITDNET_WORKERS", default_value_t = 2)]
     workers: usize,
     /// Let reads (maps, queries) in without a key; writes still need a write key.
-    #[arg(long)]
+    #[arg(long, env = "ITDNET_OPEN_READS")]
     open_reads: bool,
 }
 

@@ -10,7 +10,7 @@
 //! way (the store is the truth, see [`crate::map`]).
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -37,6 +37,7 @@ struct Write {
 
 /// The maps of the server's data folder.
 pub struct MapService {
+    dir: PathBuf,
     maps: Arc<Mutex<Maps>>,
     writer: Mutex<Option<(mpsc::Sender<Write>, JoinHandle<()>)>>,
 }
@@ -60,9 +61,15 @@ impl MapService {
                 .map_err(IoError::at(dir))?
         };
         Ok(Self {
+            dir: dir.to_owned(),
             maps,
             writer: Mutex::new(Some((sender, writer))),
         })
+    }
+
+    /// The map directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
     }
 
     /// Runs `f` on the maps on a blocking thread (the lock may wait behind a commit).

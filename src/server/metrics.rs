@@ -18,6 +18,13 @@ const SECONDS: &[f64] = &[
 /// Inference batch sizes.
 const SIZES: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
 
+/// Top-1 descriptor distances: the learned descriptors are unit vectors (0 to 2 apart),
+/// Scan Context's distance lies in 0..1; the thresholds sit near 0.2-0.6.
+const DISTANCES: &[f64] = &[
+    0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7, 0.8, 0.9, 1.0,
+    1.25, 1.5, 2.0,
+];
+
 /// A stage of the work on a scan, timed for the stage histograms and the answer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Stage {
@@ -105,6 +112,8 @@ pub struct Metrics {
     stages: Mutex<BTreeMap<Stage, Histogram>>,
     batches: Mutex<Histogram>,
     rejections: Mutex<BTreeMap<&'static str, u64>>,
+    answers: Mutex<BTreeMap<(String, bool), u64>>,
+    top_distances: Mutex<BTreeMap<String, Histogram>>,
     in_flight: AtomicI64,
 }
 
@@ -115,6 +124,8 @@ impl Default for Metrics {
             stages: Mutex::default(),
             batches: Mutex::new(Histogram::new(SIZES)),
             rejections: Mutex::default(),
+            answers: Mutex::default(),
+            top_distances: Mutex::default(),
             in_flight: AtomicI64::new(0),
         }
     }
@@ -128,6 +139,10 @@ pub struct Gauges {
     pub waiting: usize,
     /// Scans per map.
     pub map_sizes: Vec<(String, usize)>,
+    /// The graphs served (preset, LDR sha256, LPR sha256), when the server has graphs.
+    pub graphs: Option<(String, String, String)>,
+    /// The maps' folder, whose file system's free space is reported (once loaded).
+    pub data: Option<std::path::PathBuf>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -170,6 +185,26 @@ impl Metrics {
         *lock(&self.rejections).entry(reason).or_default() += 1;
     }
 
+    /// One query answered from map `map`: whether its nearest place was a match, and
+    /// that place's distance (none when the map is empty).
+    pub fn answer(&self, map: &str, is_match: bool, top_distance: Option<f32>) {
+        *lock(&self.answers)
+            .entry((map.to_owned(), is_match))
+            .or_default() += 1;
+        if let Some(distance) = top_distance {
+            lock(&self.top_distances)
+                .entry(map.to_owned())
+                .or_insert_with(|| Histogram::new(DISTANCES))
+                .observe(f64::from(distance));
+        }
+    }
+
+    /// A map was deleted: its outcome series go with it.
+    pub fn forget_map(&self, map: &str) {
+        lock(&self.answers).retain(|(m, _), _| m != map);
+        lock(&self.top_distances).remove(map);
+    }
+
     /// A request entered (+1) or left (-1).
     pub fn in_flight(&self, delta: i64) {
         self.in_flight.fetch_add(delta, Ordering::Relaxed);
@@ -210,19 +245,51 @@ impl Metrics {
         for (reason, n) in lock(&self.rejections).iter() {
             let _ = writeln!(out, "itdnet_rejections_total{{reason=\"{reason}\"}} {n}");
         }
+        out.push_str(
+            "# HELP itdnet_query_answers_total Queries answered, by map and whether the nearest place matched.\n\
+             # TYPE itdnet_query_answers_total counter\n",
+        );
+        for ((map, is_match), n) in lock(&self.answers).iter() {
+            let _ = writeln!(
+                out,
+                "itdnet_query_answers_total{{map=\"{}\",match=\"{is_match}\"}} {n}",
+                label(map)
+            );
+        }
+        out.push_str(
+            "# HELP itdnet_query_top1_distance Descriptor distance of each answer's nearest place, by map.\n\
+             # TYPE itdnet_query_top1_distance histogram\n",
+        );
+        for (map, h) in lock(&self.top_distances).iter() {
+            let labels = format!("map=\"{}\"", label(map));
+            h.render(&mut out, "itdnet_query_top1_distance", &labels);
+        }
+        let graphs = match &gauges.graphs {
+            Some((preset, ldr, lpr)) => format!(
+                ",preset=\"{}\",ldr_sha256=\"{}\",lpr_sha256=\"{}\"",
+                label(preset),
+                label(ldr),
+                label(lpr)
+            ),
+            None => String::new(),
+        };
         let _ = write!(
             out,
-            "# HELP itdnet_http_in_flight Requests being served.\n\
-             # TYPE itdnet_http_in_flight gauge\n\
-             itdnet_http_in_flight {}\n\
+            "# HELP itdnet_build_info The server's version and the graphs it serves; always 1.\n\
+             # TYPE itdnet_build_info gauge\n\
+             itdnet_build_info{{version=\"{}\"{graphs}}} 1\n\
+             # HELP itdnet_http_requests_in_flight Requests being served.\n\
+             # TYPE itdnet_http_requests_in_flight gauge\n\
+             itdnet_http_requests_in_flight {}\n\
              # HELP itdnet_inference_queue_depth Jobs waiting for the inference thread.\n\
              # TYPE itdnet_inference_queue_depth gauge\n\
              itdnet_inference_queue_depth {}\n\
-             # HELP itdnet_concurrency_waiting Requests waiting for a concurrency slot.\n\
-             # TYPE itdnet_concurrency_waiting gauge\n\
-             itdnet_concurrency_waiting {}\n\
+             # HELP itdnet_concurrency_waiting_requests Requests waiting for a concurrency slot.\n\
+             # TYPE itdnet_concurrency_waiting_requests gauge\n\
+             itdnet_concurrency_waiting_requests {}\n\
              # HELP itdnet_map_scans Scans per map.\n\
              # TYPE itdnet_map_scans gauge\n",
+            env!("CARGO_PKG_VERSION"),
             self.in_flight.load(Ordering::Relaxed),
             gauges.queue_depth,
             gauges.waiting,
@@ -230,6 +297,7 @@ impl Metrics {
         for (map, n) in &gauges.map_sizes {
             let _ = writeln!(out, "itdnet_map_scans{{map=\"{}\"}} {n}", label(map));
         }
+        super::process::render(&mut out, gauges.data.as_deref());
         out
     }
 }
@@ -248,6 +316,8 @@ mod tests {
             queue_depth: 3,
             waiting: 0,
             map_sizes: vec![("a\"b".into(), 7)],
+            graphs: None,
+            data: None,
         });
         let labels = "route=\"/v1/maps\",method=\"GET\",status=\"200\"";
         assert!(text.contains(&format!(
@@ -261,5 +331,34 @@ mod tests {
         )));
         assert!(text.contains("itdnet_inference_queue_depth 3"));
         assert!(text.contains("itdnet_map_scans{map=\"a\\\"b\"} 7"));
+    }
+
+    #[test]
+    fn answers_count_matches_per_map_and_histogram_the_nearest_distance() {
+        let m = Metrics::default();
+        m.answer("kitti-07", true, Some(0.12));
+        m.answer("kitti-07", true, Some(0.3));
+        m.answer("kitti-07", false, Some(0.9));
+        m.answer("empty", false, None);
+        let gauges = Gauges {
+            queue_depth: 0,
+            waiting: 0,
+            map_sizes: vec![],
+            graphs: Some(("bev".into(), "aa".into(), "bb".into())),
+            data: Some(".".into()),
+        };
+        let text = m.render(&gauges);
+        assert!(text.contains("itdnet_query_answers_total{map=\"kitti-07\",match=\"true\"} 2"));
+        assert!(text.contains("itdnet_query_answers_total{map=\"kitti-07\",match=\"false\"} 1"));
+        assert!(text.contains("itdnet_query_answers_total{map=\"empty\",match=\"false\"} 1"));
+        assert!(text.contains("itdnet_query_top1_distance_bucket{map=\"kitti-07\",le=\"0.15\"} 1"));
+        assert!(text.contains("itdnet_query_top1_distance_count{map=\"kitti-07\"} 3"));
+        assert!(!text.contains("itdnet_query_top1_distance_count{map=\"empty\"}"));
+        let version = env!("CARGO_PKG_VERSION");
+        assert!(text.contains(&format!(
+            "itdnet_build_info{{version=\"{version}\",preset=\"bev\",ldr_sha256=\"aa\",lpr_sha256=\"bb\"}} 1"
+        )));
+        m.forget_map("kitti-07");
+        assert!(!m.render(&gauges).contains("map=\"kitti-07\""));
     }
 }

@@ -6,7 +6,8 @@
 //! string as extractors), [`request`] (reading bodies), [`pipeline`] (scan to answer or
 //! map scan, through [`crate::place`]), [`auth`] and [`keys`] (who may do what),
 //! [`limits`] (bounds and the concurrency gate), `listen` (the accept loop and its
-//! connection bounds), `slow_body` (the body's rate floor), [`metrics`], [`logging`],
+//! connection bounds), `slow_body` (the body's rate floor), [`metrics`] and `process`
+//! (the process's own), [`logging`],
 //! [`maps`] (the store behind its lock and writer), [`infer`] (the inference thread and
 //! the [`infer::Graphs`] seam), [`state`].
 //!
@@ -25,6 +26,7 @@ pub mod logging;
 pub mod maps;
 pub mod metrics;
 pub mod pipeline;
+mod process;
 pub mod request;
 pub mod routes;
 mod seed;

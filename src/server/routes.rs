@@ -62,17 +62,22 @@ pub async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError
     let text = {
         let state = state.clone();
         pipeline::blocking(move || {
-            let (queue_depth, map_sizes) = match state.core() {
-                Ok(core) => (
-                    core.engine.as_ref().map_or(0, |e| e.depth()),
-                    core.maps.sizes(),
-                ),
-                Err(_) => (0, Vec::new()),
-            };
+            let core = state.core().ok();
+            let engine = core.and_then(|c| c.engine.as_ref());
             Ok(state.metrics.render(&Gauges {
-                queue_depth,
+                queue_depth: engine.map_or(0, |e| e.depth()),
                 waiting: state.gate.waiting(),
-                map_sizes,
+                map_sizes: core.map_or_else(Vec::new, |c| c.maps.sizes()),
+                graphs: engine.map(|e| {
+                    let m = e.manifest();
+                    let ldr = m.graphs.ldr.as_ref().map_or("", |g| g.sha256.as_str());
+                    (
+                        m.preset.clone(),
+                        ldr.to_owned(),
+                        m.graphs.lpr.sha256.clone(),
+                    )
+                }),
+                data: core.map(|c| c.maps.dir().to_owned()),
             }))
         })
         .await?
@@ -173,11 +178,17 @@ pub async fn get_map(auth: Authorized<Read>, MapId(id): MapId) -> Result<Json<Ma
 }
 
 /// `DELETE /v1/maps/{id}`.
-pub async fn delete_map(auth: Authorized<Write>, MapId(id): MapId) -> Result<StatusCode, ApiError> {
+pub async fn delete_map(
+    State(state): State<AppState>,
+    auth: Authorized<Write>,
+    MapId(id): MapId,
+) -> Result<StatusCode, ApiError> {
+    let deleted = id.clone();
     auth.core
         .maps
         .with(move |maps| maps.delete_map(&id))
         .await??;
+    state.metrics.forget_map(&deleted);
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -357,6 +368,8 @@ pub async fn query(
     };
     let (answer, timings, dropped_points) =
         pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
+    let nearest = answer.places.first().map(|p| p.distance);
+    state.metrics.answer(&answer.map, answer.is_match, nearest);
     Ok(Json(QueryAnswer {
         answer,
         restored: restore,

@@ -4,7 +4,8 @@
 SHELL := /bin/bash
 VENV := .venv
 PYTHON := $(VENV)/bin/python
-SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config
+# chromium: web/tests drive the operator page and the API reference in it, headless.
+SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config chromium
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SCAN := ../shared/data/kitti/sequences/00/velodyne/000000.bin
 # The service (docs/service.md): the shipped graphs, a data folder, and the synthetic twin
@@ -14,6 +15,9 @@ DATA ?= out/serve
 TWIN ?= out/twin
 ADDR ?= 127.0.0.1:8080
 QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
+# The demo query: a scan the default map holds (the twin's frame 100 of 07, KITTI's 500),
+# under moderate fog.
+FOG_SCAN := $(TWIN)/fog-07-000100.bin
 ITDNET := ./target/release/itdnet
 
 .PHONY: run test lint system venv client build fixtures bench clean
@@ -23,6 +27,7 @@ ITDNET := ./target/release/itdnet
 run: build
 	@test -f $(MODELS)/manifest.json || { echo "no graphs in $(MODELS)/ (manifest.json, ldr.onnx, lpr.onnx): use make run MODELS=DIR, or export untrained ones: cd training && ../$(PYTHON) -m itdnet_training.export --preset small --threshold 1.0 --out ../$(MODELS)"; exit 1; }
 	@test -f $(TWIN)/sequences/07/poses.txt || $(ITDNET) simulate --world kitti --seq 07 --stride 5 --out $(TWIN)
+	@test -f $(FOG_SCAN) || $(ITDNET) weather $(TWIN)/sequences/07/velodyne/000100.bin --out $(FOG_SCAN) --kind fog --severity moderate
 	@$(ITDNET) serve --addr $(ADDR) --data $(DATA) --models $(MODELS) --seed-dataset $(TWIN) --seed-seq 07 & pid=$$!; \
 	trap 'kill -TERM $$pid; wait $$pid; exit 0' INT TERM; \
 	until curl -sf http://$(ADDR)/readyz >/dev/null; do kill -0 $$pid 2>/dev/null || exit 1; sleep 0.5; done; \
@@ -30,9 +35,13 @@ run: build
 	echo "  curl -s http://$(ADDR)/readyz"; \
 	echo '  KEY=$$($(ITDNET) keys create --data $(DATA) --name "me-$$(date +%s%N)" --scope write)'; \
 	echo '  curl -s -H "Authorization: Bearer $$KEY" http://$(ADDR)/v1/maps'; \
+	echo "  # a twin scan in fog that the map holds: match true, top place 07/000100"; \
+	echo '  curl -s -X POST -H "Authorization: Bearer $$KEY" -H "Content-Type: application/octet-stream" --data-binary @$(FOG_SCAN) "http://$(ADDR)/v1/maps/kitti-07/query?k=3"'; \
+	echo "  # a real KITTI scan: the map is of the synthetic twin, so this one has no true place in it (match false)"; \
 	echo '  curl -s -X POST -H "Authorization: Bearer $$KEY" -H "Content-Type: application/octet-stream" --data-binary @$(QUERY_SCAN) "http://$(ADDR)/v1/maps/kitti-07/query?k=3"'; \
 	echo '  curl -s -X POST -H "Authorization: Bearer $$KEY" -H "Content-Type: application/octet-stream" --data-binary @$(QUERY_SCAN) "http://$(ADDR)/v1/maps/kitti-07/scans?frame_id=real-07-000000&pose=1,0,0,0,0,1,0,0,0,0,1,0"'; \
-	echo "  curl -s http://$(ADDR)/metrics | grep itdnet_map_scans"; \
+	echo "  curl -s http://$(ADDR)/metrics | grep itdnet_query_answers_total"; \
+	echo "  open http://$(ADDR)/ui (the operator page: paste the key) and http://$(ADDR)/docs (the API reference)"; \
 	echo; echo "(docs/service.md has more; Ctrl-C stops the server.)"; \
 	wait $$pid
 
@@ -40,13 +49,13 @@ test: lint client
 	cargo test
 	cd training && ../$(PYTHON) -m pytest -q
 	cd clients/python && ../../$(PYTHON) -m pytest -q
-	$(PYTHON) -m pytest -q deploy
+	$(PYTHON) -m pytest -q deploy web
 
 lint: system venv
 	cargo fmt --check
 	cargo clippy --all-targets -- -D warnings
-	$(VENV)/bin/ruff check training scripts clients deploy
-	$(VENV)/bin/ruff format --check training scripts clients deploy
+	$(VENV)/bin/ruff check training scripts clients deploy web
+	$(VENV)/bin/ruff format --check training scripts clients deploy web
 
 # Installs only what is missing; apt-get update runs only then.
 system:

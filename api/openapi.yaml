@@ -39,7 +39,7 @@ tags:
   - name: maps
     description: Maps of described scans with poses.
   - name: scans
-    description: Adding scans to a map.
+    description: A map's scans, with their poses; add, list, read back, delete.
   - name: queries
     description: Where a scan was taken.
 servers:
@@ -77,7 +77,7 @@ paths:
     get:
       operationId: metrics
       tags: [operations]
-      summary: Prometheus metrics (request and stage latency, in-flight, queue depth, map sizes, rejections).
+      summary: Prometheus metrics (request and stage latency, answers' outcome, in-flight, queue depth, map sizes, rejections, build, process and disk).
       security: []
       responses:
         "200":
@@ -97,6 +97,47 @@ paths:
           content:
             application/yaml:
               schema: {type: string}
+  /ui:
+    get:
+      operationId: operatorPage
+      tags: [operations]
+      summary: The operator page (maps, a map's trajectory with the last queries, latency and match ratio); its data needs a read key.
+      security: []
+      responses:
+        "200":
+          description: An HTML page.
+          content:
+            text/html:
+              schema: {type: string}
+  /docs:
+    get:
+      operationId: apiReference
+      tags: [operations]
+      summary: This contract as a reference page (Redoc).
+      security: []
+      responses:
+        "200":
+          description: An HTML page.
+          content:
+            text/html:
+              schema: {type: string}
+  /assets/{path}:
+    get:
+      operationId: asset
+      tags: [operations]
+      summary: The pages' scripts, styles and vendored libraries.
+      security: []
+      parameters:
+        - {name: path, in: path, required: true, schema: {type: string, enum: [ui.js, ui.css, uplot-1.6.32/uPlot.iife.min.js, uplot-1.6.32/uPlot.min.css, redoc-2.5.4/redoc.standalone.js]}}
+      responses:
+        "200":
+          description: The file.
+          content:
+            text/javascript:
+              schema: {type: string}
+            text/css:
+              schema: {type: string}
+        "404": {$ref: "#/components/responses/Error"}
   /v1/maps:
     get:
       operationId: listMaps
@@ -175,6 +216,25 @@ paths:
   /v1/maps/{id}/scans:
     parameters:
       - $ref: "#/components/parameters/MapId"
+    get:
+      operationId: listScans
+      tags: [scans]
+      summary: The map's scans' places, in the order they were added, a page at a time.
+      parameters:
+        - {name: after, in: query, schema: {type: integer}, description: "The previous page's `next` (absent: from the first scan)."}
+        - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 10000, default: 1000}}
+      responses:
+        "200":
+          description: A page of places.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/ScanPage"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     post:
       operationId: addScans
       tags: [scans]
@@ -232,6 +292,56 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
         "504": {$ref: "#/components/responses/Error"}
         "507": {$ref: "#/components/responses/Error"}
+  /v1/maps/{id}/scans/{frame_id}:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - {name: frame_id, in: path, required: true, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "The scan's frame id, percent-encoded (a `/` as `%2F`)."}
+    get:
+      operationId: getScan
+      tags: [scans]
+      summary: One scan's place.
+      responses:
+        "200":
+          description: The place.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/ScanPlace"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+    delete:
+      operationId: deleteScan
+      tags: [scans]
+      summary: Remove one scan from the map.
+      responses:
+        "204":
+          description: Removed.
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /v1/queries/recent:
+    get:
+      operationId: recentQueries
+      tags: [queries]
+      summary: The last answered queries (at most 200 kept, in memory), newest first.
+      parameters:
+        - {name: map, in: query, schema: {type: string}, description: "Only this map's."}
+        - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 200, default: 50}}
+      responses:
+        "200":
+          description: The answers.
+          content:
+            application/json:
+              schema:
+                type: array
+                items: {$ref: "#/components/schemas/RecentQuery"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/query:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -316,6 +426,16 @@ components:
           description: "`ok` (healthz); `ready`, or `degraded` when the last upload found the disk full (readyz)"
         maps: {type: integer}
         models: {type: string}
+        open_reads: {type: boolean, description: "Whether reads need no key (readyz)."}
+        graphs:
+          type: object
+          description: The graphs served (readyz, on a server with graphs).
+          properties:
+            preset: {type: string}
+            sensor: {type: string, description: "The sensor the graphs' projection is for (hdl64, os1-64, vls128)."}
+            intensity_scale: {type: number}
+            ldr_sha256: {type: string}
+            lpr_sha256: {type: string}
         storage:
           type: string
           description: present when degraded, says why
@@ -374,6 +494,44 @@ components:
           maxItems: 16
         distance: {type: number}
         yaw_deg: {type: number, description: "Scan Context only: the yaw between query and place."}
+    ScanPlace:
+      type: object
+      required: [frame_id, sequence, frame, timestamp, pose]
+      properties:
+        frame_id: {type: string}
+        sequence: {type: string}
+        frame: {type: integer}
+        timestamp: {type: number}
+        pose:
+          type: array
+          items: {type: number}
+          minItems: 16
+          maxItems: 16
+          description: Row-major 4x4 LiDAR-to-world.
+    ScanPage:
+      type: object
+      required: [scans]
+      properties:
+        scans:
+          type: array
+          items: {$ref: "#/components/schemas/ScanPlace"}
+        next: {type: integer, description: "The `after` of the next page; absent on the last page."}
+    RecentQuery:
+      type: object
+      required: [time, map, match, ms]
+      properties:
+        time: {type: number, description: "When it was answered, seconds since the Unix epoch."}
+        map: {type: string}
+        match: {type: boolean}
+        frame_id: {type: string, description: "The nearest place's frame id (absent for an empty map)."}
+        position:
+          type: array
+          items: {type: number}
+          minItems: 3
+          maxItems: 3
+          description: The nearest place's x, y, z.
+        distance: {type: number}
+        ms: {type: number, description: "The server's time on the query (the stages' sum), milliseconds."}
     QueryAnswer:
       type: object
       required: [places, match, threshold, timings_ms]

@@ -756,3 +756,155 @@ fn a_body_that_trickles_in_is_cut_with_408_long_before_the_deadline() {
     );
     assert_eq!(ok.status, 200, "{}", ok.text());
 }
+
+#[test]
+fn scans_are_listed_a_page_at_a_time_read_back_and_deleted_one_by_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    let reader = create_key(&server.data, "viewer", "read");
+    create_map(&server, &key, "m", "scancontext");
+    upload_three_real_scans(&server, &key, "m");
+
+    let first = server.call(Request::new("GET", "/v1/maps/m/scans?limit=2").key(&reader));
+    assert_eq!(first.status, 200, "{}", first.text());
+    let first = first.json();
+    let frames: Vec<_> = first["scans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["frame_id"].clone())
+        .collect();
+    assert_eq!(frames, [json!("r0"), json!("r1")]);
+    assert_eq!(first["scans"][1]["pose"][3], json!(10.0));
+    let next = first["next"].as_i64().expect("a next page");
+    let rest = server
+        .call(Request::new("GET", &format!("/v1/maps/m/scans?limit=2&after={next}")).key(&reader))
+        .json();
+    assert_eq!(rest["scans"].as_array().unwrap().len(), 1);
+    assert_eq!(rest["scans"][0]["frame_id"], "r2");
+    assert!(rest.get("next").is_none(), "{rest}");
+    server
+        .call(Request::new("GET", "/v1/maps/m/scans?limit=0").key(&reader))
+        .assert_error(422, Some("limit"));
+
+    let r = server.call(Request::new("GET", "/v1/maps/m/scans/r1").key(&reader));
+    assert_eq!((r.status, r.json()["pose"][3].as_f64()), (200, Some(10.0)));
+    server
+        .call(Request::new("GET", "/v1/maps/m/scans/r9").key(&reader))
+        .assert_error(404, Some("frame_id"));
+    server
+        .call(Request::new("DELETE", "/v1/maps/m/scans/r1").key(&reader))
+        .assert_error(403, None);
+    let r = server.call(Request::new("DELETE", "/v1/maps/m/scans/r1").key(&key));
+    assert_eq!(r.status, 204, "{}", r.text());
+    server
+        .call(Request::new("DELETE", "/v1/maps/m/scans/r1").key(&key))
+        .assert_error(404, Some("frame_id"));
+    assert_eq!(map_scans(&server, &key, "m"), 2);
+    let left = server
+        .call(Request::new("GET", "/v1/maps/m/scans").key(&reader))
+        .json();
+    let frames: Vec<_> = left["scans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["frame_id"].clone())
+        .collect();
+    assert_eq!(frames, [json!("r0"), json!("r2")]);
+    // A frame id with a slash, sent percent-encoded.
+    let r = upload(&server, &key, "m", "00%2F000005", scan(1));
+    assert_eq!(r.status, 200, "{}", r.text());
+    let r = server.call(Request::new("GET", "/v1/maps/m/scans/00%2F000005").key(&reader));
+    assert_eq!(
+        (r.status, r.json()["frame_id"].as_str()),
+        (200, Some("00/000005"))
+    );
+}
+
+#[test]
+fn recent_queries_list_the_last_answers_with_their_nearest_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m", "scancontext");
+    let scans = upload_three_real_scans(&server, &key, "m");
+    for scan in [&scans[1], &scans[2]] {
+        let r = server.call(
+            Request::new("POST", "/v1/maps/m/query")
+                .key(&key)
+                .body(OCTET, scan.clone()),
+        );
+        assert_eq!(r.status, 200, "{}", r.text());
+    }
+    server
+        .call(Request::new("GET", "/v1/queries/recent"))
+        .assert_error(401, None);
+    let recent = server.call(Request::new("GET", "/v1/queries/recent?map=m&limit=5").key(&key));
+    assert_eq!(recent.status, 200, "{}", recent.text());
+    let recent = recent.json();
+    let answers = recent.as_array().unwrap();
+    assert_eq!(answers.len(), 2);
+    assert_eq!(
+        (
+            answers[0]["frame_id"].as_str(),
+            answers[0]["match"].as_bool()
+        ),
+        (Some("r2"), Some(true))
+    );
+    assert_eq!(answers[0]["position"], json!([20.0, 0.0, 0.0]));
+    assert_eq!(answers[1]["frame_id"], "r1");
+    assert!(answers[0]["ms"].as_f64().unwrap() > 0.0);
+    let other = server
+        .call(Request::new("GET", "/v1/queries/recent?map=other").key(&key))
+        .json();
+    assert_eq!(other, json!([]));
+}
+
+#[test]
+fn the_pages_and_every_asset_the_contract_names_are_served_with_their_types() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    for page in ["/ui", "/docs"] {
+        let r = server.call(Request::new("GET", page));
+        assert_eq!(r.status, 200, "{page}");
+        assert_eq!(r.header("content-type"), Some("text/html; charset=utf-8"));
+        assert!(
+            r.header("content-security-policy")
+                .unwrap()
+                .contains("default-src 'self'")
+        );
+    }
+    let spec: serde_json::Value = serde_yaml_ng::from_str(
+        &std::fs::read_to_string(common::root().join("api/openapi.yaml")).unwrap(),
+    )
+    .unwrap();
+    let assets = spec["paths"]["/assets/{path}"]["get"]["parameters"][0]["schema"]["enum"]
+        .as_array()
+        .unwrap();
+    for asset in assets {
+        let name = asset.as_str().unwrap();
+        let r = server.call(Request::new("GET", &format!("/assets/{name}")));
+        assert_eq!(r.status, 200, "{name}");
+        let kind = if name.ends_with(".js") {
+            "text/javascript"
+        } else {
+            "text/css"
+        };
+        assert_eq!(r.header("content-type"), Some(kind), "{name}");
+    }
+    // Each page loads only what is served.
+    for page in ["web/ui.html", "web/docs.html"] {
+        let html = std::fs::read_to_string(common::root().join(page)).unwrap();
+        for (start, _) in html.match_indices("/assets/") {
+            let name = &html[start + 8..][..html[start + 8..].find('"').unwrap()];
+            assert!(
+                assets.iter().any(|a| a == name),
+                "{page} loads {name}, which the contract does not name"
+            );
+        }
+    }
+    server
+        .call(Request::new("GET", "/assets/nothing.js"))
+        .assert_error(404, None);
+}

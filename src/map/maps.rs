@@ -9,7 +9,7 @@ use rusqlite::Transaction;
 use super::index::VectorIndex;
 use super::snapshot::Snapshots;
 use super::store::{MapRow, Store};
-use super::{Hit, MapError, MapSpec, Scan};
+use super::{Hit, MapError, MapSpec, Place, Scan};
 use crate::fsutil::IoError;
 
 const STORE: &str = "store.sqlite";
@@ -118,6 +118,29 @@ impl Maps {
             .as_ref()
             .map_err(|reason| unavailable(name, reason))?;
         Ok(index.len())
+    }
+
+    /// Up to `limit` places of a map in the order they were added, after the scan whose
+    /// row id is `after` (0: from the first), each with its row id (the next page's
+    /// `after`).
+    pub fn places(
+        &self,
+        name: &str,
+        after: i64,
+        limit: usize,
+    ) -> Result<Vec<(i64, Place)>, MapError> {
+        let map = self.get(name)?;
+        self.store
+            .ids_after(map.row.id, after, limit)?
+            .into_iter()
+            .map(|id| Ok((id, self.store.scan(&map.row, id)?.place)))
+            .collect()
+    }
+
+    /// The place of a map's scan with this frame id, if the map holds one.
+    pub fn place(&self, name: &str, frame_id: &str) -> Result<Option<Place>, MapError> {
+        let map = self.get(name)?;
+        Ok(self.store.find(&map.row, frame_id)?.map(|scan| scan.place))
     }
 
     /// Creates a map, or checks that the one of this name has this spec. A name is 1 to

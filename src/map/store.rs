@@ -351,6 +351,19 @@ impl Store {
             .map_err(self.sql())
     }
 
+    /// Up to `limit` ids of a map's scans above `after`, ascending.
+    pub fn ids_after(&self, map_id: i64, after: i64, limit: usize) -> Result<Vec<i64>, MapError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT id FROM scans WHERE map = ?1 AND id > ?2 ORDER BY id LIMIT ?3")
+            .map_err(self.sql())?;
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
+        stmt.query_map(params![map_id, after, limit], |r| r.get(0))
+            .map_err(self.sql())?
+            .collect::<Result<_, _>>()
+            .map_err(self.sql())
+    }
+
     pub fn coverage(&self, map: &MapRow) -> Result<Coverage, MapError> {
         let ids = self.ids(map.id)?;
         let mut crc = crc32fast::Hasher::new();

@@ -47,6 +47,11 @@ fn bearer_token(value: &str) -> Option<&str> {
 }
 
 impl Keys {
+    /// Whether reads need no key (`--open-reads`).
+    pub fn open_reads(&self) -> bool {
+        self.open_reads
+    }
+
     /// Reads the key file (a missing one is no keys); a malformed one is refused. With
     /// `open_reads`, reads need no key.
     pub fn open(path: &Path, open_reads: bool) -> Result<Self, KeyError> {

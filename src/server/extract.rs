@@ -85,11 +85,34 @@ impl<S: Send + Sync> FromRequestParts<S> for MapId {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
-        match Path::<String>::from_request_parts(parts, state).await {
-            Ok(Path(id)) if valid_id(&id) => Ok(Self(id)),
+        match path_param(parts, state, "id").await {
+            Some(id) if valid_id(&id) => Ok(Self(id)),
             _ => Err(ApiError::not_found("no such map").with_field("id")),
         }
     }
+}
+
+/// The frame id of a scan's path (`/v1/maps/{id}/scans/{frame_id}`, percent-decoded, so
+/// a frame id with a `/` is sent as `%2F`).
+pub struct FrameId(pub String);
+
+impl<S: Send + Sync> FromRequestParts<S> for FrameId {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        match path_param(parts, state, "frame_id").await {
+            Some(id) if !id.is_empty() => Ok(Self(id)),
+            _ => Err(ApiError::not_found("no such scan").with_field("frame_id")),
+        }
+    }
+}
+
+/// The path parameter `name`, if the route has it and it decodes.
+async fn path_param<S: Send + Sync>(parts: &mut Parts, state: &S, name: &str) -> Option<String> {
+    let Path(params) = Path::<Vec<(String, String)>>::from_request_parts(parts, state)
+        .await
+        .ok()?;
+    params.into_iter().find(|(k, _)| k == name).map(|(_, v)| v)
 }
 
 /// The query string as `T` (a struct with `#[serde(deny_unknown_fields)]`): an unknown or

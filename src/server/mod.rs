@@ -7,9 +7,10 @@
 //! map scan, through [`crate::place`]), [`auth`] and [`keys`] (who may do what),
 //! [`limits`] (bounds and the concurrency gate), `listen` (the accept loop and its
 //! connection bounds), `slow_body` (the body's rate floor), [`metrics`] and `process`
-//! (the process's own), [`logging`],
+//! (the process's own), [`recent`] (the last answers), [`logging`],
 //! [`maps`] (the store behind its lock and writer), [`infer`] (the inference thread and
-//! the [`infer::Graphs`] seam), [`state`].
+//! the [`infer::Graphs`] seam), [`state`], `web` (the operator page and the API
+//! reference).
 //!
 //! A data folder holds `keys.json` (hashed keys) and `maps/` (a [`crate::map::Maps`]
 //! directory). The listener is bound first and answers `/healthz` at once; the maps
@@ -27,11 +28,13 @@ pub mod maps;
 pub mod metrics;
 pub mod pipeline;
 mod process;
+pub mod recent;
 pub mod request;
 pub mod routes;
 mod seed;
 mod slow_body;
 pub mod state;
+mod web;
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -130,6 +133,9 @@ pub fn app(state: AppState) -> Router {
         .route("/readyz", get(routes::readyz))
         .route("/metrics", get(routes::metrics))
         .route("/openapi.yaml", get(routes::openapi))
+        .route("/ui", get(web::ui))
+        .route("/docs", get(web::docs))
+        .route("/assets/{*path}", get(web::asset))
         .route(
             "/v1/maps",
             get(routes::list_maps)
@@ -140,6 +146,12 @@ pub fn app(state: AppState) -> Router {
             "/v1/maps/{id}",
             get(routes::get_map).delete(routes::delete_map),
         )
+        .route("/v1/maps/{id}/scans", get(routes::list_scans))
+        .route(
+            "/v1/maps/{id}/scans/{frame_id}",
+            get(routes::get_scan).delete(routes::delete_scan),
+        )
+        .route("/v1/queries/recent", get(routes::recent_queries))
         .merge(heavy(
             "/v1/maps/{id}/scans",
             post(routes::upload),

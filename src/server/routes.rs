@@ -9,9 +9,10 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
-use super::extract::{self, Authorized, MapId, Params, Read, Write, valid_id};
+use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write, valid_id};
 use super::metrics::Gauges;
 use super::pipeline::{self, RawScan};
+use super::recent::{self, RecentQuery};
 use super::request::{self, BodyKind};
 use super::state::{AppState, Core};
 use crate::descriptor::Kind;
@@ -43,18 +44,32 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
         .engine
         .as_ref()
         .map_or("none".to_owned(), |e| e.manifest().preset.clone());
+    let graphs = core.engine.as_ref().map(|e| {
+        let m = e.manifest();
+        serde_json::json!({
+            "preset": m.preset,
+            "sensor": m.projection.sensor,
+            "intensity_scale": m.projection.intensity_scale,
+            "ldr_sha256": m.graphs.ldr.as_ref().map(|g| &g.sha256),
+            "lpr_sha256": m.graphs.lpr.sha256,
+        })
+    });
     let maps = {
         let state = state.clone();
         pipeline::blocking(move || Ok(state.core()?.maps.sizes().len())).await?
     };
     // Queries still work on a full disk: degraded, not unready.
-    Ok(Json(match state.storage_full() {
-        false => serde_json::json!({"status": "ready", "maps": maps, "models": models}),
-        true => serde_json::json!({
-            "status": "degraded", "maps": maps, "models": models,
-            "storage": "full: uploads are refused with 507 until one succeeds",
-        }),
-    }))
+    let mut answer = serde_json::json!({
+        "status": "ready", "maps": maps, "models": models, "open_reads": core.keys.open_reads(),
+    });
+    if let Some(graphs) = graphs {
+        answer["graphs"] = graphs;
+    }
+    if state.storage_full() {
+        answer["status"] = "degraded".into();
+        answer["storage"] = "full: uploads are refused with 507 until one succeeds".into();
+    }
+    Ok(Json(answer))
 }
 
 /// `GET /metrics`: Prometheus text.
@@ -189,7 +204,124 @@ pub async fn delete_map(
         .with(move |maps| maps.delete_map(&id))
         .await??;
     state.metrics.forget_map(&deleted);
+    state.recent.forget_map(&deleted);
     Ok(StatusCode::NO_CONTENT)
+}
+
+/// Places in one page of a scan listing, by default and at most.
+const PAGE: usize = 1000;
+const MAX_PAGE: usize = 10_000;
+
+/// A scan listing's query string.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PageParams {
+    after: Option<i64>,
+    limit: Option<usize>,
+}
+
+/// A page of a map's places.
+#[derive(Serialize)]
+pub struct ScanPage {
+    /// The places, in the order they were added.
+    scans: Vec<Place>,
+    /// The `after` of the next page; absent on the last.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    next: Option<i64>,
+}
+
+/// `GET /v1/maps/{id}/scans`: the map's places (frame id, sequence, frame, timestamp,
+/// pose), a page at a time.
+pub async fn list_scans(
+    auth: Authorized<Read>,
+    MapId(id): MapId,
+    Params(params): Params<PageParams>,
+) -> Result<Json<ScanPage>, ApiError> {
+    let limit = params.limit.unwrap_or(PAGE);
+    if !(1..=MAX_PAGE).contains(&limit) {
+        return Err(
+            ApiError::unprocessable(format!("limit = {limit} is not in 1..={MAX_PAGE}"))
+                .with_field("limit"),
+        );
+    }
+    let after = params.after.unwrap_or(0);
+    let page = auth
+        .core
+        .maps
+        .with(move |maps| maps.places(&id, after, limit))
+        .await??;
+    let next = (page.len() == limit)
+        .then(|| page.last().map(|(row, _)| *row))
+        .flatten();
+    Ok(Json(ScanPage {
+        scans: page.into_iter().map(|(_, place)| place).collect(),
+        next,
+    }))
+}
+
+fn no_such_scan(map: &str, frame_id: &str) -> ApiError {
+    ApiError::not_found(format!("map '{map}' has no scan '{frame_id}'")).with_field("frame_id")
+}
+
+/// `GET /v1/maps/{id}/scans/{frame_id}`: one scan's place.
+pub async fn get_scan(
+    auth: Authorized<Read>,
+    MapId(id): MapId,
+    FrameId(frame_id): FrameId,
+) -> Result<Json<Place>, ApiError> {
+    let (map, frame) = (id.clone(), frame_id.clone());
+    match auth
+        .core
+        .maps
+        .with(move |maps| maps.place(&map, &frame))
+        .await??
+    {
+        Some(place) => Ok(Json(place)),
+        None => Err(no_such_scan(&id, &frame_id)),
+    }
+}
+
+/// `DELETE /v1/maps/{id}/scans/{frame_id}`: removes one scan from the map.
+pub async fn delete_scan(
+    auth: Authorized<Write>,
+    MapId(id): MapId,
+    FrameId(frame_id): FrameId,
+) -> Result<StatusCode, ApiError> {
+    let (map, frame) = (id.clone(), frame_id.clone());
+    match auth
+        .core
+        .maps
+        .with(move |maps| maps.remove(&map, &[&frame]))
+        .await??
+    {
+        0 => Err(no_such_scan(&id, &frame_id)),
+        _ => Ok(StatusCode::NO_CONTENT),
+    }
+}
+
+/// `GET /v1/queries/recent`'s query string.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecentParams {
+    map: Option<String>,
+    limit: Option<usize>,
+}
+
+/// `GET /v1/queries/recent`: the last answers (of one map, with `map`), newest first.
+pub async fn recent_queries(
+    State(state): State<AppState>,
+    _auth: Authorized<Read>,
+    Params(params): Params<RecentParams>,
+) -> Result<Json<Vec<RecentQuery>>, ApiError> {
+    let limit = params.limit.unwrap_or(50);
+    if !(1..=recent::KEPT).contains(&limit) {
+        return Err(ApiError::unprocessable(format!(
+            "limit = {limit} is not in 1..={}",
+            recent::KEPT
+        ))
+        .with_field("limit"));
+    }
+    Ok(Json(state.recent.last(params.map.as_deref(), limit)))
 }
 
 #[derive(Deserialize)]
@@ -370,6 +502,7 @@ pub async fn query(
         pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
     let nearest = answer.places.first().map(|p| p.distance);
     state.metrics.answer(&answer.map, answer.is_match, nearest);
+    state.recent.push(&answer, timings.0.values().sum());
     Ok(Json(QueryAnswer {
         answer,
         restored: restore,

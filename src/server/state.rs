@@ -12,6 +12,7 @@ use super::infer::Graphs;
 use super::limits::{BodyBudget, Gate, Limits};
 use super::maps::MapService;
 use super::metrics::Metrics;
+use super::recent::RecentQueries;
 
 /// What loading makes: the server answers maps and queries only with it.
 pub struct Core {
@@ -37,6 +38,8 @@ pub struct Shared {
     pub gate: Gate,
     /// The bytes of heavy routes' bodies in memory at once.
     pub bodies: BodyBudget,
+    /// The last queries' answers (the operator page's).
+    pub recent: RecentQueries,
     core: OnceLock<Arc<Core>>,
     draining: AtomicBool,
     storage_full: AtomicBool,
@@ -62,6 +65,7 @@ impl AppState {
             ),
             metrics,
             limits,
+            recent: RecentQueries::default(),
             core: OnceLock::new(),
             draining: AtomicBool::new(false),
             storage_full: AtomicBool::new(false),

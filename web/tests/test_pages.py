@@ -1,0 +1,195 @@
+"""The operator page (/ui) and the API reference (/docs) in headless Chromium (Debian's
+package, driven by Playwright) against the real server on loopback, with the shipped
+graphs and a default map seeded from the twin as `make run` seeds it: each page loads
+with no console error; /ui draws the map's trajectory and lists a query just made.
+
+Screenshots go to ITDNET_SCREENSHOTS (docs/ for the committed ones:
+`ITDNET_SCREENSHOTS=docs .venv/bin/python -m pytest web`), else to a temporary folder.
+"""
+
+import json
+import os
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import sync_playwright
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+# As root, in a sandbox with no network: no sandbox, no GPU, none of Chromium's own calls home.
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+FRAMES, STRIDE = 1100, 10  # the twin of KITTI 07: 110 scans
+QUERIED = 50  # the twin's scan of KITTI frame 500
+
+
+def itdnet() -> Path:
+    for candidate in (
+        os.environ.get("ITDNET_BIN"),
+        ROOT / "target/debug/itdnet",
+        ROOT / "target/release/itdnet",
+    ):
+        if candidate and Path(candidate).is_file():
+            return Path(candidate)
+    pytest.fail("no itdnet binary: cargo build (or set ITDNET_BIN)")
+
+
+def call(url: str, key: str, data: bytes | None = None) -> dict:
+    request = urllib.request.Request(
+        url, data=data, headers={"Authorization": f"Bearer {key}"}
+    )
+    if data is not None:
+        request.add_header("Content-Type", "application/octet-stream")
+    with urllib.request.urlopen(request, timeout=60) as response:
+        return json.load(response)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """(url, read key, twin sequence folder) of a server whose map kitti-07 holds the twin."""
+    twin = tmp_path_factory.mktemp("twin")
+    subprocess.run(
+        [itdnet(), "simulate", "--world", "kitti", "--seq", "07"]
+        + ["--frames", f"0..{FRAMES}", "--stride", str(STRIDE), "--out", twin],
+        check=True,
+        capture_output=True,
+        cwd=ROOT,  # the real KITTI poses are found from there
+    )
+    data = tmp_path_factory.mktemp("serve")
+    key = subprocess.run(
+        [
+            itdnet(),
+            "keys",
+            "create",
+            "--data",
+            data,
+            "--name",
+            "browser",
+            "--scope",
+            "read",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    with open(data / "server.log", "w") as log:
+        server = subprocess.Popen(
+            [
+                itdnet(),
+                "serve",
+                "--addr",
+                "127.0.0.1:0",
+                "--data",
+                data,
+                "--models",
+                ROOT / "onnx",
+            ]
+            + ["--provider", "cpu", "--seed-dataset", twin, "--seed-seq", "07"],
+            stdout=subprocess.PIPE,
+            stderr=log,
+            text=True,
+        )
+        url = server.stdout.readline().strip().removeprefix("listening on ")
+        for _ in range(600):
+            try:
+                with urllib.request.urlopen(f"{url}/readyz", timeout=5):
+                    break
+            except OSError:
+                time.sleep(0.5)
+        yield url, key, twin / "sequences" / "07"
+        server.terminate()
+        server.wait(30)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.fail("no /usr/bin/chromium: `make system` installs Debian's chromium")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+        yield browser
+        browser.close()
+
+
+def screenshots() -> Path:
+    out = Path(os.environ.get("ITDNET_SCREENSHOTS") or os.environ.get("TMPDIR", "/tmp"))
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def opened(browser, url: str):
+    """A page at `url`, and the console errors and uncaught exceptions it reports."""
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    errors = []
+    page.on(
+        "console",
+        lambda m: (
+            m.type == "error" and errors.append(f"console: {m.text} ({m.location})")
+        ),
+    )
+    page.on("pageerror", lambda e: errors.append(f"exception: {e}"))
+    page.on("requestfailed", lambda r: errors.append(f"failed: {r.url} {r.failure}"))
+    page.goto(url)
+    return page, errors
+
+
+def test_the_operator_page_shows_the_maps_trajectory_and_a_query_just_made(
+    served, browser
+):
+    url, key, twin = served
+    scan = (twin / "velodyne" / f"{QUERIED:06d}.bin").read_bytes()
+    answer = call(f"{url}/v1/maps/kitti-07/query?k=3", key, scan)
+    assert answer["match"] and answer["places"][0]["frame_id"] == f"07/{QUERIED:06d}", (
+        answer
+    )
+
+    page, errors = opened(browser, f"{url}/ui")
+    page.fill("#key", key)
+    page.click("#key-form button")
+    page.wait_for_selector(
+        f'body[data-trajectory-points="{FRAMES // STRIDE}"]', timeout=30_000
+    )
+    page.wait_for_selector('body[data-recent="1"]', timeout=30_000)
+    assert page.inner_text("#maps tbody").split()[:2] == [
+        "kitti-07",
+        str(FRAMES // STRIDE),
+    ]
+    row = page.inner_text("#recent tbody tr")
+    assert (
+        "kitti-07" in row and "match" in row and answer["places"][0]["frame_id"] in row
+    ), row
+    assert "hdl64" in page.inner_text("#graphs")
+    for n in (
+        20,
+        80,
+        100,
+    ):  # more answers across the page's 5 s samples, for the charts
+        call(
+            f"{url}/v1/maps/kitti-07/query",
+            key,
+            (twin / "velodyne" / f"{n:06d}.bin").read_bytes(),
+        )
+        page.wait_for_timeout(2500)
+    page.wait_for_selector('body[data-recent="4"]', timeout=30_000)
+    page.screenshot(path=screenshots() / "ui.png", full_page=True)
+    assert page.is_hidden("#error"), page.inner_text("#error")
+    assert errors == []
+
+
+def test_the_api_reference_renders_the_contract(served, browser):
+    url, _, _ = served
+    page, errors = opened(browser, f"{url}/docs")
+    page.wait_for_selector("text=Where a scan was taken", timeout=30_000)
+    assert page.get_by_text("/v1/maps/{id}/query", exact=True).count() > 0
+    page.screenshot(path=screenshots() / "api-reference.png")
+    assert errors == []

@@ -18,7 +18,11 @@ ROWS = {
     "union": "ITDNet (Union, shipped: LDR + LPR)",
     "union_raw": "the shipped LPR without its LDR",
     "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",
+    "union_seed1": "ITDNet (Union), training seed 1",
+    "union_seed2": "ITDNet (Union), training seed 2",
     "direct": "ITDNet-P (Direct)",
+    "direct_seed1": "ITDNet-P (Direct), training seed 1",
+    "direct_seed2": "ITDNet-P (Direct), training seed 2",
     "untrained0": "untrained LPR, seed 0",
     "untrained1": "untrained LPR, seed 1",
     "untrained2": "untrained LPR, seed 2",
@@ -42,6 +46,12 @@ def mean(values: list[float | None]) -> float | None:
     return None if any(v is None for v in values) else sum(values) / len(values)
 
 
+def seeds(results: dict, name: str) -> list[float]:
+    """The mean R@1 of each training seed of a row that has all its cells (seed 0 is `name`)."""
+    means = [mean(r1(results, n)) for n in (name, f"{name}_seed1", f"{name}_seed2")]
+    return [m for m in means if m is not None]
+
+
 def verdicts(results: dict) -> list[str]:
     """The issue's bars that these runs decide, each with what was measured."""
     union, sc = r1(results, "union"), r1(results, "scancontext")
@@ -56,11 +66,14 @@ def verdicts(results: dict) -> list[str]:
         lines.append(
             f"| Union >= Scan Context in every cell | {cells} of {len(COLUMNS)} | {'yes' if cells == len(COLUMNS) else 'no'} |"
         )
-    direct = r1(results, "direct")
-    if mean(union) is not None and mean(direct) is not None:
-        gap = mean(union) - mean(direct)
+    unions, directs = seeds(results, "union"), seeds(results, "direct")
+    if unions and directs:
+        gap = sum(unions) / len(unions) - sum(directs) / len(directs)
+        counted = f"{len(unions)} and {len(directs)} seeds"
+        met = "yes" if gap > 0 else "no"
         lines.append(
-            f"| Union above Direct in the mean of three seeds | {gap:+.3f} with one seed of each | no (one seed) |"
+            f"| Union above Direct in the mean of three seeds | {gap:+.3f} over {counted} | "
+            f"{met if len(unions) == len(directs) == 3 else 'not decided (seeds missing)'} |"
         )
     fused = r1(results, "fused")
     if mean(fused) is not None and mean(sc) is not None:

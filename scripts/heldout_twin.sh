@@ -2,7 +2,8 @@
 # Issue 13's test: a kitti twin rendered with a world seed no model saw (11), 07 at every
 # 2nd frame and 00 at every 5th, each under moderate fog, snow and rain, scored by
 # `itdnet eval` for Scan Context, the shipped graphs (Union), the shipped graphs fused with
-# Scan Context (itdnet-sc), the Direct run and the untrained initialisations; the table goes
+# Scan Context (itdnet-sc), Union and Direct at training seeds 1 and 2 besides the shipped
+# seed 0, and the untrained initialisations; the table goes
 # to docs/results.md ("Held-out world").
 #
 #   scripts/heldout_twin.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
@@ -36,7 +37,11 @@ ROWS=(
     "union itdnet union onnx"
     "union_raw itdnet direct onnx"
     "fused itdnet-sc union onnx"
+    "union_seed1 itdnet union $RUNS/union_seed1/onnx"
+    "union_seed2 itdnet union $RUNS/union_seed2/onnx"
     "direct itdnet direct $RUNS/direct/onnx"
+    "direct_seed1 itdnet direct $RUNS/direct_seed1/onnx"
+    "direct_seed2 itdnet direct $RUNS/direct_seed2/onnx"
     "untrained0 itdnet direct $RUNS/untrained/seed0"
     "untrained1 itdnet direct $RUNS/untrained/seed1"
     "untrained2 itdnet direct $RUNS/untrained/seed2"

@@ -22,6 +22,14 @@ export_run "$RUNS/union/ckpt.pt" onnx
 $PYTHON scripts/calibrate_fusion.py --models onnx --data "$DATA"
 train direct direct 6
 export_run "$RUNS/direct/ckpt.pt" "$RUNS/direct/onnx" "${TABLE_EXPORT[@]}"
+# Union against Direct over three training seeds (issue 13's bar), the shipped one included.
+for seed in 1 2; do
+    for run in "union union 12" "direct direct 6"; do
+        read -r name mode epochs <<<"$run"
+        train "${name}_seed$seed" "$mode" "$epochs" --seed=$seed
+        export_run "$RUNS/${name}_seed$seed/ckpt.pt" "$RUNS/${name}_seed$seed/onnx" "${TABLE_EXPORT[@]}"
+    done
+done
 for seed in 0 1 2; do
     [ -f "$RUNS/untrained/seed$seed/manifest.json" ] ||
         (cd training && $PYTHON -m itdnet_training.export --preset=bev --seed=$seed --columns=256 \

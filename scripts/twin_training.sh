@@ -3,10 +3,11 @@
 #
 # Sized for the 2-core development machine (BENCHMARKS.md has the wall times): training
 # sequences at every 4th frame, test sequences 07 at every 2nd and 00 at every 5th, images
-# of 64 x 256 (LDR crops of 128 columns), the `bev` preset. The recipe is docs/training.md's:
-# batches of 16 places in three views (degraded, clean, a clean revisit), multi-similarity
-# loss over all pairs, hard negatives mined over the training set each epoch; the precision
-# is measured, not assumed.
+# of 64 x 256 (LDR crops of 128 columns), the `bev` preset. The recipe is docs/training.md's
+# (recipe C): batches of 16 places in three views (degraded, clean, a clean revisit),
+# multi-similarity loss over all pairs, hard negatives mined over the training set each
+# epoch, two worlds, and half the clean revisit views cut beyond a random range as fog cuts
+# them; the precision is measured, not assumed.
 # Extra `--key=value` arguments in TRAIN_ARGS go to every training run.
 ITDNET=target/release/itdnet
 PYTHON=$PWD/.venv/bin/python
@@ -17,13 +18,18 @@ if [ ! -d "$DATA/kitti/sequences/10" ]; then
     $ITDNET simulate --world kitti --seq 07 --stride 2 --out "$DATA/kitti"
     $ITDNET simulate --world kitti --seq 00 --stride 5 --out "$DATA/kitti"
 fi
+# A second world (seed 1) of the training sequences, clean only: revisits in other
+# surroundings, without another 29 GB of weather twin.
+[ -d "$DATA/kitti_w1/sequences/10" ] ||
+    $ITDNET simulate --world kitti --seed 1 --seq 03,04,05,06,08,09,10 --stride 4 --out "$DATA/kitti_w1"
 [ -d "$DATA/weather/train/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split train
 [ -d "$DATA/weather/test/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split test
 
 W=$(realpath "$DATA/weather")
 COMMON=(
-    --clean="$(realpath "$DATA/kitti")"
-    --degraded="$W/train/snow_mixed,$W/train/fog_mixed,$W/train/rain_mixed"
+    --clean="$(realpath "$DATA/kitti"),$(realpath "$DATA/kitti_w1")"
+    --degraded="$W/train/snow_mixed,$W/train/fog_mixed,$W/train/rain_mixed;"
+    --far_loss=0.5
     --val_degraded="$W/test/snow_mixed"
     --columns=256 --crop_columns=128 --preset=bev
     --batch=16 --steps=150 --revisit_gap=13 --exclude_recent=25

@@ -119,7 +119,7 @@ class TrainConfig:
     preset: str = "small"
     lpr_model: str = "itdnet"  # itdnet (the preset's LPR) | ot (the OverlapTransformer baseline)
     ablate: str = ""  # components switched off, comma-separated: fmx, sag (LDR), mft, wpn (LPR)
-    bev_span: str = ""  # the bird's-eye rings, "NEAR:FAR" metres ("" = the preset's: 0 to r_max)
+    bev_span: str = ""  # the bird's-eye rings, "NEAR:FAR" metres ("" = the preset's)
     bev_rings: int = 0  # their number (0 = the preset's)
     bev_frequencies: int = 0  # azimuth DFT bins kept (0 = the preset's)
     ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)

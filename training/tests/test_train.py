@@ -188,10 +188,11 @@ def test_several_worlds_pair_each_clean_tree_with_its_group_of_weathers(tmp_path
 def test_the_bird_eye_rings_span_and_spectrum_are_options_of_a_run():
     projection = Projection.preset("hdl64")
     base = TrainConfig(preset="bev")
-    config = dataclasses.replace(base, bev_span="16:60", bev_rings=11, bev_frequencies=16)
+    config = dataclasses.replace(base, bev_span="16:80", bev_rings=16, bev_frequencies=8)
     bev = lpr_config_of(config, projection).bev_config
-    assert (bev.near_m, bev.far_m, bev.rings, bev.frequencies) == (16.0, 60.0, 11, 16)
-    assert lpr_config_of(base, projection).bev_config.rings == 20  # the preset's, 0 to r_max
+    assert (bev.near_m, bev.far_m, bev.rings, bev.frequencies) == (16.0, 80.0, 16, 8)
+    preset = lpr_config_of(base, projection).bev_config  # the shipped recipe's: 15 rings to 60 m
+    assert (preset.near_m, preset.far_m, preset.rings, preset.frequencies) == (0.0, 60.0, 15, 16)
     with pytest.raises(ConfigError, match="NEAR:FAR"):
         lpr_config_of(dataclasses.replace(base, bev_span="16-60"), projection)
 

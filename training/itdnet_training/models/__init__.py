@@ -39,8 +39,12 @@ PRESETS = {
     # The shipped graphs (docs/training.md): the serving LDR, and an LPR of the bird's-eye
     # branch alone. On the twin the range-image branch did not separate revisits, and on two
     # CPU cores it costs 4.7x the bird's eye per training image (25.8 against 120.2 images/s
-    # forward and backward, BENCHMARKS.md): this one trains within a session.
-    "bev": Preset(SERVING_LDR, LPRConfig(range=False)),
+    # forward and backward, BENCHMARKS.md): this one trains within a session. Its rings stop
+    # at 60 m, which fog empties beyond, and it keeps 16 azimuth frequencies where 8 lost
+    # revisits (docs/training.md, recipe C).
+    "bev": Preset(
+        SERVING_LDR, LPRConfig(range=False, bev_config=BEVConfig(far_m=60.0, rings=15, frequencies=16))
+    ),
     # The paper's layout at its size (29.86 M parameters in all): the full spectrum in every
     # FFT mixer, DDM blocks at every level, kernels growing with depth, the authors' windows,
     # heads (16/8/4) and NetVLAD clusters (32/16/4).

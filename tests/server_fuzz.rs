@@ -346,6 +346,21 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
         };
         let op = &ops[c.below(ops.len())];
         ensure_maps();
+        if op.path.contains("{frame_id}") {
+            // The scan the contract's example names, so that reading or deleting it can succeed;
+            // its answer is not checked (a fuzzed upload may hold that frame id with other
+            // contents, a 409): the end of the test checks that some did succeed.
+            for id in MAPS {
+                let path = format!(
+                    "/v1/maps/{id}/scans?frame_id=07%2F000000&pose=1,0,0,0,0,1,0,0,0,0,1,0"
+                );
+                server.call(
+                    Request::new("POST", &path)
+                        .key(&writer)
+                        .body("application/octet-stream", service::scan(0)),
+                );
+            }
+        }
         let mut path = op.path.clone();
         let mut query = Vec::new();
         for p in &op.parameters {

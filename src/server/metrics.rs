@@ -131,6 +131,34 @@ impl Default for Metrics {
     }
 }
 
+/// The graphs a server serves, as `/readyz` and `itdnet_build_info` name them.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ServedGraphs {
+    /// The manifest's preset.
+    pub preset: String,
+    /// The sensor the graphs' projection is for.
+    pub sensor: String,
+    /// The intensity scale of that projection.
+    pub intensity_scale: f64,
+    /// The LDR's sha256, when the graphs have an LDR.
+    pub ldr_sha256: Option<String>,
+    /// The LPR's sha256.
+    pub lpr_sha256: String,
+}
+
+impl ServedGraphs {
+    /// What `manifest` says of its graphs.
+    pub fn of(manifest: &crate::model::manifest::Manifest) -> Self {
+        Self {
+            preset: manifest.preset.clone(),
+            sensor: manifest.projection.sensor.clone(),
+            intensity_scale: manifest.projection.intensity_scale,
+            ldr_sha256: manifest.graphs.ldr.as_ref().map(|g| g.sha256.clone()),
+            lpr_sha256: manifest.graphs.lpr.sha256.clone(),
+        }
+    }
+}
+
 /// What `/metrics` reads from the rest of the server when it is scraped.
 pub struct Gauges {
     /// Jobs waiting for the inference thread.
@@ -139,13 +167,13 @@ pub struct Gauges {
     pub waiting: usize,
     /// Scans per map.
     pub map_sizes: Vec<(String, usize)>,
-    /// The graphs served (preset, LDR sha256, LPR sha256), when the server has graphs.
-    pub graphs: Option<(String, String, String)>,
+    /// The graphs served, when the server has graphs.
+    pub graphs: Option<ServedGraphs>,
     /// The maps' folder, whose file system's free space is reported (once loaded).
     pub data: Option<std::path::PathBuf>,
 }
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+pub(super) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     // A panic while a metric was updated leaves a number, not a broken invariant.
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -265,11 +293,11 @@ impl Metrics {
             h.render(&mut out, "itdnet_query_top1_distance", &labels);
         }
         let graphs = match &gauges.graphs {
-            Some((preset, ldr, lpr)) => format!(
+            Some(g) => format!(
                 ",preset=\"{}\",ldr_sha256=\"{}\",lpr_sha256=\"{}\"",
-                label(preset),
-                label(ldr),
-                label(lpr)
+                label(&g.preset),
+                label(g.ldr_sha256.as_deref().unwrap_or("")),
+                label(&g.lpr_sha256)
             ),
             None => String::new(),
         };
@@ -344,7 +372,13 @@ mod tests {
             queue_depth: 0,
             waiting: 0,
             map_sizes: vec![],
-            graphs: Some(("bev".into(), "aa".into(), "bb".into())),
+            graphs: Some(ServedGraphs {
+                preset: "bev".into(),
+                sensor: "hdl64".into(),
+                intensity_scale: 1.0,
+                ldr_sha256: Some("aa".into()),
+                lpr_sha256: "bb".into(),
+            }),
             data: Some(".".into()),
         };
         let text = m.render(&gauges);

@@ -57,6 +57,16 @@ pub fn render(out: &mut String, data: Option<&Path>) {
     }
 }
 
+/// The limit on open files (soft and hard), if it can be read.
+pub(super) fn open_files_limit() -> Option<libc::rlimit> {
+    let mut limit = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `limit` is a valid rlimit for getrlimit to fill.
+    (unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit) } == 0).then_some(limit)
+}
+
 /// Bytes available to an unprivileged writer, and the file system's size.
 #[cfg(unix)]
 #[allow(clippy::unnecessary_cast)] // statvfs's field types differ between platforms
@@ -122,15 +132,7 @@ mod linux {
             .ok()?
             .lines()
             .find_map(|l| l.strip_prefix("btime ")?.trim().parse::<u64>().ok())?;
-        let mut limit = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        // SAFETY: `limit` is a valid rlimit for getrlimit to fill.
-        let max_fds = match unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit) } {
-            0 => limit.rlim_cur as u64,
-            _ => return None,
-        };
+        let max_fds = super::open_files_limit()?.rlim_cur as u64;
         let now = SystemTime::now().duration_since(UNIX_EPOCH).ok()?;
         let start_time_seconds = (boot as f64 + field(22)? as f64 / ticks).min(now.as_secs_f64());
         Some(Process {

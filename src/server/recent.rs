@@ -8,6 +8,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::Serialize;
 
+use super::metrics::lock;
 use crate::place::query::Answer;
 
 /// Answers kept.
@@ -59,7 +60,7 @@ impl RecentQueries {
             distance: nearest.map(|f| f.distance),
             ms,
         };
-        let mut ring = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let mut ring = lock(&self.0);
         if ring.len() == KEPT {
             ring.pop_front();
         }
@@ -68,8 +69,8 @@ impl RecentQueries {
 
     /// The last `limit` answers (of map `map`, if given), newest first.
     pub fn last(&self, map: Option<&str>, limit: usize) -> Vec<RecentQuery> {
-        let ring = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        ring.iter()
+        lock(&self.0)
+            .iter()
             .rev()
             .filter(|q| map.is_none_or(|m| q.map == m))
             .take(limit)
@@ -79,8 +80,7 @@ impl RecentQueries {
 
     /// A deleted map's answers go with it.
     pub fn forget_map(&self, map: &str) {
-        let mut ring = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        ring.retain(|q| q.map != map);
+        lock(&self.0).retain(|q| q.map != map);
     }
 }
 

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
 use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write, valid_id};
-use super::metrics::Gauges;
+use super::metrics::{Gauges, ServedGraphs};
 use super::pipeline::{self, RawScan};
 use super::recent::{self, RecentQuery};
 use super::request::{self, BodyKind};
@@ -44,16 +44,6 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
         .engine
         .as_ref()
         .map_or("none".to_owned(), |e| e.manifest().preset.clone());
-    let graphs = core.engine.as_ref().map(|e| {
-        let m = e.manifest();
-        serde_json::json!({
-            "preset": m.preset,
-            "sensor": m.projection.sensor,
-            "intensity_scale": m.projection.intensity_scale,
-            "ldr_sha256": m.graphs.ldr.as_ref().map(|g| &g.sha256),
-            "lpr_sha256": m.graphs.lpr.sha256,
-        })
-    });
     let maps = {
         let state = state.clone();
         pipeline::blocking(move || Ok(state.core()?.maps.sizes().len())).await?
@@ -62,8 +52,8 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
     let mut answer = serde_json::json!({
         "status": "ready", "maps": maps, "models": models, "open_reads": core.keys.open_reads(),
     });
-    if let Some(graphs) = graphs {
-        answer["graphs"] = graphs;
+    if let Some(engine) = &core.engine {
+        answer["graphs"] = serde_json::json!(ServedGraphs::of(engine.manifest()));
     }
     if state.storage_full() {
         answer["status"] = "degraded".into();
@@ -83,15 +73,7 @@ pub async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError
                 queue_depth: engine.map_or(0, |e| e.depth()),
                 waiting: state.gate.waiting(),
                 map_sizes: core.map_or_else(Vec::new, |c| c.maps.sizes()),
-                graphs: engine.map(|e| {
-                    let m = e.manifest();
-                    let ldr = m.graphs.ldr.as_ref().map_or("", |g| g.sha256.as_str());
-                    (
-                        m.preset.clone(),
-                        ldr.to_owned(),
-                        m.graphs.lpr.sha256.clone(),
-                    )
-                }),
+                graphs: engine.map(|e| ServedGraphs::of(e.manifest())),
                 data: core.map(|c| c.maps.dir().to_owned()),
             }))
         })

@@ -7,14 +7,13 @@ Screenshots go to ITDNET_SCREENSHOTS (docs/ for the committed ones:
 `ITDNET_SCREENSHOTS=docs .venv/bin/python -m pytest web`), else to a temporary folder.
 """
 
-import json
 import os
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
+from itdnet_client import Client, ItdnetError
 from playwright.sync_api import sync_playwright
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,19 +43,9 @@ def itdnet() -> Path:
     pytest.fail("no itdnet binary: cargo build (or set ITDNET_BIN)")
 
 
-def call(url: str, key: str, data: bytes | None = None) -> dict:
-    request = urllib.request.Request(
-        url, data=data, headers={"Authorization": f"Bearer {key}"}
-    )
-    if data is not None:
-        request.add_header("Content-Type", "application/octet-stream")
-    with urllib.request.urlopen(request, timeout=60) as response:
-        return json.load(response)
-
-
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    """(url, read key, twin sequence folder) of a server whose map kitti-07 holds the twin."""
+    """A client (with a read key) of a server whose map kitti-07 holds the twin, and the twin's sequence folder."""
     twin = tmp_path_factory.mktemp("twin")
     subprocess.run(
         [itdnet(), "simulate", "--world", "kitti", "--seq", "07"]
@@ -100,13 +89,14 @@ def served(tmp_path_factory):
             text=True,
         )
         url = server.stdout.readline().strip().removeprefix("listening on ")
+        client = Client(url, key)
         for _ in range(600):
             try:
-                with urllib.request.urlopen(f"{url}/readyz", timeout=5):
-                    break
-            except OSError:
+                client.ready()
+                break
+            except (ItdnetError, OSError):
                 time.sleep(0.5)
-        yield url, key, twin / "sequences" / "07"
+        yield client, twin / "sequences" / "07"
         server.terminate()
         server.wait(30)
 
@@ -146,15 +136,14 @@ def opened(browser, url: str):
 def test_the_operator_page_shows_the_maps_trajectory_and_a_query_just_made(
     served, browser
 ):
-    url, key, twin = served
-    scan = (twin / "velodyne" / f"{QUERIED:06d}.bin").read_bytes()
-    answer = call(f"{url}/v1/maps/kitti-07/query?k=3", key, scan)
+    client, twin = served
+    answer = client.query("kitti-07", twin / "velodyne" / f"{QUERIED:06d}.bin", k=3)
     assert answer["match"] and answer["places"][0]["frame_id"] == f"07/{QUERIED:06d}", (
         answer
     )
 
-    page, errors = opened(browser, f"{url}/ui")
-    page.fill("#key", key)
+    page, errors = opened(browser, f"{client.url}/ui")
+    page.fill("#key", client.key)
     page.click("#key-form button")
     page.wait_for_selector(
         f'body[data-trajectory-points="{FRAMES // STRIDE}"]', timeout=30_000
@@ -169,16 +158,9 @@ def test_the_operator_page_shows_the_maps_trajectory_and_a_query_just_made(
         "kitti-07" in row and "match" in row and answer["places"][0]["frame_id"] in row
     ), row
     assert "hdl64" in page.inner_text("#graphs")
-    for n in (
-        20,
-        80,
-        100,
-    ):  # more answers across the page's 5 s samples, for the charts
-        call(
-            f"{url}/v1/maps/kitti-07/query",
-            key,
-            (twin / "velodyne" / f"{n:06d}.bin").read_bytes(),
-        )
+    # More answers across the page's 5 s samples, for the charts.
+    for n in (20, 80, 100):
+        client.query("kitti-07", twin / "velodyne" / f"{n:06d}.bin")
         page.wait_for_timeout(2500)
     page.wait_for_selector('body[data-recent="4"]', timeout=30_000)
     page.screenshot(path=screenshots() / "ui.png", full_page=True)
@@ -187,8 +169,8 @@ def test_the_operator_page_shows_the_maps_trajectory_and_a_query_just_made(
 
 
 def test_the_api_reference_renders_the_contract(served, browser):
-    url, _, _ = served
-    page, errors = opened(browser, f"{url}/docs")
+    client, _ = served
+    page, errors = opened(browser, f"{client.url}/docs")
     page.wait_for_selector("text=Where a scan was taken", timeout=30_000)
     assert page.get_by_text("/v1/maps/{id}/query", exact=True).count() > 0
     page.screenshot(path=screenshots() / "api-reference.png")

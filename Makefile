@@ -6,6 +6,8 @@ VENV := .venv
 PYTHON := $(VENV)/bin/python
 # chromium: web/tests drive the operator page and the API reference in it, headless.
 SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config chromium
+# make image only: the container engine and the base image's bootstrap (scripts/image.sh).
+IMAGE_PACKAGES := podman runc debootstrap
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SCAN := ../shared/data/kitti/sequences/00/velodyne/000000.bin
 # The service (docs/service.md): the shipped graphs, a data folder, and the synthetic twin
@@ -20,14 +22,12 @@ QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
 FOG_SCAN := $(TWIN)/fog-07-000100.bin
 ITDNET := ./target/release/itdnet
 
-.PHONY: run test lint system venv client build fixtures bench clean
+.PHONY: run test lint system venv client build image image-check fixtures bench clean
 
 # Idempotent: the twin and the map are made on the first start only; a second start
 # loads the map's snapshot. Ctrl-C (or SIGTERM) drains and stops the server.
-run: build
+run: build $(TWIN)/sequences/07/poses.txt $(FOG_SCAN)
 	@test -f $(MODELS)/manifest.json || { echo "no graphs in $(MODELS)/ (manifest.json, ldr.onnx, lpr.onnx): use make run MODELS=DIR, or export untrained ones: cd training && ../$(PYTHON) -m itdnet_training.export --preset small --threshold 1.0 --out ../$(MODELS)"; exit 1; }
-	@test -f $(TWIN)/sequences/07/poses.txt || $(ITDNET) simulate --world kitti --seq 07 --stride 5 --out $(TWIN)
-	@test -f $(FOG_SCAN) || $(ITDNET) weather $(TWIN)/sequences/07/velodyne/000100.bin --out $(FOG_SCAN) --kind fog --severity moderate
 	@$(ITDNET) serve --addr $(ADDR) --data $(DATA) --models $(MODELS) --seed-dataset $(TWIN) --seed-seq 07 & pid=$$!; \
 	trap 'kill -TERM $$pid; wait $$pid; exit 0' INT TERM; \
 	until curl -sf http://$(ADDR)/readyz >/dev/null; do kill -0 $$pid 2>/dev/null || exit 1; sleep 0.5; done; \
@@ -45,6 +45,12 @@ run: build
 	echo; echo "(docs/service.md has more; Ctrl-C stops the server.)"; \
 	wait $$pid
 
+$(TWIN)/sequences/07/poses.txt: | build
+	$(ITDNET) simulate --world kitti --seq 07 --stride 5 --out $(TWIN)
+
+$(FOG_SCAN): $(TWIN)/sequences/07/poses.txt
+	$(ITDNET) weather $(TWIN)/sequences/07/velodyne/000100.bin --out $(FOG_SCAN) --kind fog --severity moderate
+
 test: lint client
 	cargo test
 	cd training && ../$(PYTHON) -m pytest -q
@@ -57,15 +63,19 @@ lint: system venv
 	$(VENV)/bin/ruff check training scripts clients deploy web
 	$(VENV)/bin/ruff format --check training scripts clients deploy web
 
-# Installs only what is missing; apt-get update runs only then.
-system:
-	@command -v cargo >/dev/null || { echo "cargo not found: install the Rust toolchain (rustup) first"; exit 1; }
-	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
-	python3 -c 'import ensurepip, venv' 2>/dev/null || missing="$$missing python3-venv"; \
-	if [ -n "$$missing" ]; then \
+# The packages of $(1) not installed, in $$missing; then INSTALL_MISSING installs them
+# (apt-get update runs only then).
+missing_of = missing=$$(for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done)
+INSTALL_MISSING = if [ -n "$$missing" ]; then \
 		echo "installing:$$missing"; \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
 	fi
+
+system:
+	@command -v cargo >/dev/null || { echo "cargo not found: install the Rust toolchain (rustup) first"; exit 1; }
+	@$(call missing_of,$(SYSTEM_PACKAGES)); \
+	python3 -c 'import ensurepip, venv' 2>/dev/null || missing="$$missing python3-venv"; \
+	$(INSTALL_MISSING)
 
 venv: system $(VENV)/.installed
 
@@ -85,6 +95,15 @@ $(VENV)/.client-installed: $(CLIENT_SOURCES)
 
 build: system venv
 	cargo build --release
+
+# The container image, built with podman from Debian's packages (no registry needed).
+image: build
+	@$(call missing_of,$(IMAGE_PACKAGES)); $(INSTALL_MISSING)
+	$(SUDO) scripts/image.sh
+
+# Runs the image and asks it make run's demo query (needs no more than make image did).
+image-check: image $(TWIN)/sequences/07/poses.txt $(FOG_SCAN)
+	$(SUDO) scripts/image_check.sh $(TWIN) $(FOG_SCAN)
 
 # Golden projection fixtures of the real scans (docs/projection.md); only when the spec changes.
 fixtures: build

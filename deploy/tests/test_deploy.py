@@ -84,3 +84,25 @@ def test_every_alert_rule_has_a_duration_a_severity_and_a_summary():
         promql_parser.parse_duration(rule["for"])
         assert rule["labels"]["severity"] in {"page", "ticket"}, rule["alert"]
         assert rule["annotations"]["summary"], rule["alert"]
+
+
+def test_the_compose_file_runs_the_image_make_image_builds_with_its_volume_and_health_check():
+    compose = yaml.safe_load((DEPLOY / "compose.yaml").read_text())
+    service = compose["services"]["itdnet"]
+    dockerfile = (DEPLOY.parent / "Dockerfile").read_text()
+    image_script = (DEPLOY.parent / "scripts/image.sh").read_text()
+    assert (
+        service["image"] == "localhost/itdnet:latest"
+        and "IMAGE=${IMAGE:-itdnet}" in image_script
+    )
+    volume, mount = service["volumes"][0].split(":")
+    assert volume in compose["volumes"] and f'VOLUME ["{mount}"]' in dockerfile
+    assert service["healthcheck"]["test"][-1] == "http://127.0.0.1:8080/readyz"
+    assert "curl -fsS http://127.0.0.1:8080/readyz" in dockerfile
+    assert service["ports"] == ["8080:8080"] and "EXPOSE 8080" in dockerfile
+    # The limits the image's scripts found this machine lets a container set.
+    assert (
+        service["ulimits"]["nproc"] == 4096
+        and "nproc=4096:4096"
+        in (DEPLOY.parent / "scripts/podman_limits.sh").read_text()
+    )

@@ -122,6 +122,7 @@ class TrainConfig:
     bev_span: str = ""  # the bird's-eye rings, "NEAR:FAR" metres ("" = the preset's)
     bev_rings: int = 0  # their number (0 = the preset's)
     bev_frequencies: int = 0  # azimuth DFT bins kept (0 = the preset's)
+    bev_phase: bool = False  # the rings' cross-spectrum, keeping their relative phase (False = the preset's)
     ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
     # optimisation
     mode: str = "union"  # direct | separate | union
@@ -348,6 +349,8 @@ def lpr_config_of(config: TrainConfig, projection: Projection):
         changes["rings"] = config.bev_rings
     if config.bev_frequencies:
         changes["frequencies"] = config.bev_frequencies
+    if config.bev_phase:
+        changes["phase"] = True
     geometry = dataclasses.replace(
         preset.bev_config,
         fov_up_deg=projection.fov_up_deg,

@@ -208,14 +208,30 @@ def test_polar_grid_holds_each_rings_highest_point_above_the_ground():
     )
 
 
-def test_birds_eye_features_do_not_change_when_the_sensor_turns():
+@pytest.mark.parametrize("phase", [False, True])
+def test_birds_eye_features_do_not_change_when_the_sensor_turns(phase):
     from itdnet_training.models.bev import BEVBranch, BEVConfig
 
     torch.manual_seed(0)
-    branch = BEVBranch(BEVConfig(), height=64)
+    branch = BEVBranch(BEVConfig(phase=phase), height=64)
     image = torch.rand(2, 2, 64, 256)
     features = branch(image)
     assert features.shape == (2, branch.features)
     for shift in (4, 36, 128):  # whole sectors of 4 columns
         assert torch.allclose(branch(torch.roll(image, shift, dims=-1)), features, atol=1e-5)
     assert not torch.allclose(branch(torch.flip(image, dims=[-2])), features, atol=1e-3)
+
+
+def test_cross_spectrum_tells_apart_rings_turned_against_each_other():
+    from itdnet_training.models.bev import azimuth_spectrum, cross_spectrum
+
+    # Two rings with one bump each; turning one ring alone keeps every ring's magnitudes
+    # but changes how the rings line up, which only the cross-spectrum sees.
+    rings = torch.zeros(1, 1, 2, 32)
+    rings[0, 0, 0, 3], rings[0, 0, 1, 10] = 1.0, 1.0
+    turned = rings.clone()
+    turned[0, 0, 1] = torch.roll(rings[0, 0, 1], 7)
+    assert torch.allclose(azimuth_spectrum(turned, 8), azimuth_spectrum(rings, 8), atol=1e-5)
+    assert not torch.allclose(cross_spectrum(turned, 8), cross_spectrum(rings, 8), atol=1e-3)
+    whole = torch.roll(rings, 11, dims=-1)
+    assert torch.allclose(cross_spectrum(whole, 8), cross_spectrum(rings, 8), atol=1e-5)

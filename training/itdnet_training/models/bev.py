@@ -13,7 +13,8 @@ the service's contract does not change:
 3. the magnitude of each feature ring's DFT along the azimuth, its lowest frequencies: a
    rotation of the sensor shifts the columns, and a circular shift leaves the magnitudes
    where they were, so the features do not depend on the heading (a revisit driven the
-   other way sees the same magnitudes).
+   other way sees the same magnitudes); or, with `phase`, the DFT against the scan's own
+   phase reference, as heading-invariant but keeping how the rings line up.
 
 The DFT is a matmul with constant cos/sin matrices (`dft.py` says why), so the exported
 graph holds only Conv, MatMul, comparisons and reductions.
@@ -42,6 +43,9 @@ class BEVConfig:
     sector_pool: int = 4  # columns max-pooled into one sector before the convolutions
     channels: tuple[int, ...] = (16, 32, 32)  # one 3 x 3 circular convolution per entry
     frequencies: int = 8  # lowest azimuth DFT bins kept (DC included)
+    # False: each feature ring's |DFT|. True: its DFT against the scan's own phase reference
+    # (the cross-spectrum), which keeps how the rings line up with one another (`cross_spectrum`).
+    phase: bool = False
 
 
 class PolarGrid(nn.Module):
@@ -85,13 +89,37 @@ def _dft(sectors: int, kept: int) -> np.ndarray:
     return (np.concatenate([np.cos(angle), np.sin(angle)], axis=1) / math.sqrt(sectors)).astype(np.float32)
 
 
-def azimuth_spectrum(x: torch.Tensor, kept: int) -> torch.Tensor:
-    """(B, C, R, S) -> (B, C, R, kept): |DFT| along the last axis, its lowest bins."""
+def _spectrum(x: torch.Tensor, kept: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, C, R, S) -> the real and imaginary parts of the DFT's lowest `kept` bins along
+    the last axis, each (B, C, R, kept)."""
     if kept > x.shape[-1] // 2 + 1:
         raise ValueError(f"{kept} frequencies do not fit {x.shape[-1]} sectors")
     both = x @ torch.from_numpy(_dft(x.shape[-1], kept)).to(x.device, x.dtype)
-    re, im = both[..., :kept], both[..., kept:]
+    return both[..., :kept], both[..., kept:]
+
+
+def azimuth_spectrum(x: torch.Tensor, kept: int) -> torch.Tensor:
+    """(B, C, R, S) -> (B, C, R, kept): |DFT| along the last axis, its lowest bins."""
+    re, im = _spectrum(x, kept)
     return torch.sqrt(re * re + im * im + 1e-12)
+
+
+def cross_spectrum(x: torch.Tensor, kept: int) -> torch.Tensor:
+    """(B, C, R, S) -> (B, 2, C, R, kept): the DFT along the last axis times the conjugate
+    of the scan's reference spectrum (the mean over channels and rings), [Re, Im].
+
+    A circular shift by s sectors multiplies bin k of every ring by the same exp(-2 pi i k s
+    / S), and the product with the conjugate reference cancels it: the features do not
+    depend on the heading, yet unlike the magnitudes they keep each ring's phase relative to
+    the others, the arrangement Scan Context recovers by trying every shift. The reference is
+    scaled by its root-mean-square over the bins, so a bin where the reference is weak adds
+    little rather than a noisy phase.
+    """
+    re, im = _spectrum(x, kept)
+    ref_re, ref_im = re.mean(dim=(1, 2), keepdim=True), im.mean(dim=(1, 2), keepdim=True)
+    scale = torch.rsqrt((ref_re * ref_re + ref_im * ref_im).mean(dim=-1, keepdim=True) + 1e-12)
+    ref_re, ref_im = ref_re * scale, ref_im * scale
+    return torch.stack([re * ref_re + im * ref_im, im * ref_re - re * ref_im], dim=1)
 
 
 class BEVBranch(nn.Module):
@@ -112,7 +140,8 @@ class BEVBranch(nn.Module):
 
     @property
     def features(self) -> int:
-        return self.config.channels[-1] * self.config.rings * self.config.frequencies
+        parts = 2 if self.config.phase else 1
+        return parts * self.config.channels[-1] * self.config.rings * self.config.frequencies
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         x = self.grid(image)
@@ -122,4 +151,5 @@ class BEVBranch(nn.Module):
         x = F.max_pool2d(x, (1, pool))
         for conv in self.convs:
             x = F.gelu(conv(torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)))
-        return F.normalize(azimuth_spectrum(x, self.config.frequencies).flatten(1), dim=1)
+        spectrum = cross_spectrum if self.config.phase else azimuth_spectrum
+        return F.normalize(spectrum(x, self.config.frequencies).flatten(1), dim=1)

@@ -446,15 +446,16 @@ components:
       properties:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
         descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
-        index: {type: string, description: "faiss index: Flat (exact, the default), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["Flat", "HNSW32", "IVF1024,Flat"]}
+        index: {type: string, description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
     MapInfo:
       type: object
-      required: [id, descriptor, dim, scans]
+      required: [id, descriptor, dim, index, index_in_use, scans]
       properties:
         id: {type: string}
         descriptor: {type: string}
         dim: {type: integer}
-        index: {type: string}
+        index: {type: string, description: "as created: auto, Flat, HNSW<M> or IVF<n>,Flat"}
+        index_in_use: {type: string, description: "the faiss index searched now and its search parameters (auto's choice for the map's size)", examples: ["IDMap2,Flat", "IVF512,Flat nprobe=32"]}
         scans: {type: integer}
     ScanMeta:
       type: object

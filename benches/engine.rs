@@ -1,9 +1,16 @@
 //! The engine and the search behind a query, stage by stage; plain timing loops that
 //! print Markdown tables (BENCHMARKS.md, "Engine and evaluator").
 //!
-//!     cargo bench --bench engine -- search        # exact search over 100k: Flat, SQfp16, SQ8, 128-d
+//!     cargo bench --bench engine -- search        # search over 100k: Flat, SQfp16, SQ8, auto; 128-d
 //!     cargo bench --bench engine -- hnsw          # HNSW32 efSearch sweep (ITDNET_BENCH_N, default 1M)
 //!     ITDNET_BENCH_MODELS=onnx cargo bench --bench engine -- query   # end to end, per stage
+//!     benches/budget.sh                           # the same, failing on a regression (issue 17)
+//!
+//!     cargo bench --bench engine -- fill DIR N    # a data folder with an N-scan map (open loop)
+//!     cargo bench --bench engine -- batch         # LDR and LPR per image at batch 1, 2, 4, 8
+//!
+//! `query` searches a 100k map's automatic index (what a map of that size searches,
+//! `IndexSpec::auto`), and with `ITDNET_BENCH_JSON=FILE` also writes its medians there.
 //!
 //! Search times are the benchmark thread's CPU time (a search runs on the calling thread
 //! alone) and wall time; end-to-end stages are wall time (ONNX Runtime runs its own
@@ -12,12 +19,14 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use itdnet::lidar::points::{self, Format, Limits};
 use itdnet::map::index::{IndexSpec, VectorIndex};
+use itdnet::map::{MapSpec, Maps, Scan};
 use itdnet::model::engine::Engine;
+use itdnet::model::manifest::Manifest;
 use itdnet::model::runtime::{Provider, SessionConfig};
 
 const QUERIES: usize = 200;
@@ -103,16 +112,28 @@ fn search() {
             .iter()
             .map(|q| exact.search(q, 1).unwrap()[0].0)
             .collect();
-        for factory in ["Flat", "SQfp16", "SQ8"] {
+        for factory in ["Flat", "SQfp16", "SQ8", "auto"] {
             let spec = IndexSpec::new(factory, "").unwrap();
             let mut index = VectorIndex::build(&spec, dim, &ids, &db).unwrap();
             let (cpu, wall, r1) = time_searches(&mut index, &queries, &truth);
+            let built = index.spec();
             println!(
-                "| {} | {dim} | {cpu:.2} | {wall:.2} | {r1:.3} |",
-                spec.factory()
+                "| {} {} | {dim} | {cpu:.2} | {wall:.2} | {r1:.3} |",
+                built.factory(),
+                built.search()
             );
         }
     }
+}
+
+/// The process's resident memory (VmRSS), KiB.
+fn resident_kib() -> i64 {
+    std::fs::read_to_string("/proc/self/status")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
 }
 
 fn hnsw() {
@@ -133,10 +154,14 @@ fn hnsw() {
         .collect();
     drop(exact);
     eprintln!("exact ground truth over {n}: {:.1?}", start.elapsed());
-    let start = Instant::now();
+    let (start, rss) = (Instant::now(), resident_kib());
     let mut index =
         VectorIndex::build(&IndexSpec::new(&factory, "").unwrap(), dim, &ids, &db).unwrap();
-    eprintln!("built {factory} over {n}: {:.1?}", start.elapsed());
+    eprintln!(
+        "built {factory} over {n}: {:.1?}, resident memory +{} MiB",
+        start.elapsed(),
+        (resident_kib() - rss) / 1024
+    );
     println!(
         "| {factory} over {n} (k = 10) | CPU ms (median) | wall ms (median) | recall@1 vs exact |"
     );
@@ -160,20 +185,36 @@ fn query() {
     let runs: usize = std::env::var("ITDNET_BENCH_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(100);
+        .unwrap_or(200);
     let scans: Vec<Vec<u8>> = common::real_scans()
         .iter()
         .map(|(_, _, p)| std::fs::read(p).unwrap())
         .collect();
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "{runs} queries per provider, graphs {}, load average at the start {}",
+        models.display(),
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!();
     println!("| provider | stage | wall p50 ms | wall p99 ms | CPU ms, all threads (median) |");
     println!("|---|---|---|---|---|");
+    let mut medians = serde_json::Map::new();
     for provider in [Provider::OpenVino, Provider::Cpu] {
         let mut engine = Engine::load(&models, &SessionConfig::with_provider(provider)).unwrap();
         let dim = engine.manifest().descriptor_size;
         let n = 100_000;
         let db = common::unit_vectors(n, dim, 1);
         let ids: Vec<i64> = (1..=n as i64).collect();
-        let mut index = VectorIndex::build(&IndexSpec::exact(), dim, &ids, &db).unwrap();
+        let mut index = VectorIndex::build(&IndexSpec::auto(), dim, &ids, &db).unwrap();
+        let search = format!(
+            "search ({} {}, 100k)",
+            index.spec().factory(),
+            index.spec().search()
+        );
         let mut stages: [Vec<f64>; 6] = Default::default();
         let mut cpu: [Vec<f64>; 6] = Default::default();
         for i in 0..runs {
@@ -204,26 +245,113 @@ fn query() {
             cpu[5].push(1e3 * (clock[5] - clock[0]));
         }
         let (ldr, lpr) = engine.providers();
-        let names = [
-            "decode",
-            "project",
-            "LDR",
-            "LPR",
-            "search (Flat, 100k)",
-            "total",
-        ];
-        for ((name, values), cpu) in names.iter().zip(&stages).zip(&cpu) {
-            println!(
-                "| {} ({}/{}) | {name} | {:.2} | {:.2} | {:.2} |",
-                provider.name(),
-                ldr.map_or("none", |p| p.name()),
-                lpr.name(),
+        let names = ["decode", "project", "LDR", "LPR", search.as_str(), "total"];
+        for (((name, key), values), cpu) in names
+            .iter()
+            .zip(["decode", "project", "ldr", "lpr", "search", "total"])
+            .zip(&stages)
+            .zip(&cpu)
+        {
+            let (p50, p99, cpu) = (
                 percentile(values, 0.5),
                 percentile(values, 0.99),
                 percentile(cpu, 0.5),
             );
+            println!(
+                "| {} ({}/{}) | {name} | {p50:.2} | {p99:.2} | {cpu:.2} |",
+                provider.name(),
+                ldr.map_or("none", |p| p.name()),
+                lpr.name(),
+            );
+            medians.insert(
+                format!("{}/{key}", provider.name()),
+                serde_json::json!({"wall_p50_ms": p50, "wall_p99_ms": p99, "cpu_ms": cpu}),
+            );
         }
     }
+    if let Ok(path) = std::env::var("ITDNET_BENCH_JSON") {
+        std::fs::write(&path, serde_json::to_string_pretty(&medians).unwrap()).unwrap();
+    }
+}
+
+/// Wall and CPU ms per image of the LDR and the LPR at batch sizes 1, 2, 4 and 8 (the
+/// service's inference thread batches across concurrent queries: does it pay?).
+fn batch() {
+    let models =
+        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let scans = common::real_scans();
+    println!(
+        "| provider | graph | batch | wall ms per image (median) | CPU ms per image (median) |"
+    );
+    println!("|---|---|---|---|---|");
+    for provider in [Provider::OpenVino, Provider::Cpu] {
+        let mut engine = Engine::load(&models, &SessionConfig::with_provider(provider)).unwrap();
+        let images: Vec<_> = (0..8)
+            .map(|i| {
+                let bytes = std::fs::read(&scans[i % scans.len()].2).unwrap();
+                let cloud = points::decode(&bytes, Format::KittiBin, Limits::default()).unwrap();
+                engine.projection().project(&cloud)
+            })
+            .collect();
+        for graph in ["LDR", "LPR"] {
+            for size in [1usize, 2, 4, 8] {
+                let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+                for _ in 0..40 {
+                    let (w0, c0) = (Instant::now(), process_cpu());
+                    match graph {
+                        "LDR" => drop(engine.restore(&images[..size]).unwrap()),
+                        _ => drop(engine.describe(&images[..size]).unwrap()),
+                    }
+                    wall.push(1e3 * w0.elapsed().as_secs_f64() / size as f64);
+                    cpu.push(1e3 * (process_cpu() - c0) / size as f64);
+                }
+                println!(
+                    "| {} | {graph} | {size} | {:.2} | {:.2} |",
+                    provider.name(),
+                    percentile(&wall, 0.5),
+                    percentile(&cpu, 0.5)
+                );
+            }
+        }
+    }
+}
+
+/// A service data folder (`itdnet serve --data DIR`) whose map `synthetic` holds `n` scans of
+/// random keys of the shipped graphs' descriptor size under the automatic index: the
+/// service's open-loop figures at that size (benches/open_loop.sh). Its answers are no
+/// places; its search is that of an `n`-scan map.
+fn fill(dir: &Path, n: usize) {
+    let models =
+        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let dim = Manifest::read(&models.join("manifest.json"))
+        .unwrap()
+        .descriptor_size;
+    let start = Instant::now();
+    let mut maps = Maps::create_or_open(&dir.join("maps")).unwrap();
+    maps.ensure_map(
+        "synthetic",
+        &MapSpec {
+            descriptor: "itdnet".into(),
+            dim,
+            index: IndexSpec::auto(),
+        },
+    )
+    .unwrap();
+    let scans: Vec<Scan> = common::unit_vectors(n, dim, 3)
+        .chunks_exact(dim)
+        .enumerate()
+        .map(|(i, key)| common::numbered_scan(i, key.to_vec(), None))
+        .collect();
+    maps.add("synthetic", &scans).unwrap();
+    let index = maps.index_in_use("synthetic").unwrap();
+    maps.close().unwrap();
+    eprintln!(
+        "map 'synthetic' of {n} scans ({} {}) in {}: {:.1?}",
+        index.factory(),
+        index.search(),
+        dir.display(),
+        start.elapsed()
+    );
 }
 
 fn main() {
@@ -232,13 +360,27 @@ fn main() {
         .filter(|a| !a.starts_with('-'))
         .collect();
     let wants = |name: &str| which.is_empty() || which.iter().any(|w| w == name);
+    if which.first().is_some_and(|w| w == "fill") && which.len() != 3 {
+        panic!("fill DIR N");
+    }
     if wants("search") {
         search();
     }
     if wants("query") {
         query();
     }
+    if which.iter().any(|w| w == "batch") {
+        batch();
+    }
     if which.iter().any(|w| w == "hnsw") {
         hnsw();
+    }
+    if let [fill_mode, dir, n] = which.as_slice()
+        && fill_mode == "fill"
+    {
+        fill(
+            Path::new(dir),
+            n.parse().expect("fill DIR N: N is a number of scans"),
+        );
     }
 }

@@ -479,3 +479,33 @@ fn a_store_of_schema_1_gets_its_row_checksums_at_open() {
         .unwrap();
     assert_eq!((version, unchecked), (2, 0));
 }
+
+#[test]
+fn automatic_index_turns_to_ivf_as_the_map_grows_past_the_threshold_and_back_as_it_shrinks() {
+    use itdnet::map::index::EXACT_BELOW;
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    let spec = MapSpec {
+        descriptor: "test".into(),
+        dim: DIM,
+        index: IndexSpec::auto(),
+    };
+    maps.ensure_map("m", &spec).unwrap();
+    let all = scans(0..EXACT_BELOW, 1);
+    maps.add("m", &all[..EXACT_BELOW - 5]).unwrap();
+    assert_eq!(maps.index_in_use("m").unwrap(), IndexSpec::exact());
+    maps.add("m", &all[EXACT_BELOW - 5..]).unwrap();
+    let ivf = maps.index_in_use("m").unwrap();
+    assert_eq!((ivf.factory(), ivf.search()), ("IVF256,Flat", "nprobe=16"));
+    let hit = &maps.search("m", &all[1234].key, 1).unwrap()[0];
+    assert_eq!(hit.place.frame_id, all[1234].place.frame_id);
+    maps.close().unwrap();
+    // Reopened from its snapshot, it is the same IVF; a removal below the threshold
+    // makes it exact again.
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(maps.index_in_use("m").unwrap(), ivf);
+    let gone: Vec<&str> = all[..3].iter().map(|s| s.place.frame_id.as_str()).collect();
+    assert_eq!(maps.remove("m", &gone).unwrap(), 3);
+    assert_eq!(maps.index_in_use("m").unwrap(), IndexSpec::exact());
+    assert_eq!(maps.len("m").unwrap(), EXACT_BELOW - 3);
+}

@@ -156,6 +156,17 @@ async fn maps_crud_uploads_and_scancontext_queries() {
     let r = app.post("/v1/maps", JSON, spec.into()).await;
     assert_eq!(r.status, 201, "{}", r.json());
     assert_eq!(r.json()["index"], "IDMap2,HNSW16");
+    assert_eq!(r.json()["index_in_use"], "IDMap2,HNSW16 efSearch=64");
+    // No index asked: the automatic one, exact while the map is small.
+    let spec = r#"{"id":"plain","descriptor":"scancontext"}"#;
+    let r = app.post("/v1/maps", JSON, spec.into()).await;
+    assert_eq!(
+        (
+            r.json()["index"].as_str(),
+            r.json()["index_in_use"].as_str()
+        ),
+        (Some("auto"), Some("IDMap2,Flat"))
+    );
 
     let r = app.call("GET", "/v1/maps", JSON, Vec::new()).await;
     let ids: Vec<_> = r.json()["maps"]
@@ -164,7 +175,7 @@ async fn maps_crud_uploads_and_scancontext_queries() {
         .iter()
         .map(|m| m["id"].as_str().unwrap().to_owned())
         .collect();
-    assert_eq!(ids, ["hnsw", "town"]);
+    assert_eq!(ids, ["hnsw", "plain", "town"]);
 
     // Five single uploads, then a batch of three; the batch's re-send changes nothing.
     for place in 0..5 {

@@ -75,7 +75,7 @@ async function maps() {
   body.replaceChildren();
   for (const m of list) {
     const row = body.insertRow();
-    [m.id, m.scans, m.descriptor, m.dim, m.index || "Flat"].forEach((v) => cell(row, String(v)));
+    [m.id, m.scans, m.descriptor, m.dim, m.index === "auto" ? `auto (${m.index_in_use})` : m.index].forEach((v) => cell(row, String(v)));
   }
   const choice = $("map-choice");
   const ids = list.map((m) => m.id);

@@ -38,8 +38,9 @@ pub struct BuildArgs {
     /// Keep every N-th scan.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     stride: u32,
-    /// faiss index-factory string: Flat (exact), IVF4096,Flat, HNSW32, ...
-    #[arg(long, default_value = "Flat")]
+    /// faiss index: auto (exact below 20,000 scans, IVF above, chosen by the map's size)
+    /// or a factory string: Flat (exact), IVF4096,Flat, HNSW32, ...
+    #[arg(long, default_value = "auto")]
     index: String,
     /// faiss search parameters, e.g. nprobe=64 or efSearch=128.
     #[arg(long, default_value = "")]

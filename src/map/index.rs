@@ -5,6 +5,12 @@
 //! keeps them in its lists and must not be wrapped (IDMap's remove assumes the inner index
 //! renumbers its vectors as Flat does, which IVF does not). An index that needs training
 //! is trained on the vectors it is built with.
+//!
+//! Or `auto` ([`IndexSpec::auto`]), which chooses by the number of vectors so that nobody
+//! has to know faiss: exact search below [`EXACT_BELOW`] vectors, where streaming them all
+//! takes about a millisecond, and IVF with exact lists above, its list count and nprobe
+//! growing with the size ([`IndexSpec::resolved`]). The map rebuilds an automatic index
+//! whenever its size calls for another one.
 
 use std::path::Path;
 
@@ -21,7 +27,45 @@ pub struct IndexSpec {
     search: String,
 }
 
+/// Below this many vectors an automatic index searches exactly: 20k 256-d keys are 20 MB,
+/// about a millisecond to stream on one core of the development machine (BENCHMARKS.md).
+pub const EXACT_BELOW: usize = 20_000;
+
+const AUTO: &str = "auto";
+
 impl IndexSpec {
+    /// The index chosen by the map's size ([`IndexSpec::resolved`]).
+    pub fn auto() -> Self {
+        Self {
+            factory: AUTO.into(),
+            search: String::new(),
+        }
+    }
+
+    /// Whether this is [`IndexSpec::auto`].
+    pub fn is_auto(&self) -> bool {
+        self.factory == AUTO
+    }
+
+    /// The index an automatic spec chooses for `n` vectors; any other spec is itself.
+    /// Exact below [`EXACT_BELOW`]; above, `IVF<lists>,Flat` with lists the largest power of
+    /// two at most 2 sqrt(n) (512 at 100k, 1024 at 1M: faiss trains each list on 39 or
+    /// more vectors) and nprobe a sixteenth of them, the share that found exact search's
+    /// top-1 in every revisit query over 1M (BENCHMARKS.md, "Map").
+    pub fn resolved(&self, n: usize) -> Self {
+        if !self.is_auto() {
+            return self.clone();
+        }
+        if n < EXACT_BELOW {
+            return Self::exact();
+        }
+        let lists = 1usize << (2.0 * (n as f64).sqrt()).log2().floor() as u32;
+        Self {
+            factory: format!("IVF{lists},Flat"),
+            search: format!("nprobe={}", lists / 16),
+        }
+    }
+
     /// Exact search: `IDMap2,Flat`.
     pub fn exact() -> Self {
         Self {
@@ -35,6 +79,14 @@ impl IndexSpec {
     /// when a parameter does not parse (faiss checks the factory string when it builds).
     pub fn new(factory: &str, search: &str) -> std::result::Result<Self, String> {
         let factory = factory.trim();
+        if factory == AUTO {
+            return match search.trim() {
+                "" => Ok(Self::auto()),
+                s => Err(format!(
+                    "search parameters '{s}' with the automatic index, which sets its own"
+                )),
+            };
+        }
         let keeps_ids = factory.starts_with("IDMap") || factory.contains("IVF");
         let factory = if keeps_ids {
             factory.to_owned()
@@ -78,33 +130,50 @@ impl IndexSpec {
 /// A faiss index over L2 distance whose vector ids are the store's row ids.
 pub struct VectorIndex {
     inner: IndexImpl,
+    /// What it was built as: never [`IndexSpec::auto`], which resolves to one.
+    spec: IndexSpec,
 }
 
 impl VectorIndex {
     /// Builds an index of `dim`-long vectors (row-major in `vectors`, one per id),
-    /// training it on them first when it needs training and they are not empty.
+    /// training it on them first when it needs training and they are not empty. An
+    /// automatic spec builds the index it chooses for `ids.len()` vectors.
     pub fn build(spec: &IndexSpec, dim: usize, ids: &[i64], vectors: &[f32]) -> Result<Self> {
+        let spec = spec.resolved(ids.len());
         let dim = u32::try_from(dim).map_err(|_| Error::IndexDescription)?;
         let mut index = Self {
             inner: faiss::index_factory(dim, &spec.factory, MetricType::L2)?,
+            spec,
         };
         if !index.inner.is_trained() && !vectors.is_empty() {
             index.inner.train(vectors)?;
         }
-        index.set_search_parameters(spec)?;
+        index.apply_search_parameters()?;
         if !ids.is_empty() {
             index.add(ids, vectors)?;
         }
         Ok(index)
     }
 
-    /// Reads an index written by [`VectorIndex::write`] and sets the search parameters.
+    /// Reads an index written by [`VectorIndex::write`] and sets the search parameters
+    /// (an automatic spec's, for the number of vectors read).
     pub fn read(path: &Path, spec: &IndexSpec) -> Result<Self> {
-        let mut index = Self {
-            inner: faiss::read_index(path.to_str().ok_or(Error::BadFilePath)?)?,
-        };
-        index.set_search_parameters(spec)?;
+        let inner = faiss::read_index(path.to_str().ok_or(Error::BadFilePath)?)?;
+        let spec = spec.resolved(inner.ntotal() as usize);
+        let mut index = Self { inner, spec };
+        index.apply_search_parameters()?;
         Ok(index)
+    }
+
+    /// The index it is, an automatic spec resolved.
+    pub fn spec(&self) -> &IndexSpec {
+        &self.spec
+    }
+
+    /// Whether an index of `spec` holding `n` vectors would be another one than this:
+    /// an automatic index outgrown (or shrunk past a threshold).
+    pub fn needs_rebuild(&self, spec: &IndexSpec, n: usize) -> bool {
+        spec.resolved(n) != self.spec
     }
 
     /// Writes the index to one file.
@@ -112,10 +181,18 @@ impl VectorIndex {
         faiss::write_index(&self.inner, path.to_str().ok_or(Error::BadFilePath)?)
     }
 
-    /// Sets the spec's search parameters (nprobe, efSearch) on the index; those it does
-    /// not name keep their values.
+    /// Sets the search parameters of a spec of the same index (nprobe, efSearch: a
+    /// benchmark's sweep); those it does not name keep their values.
     pub fn set_search_parameters(&mut self, spec: &IndexSpec) -> Result<()> {
-        let parameters = spec.parameters().map_err(|_| Error::ParameterName)?;
+        if spec.factory != self.spec.factory {
+            return Err(Error::IndexDescription);
+        }
+        self.spec = spec.clone();
+        self.apply_search_parameters()
+    }
+
+    fn apply_search_parameters(&mut self) -> Result<()> {
+        let parameters = self.spec.parameters().map_err(|_| Error::ParameterName)?;
         if parameters.is_empty() {
             return Ok(());
         }
@@ -191,6 +268,46 @@ mod tests {
             IndexSpec::new("IVF16,Flat", "nprobe=4").unwrap().factory(),
             "IVF16,Flat"
         );
+    }
+
+    #[test]
+    fn automatic_index_is_exact_when_small_and_ivf_growing_with_the_size_above() {
+        let auto = IndexSpec::new("auto", "").unwrap();
+        assert!(auto.is_auto());
+        assert_eq!(auto.resolved(0), IndexSpec::exact());
+        assert_eq!(auto.resolved(EXACT_BELOW - 1), IndexSpec::exact());
+        let at = |n| {
+            let spec = auto.resolved(n);
+            (spec.factory().to_owned(), spec.search().to_owned())
+        };
+        assert_eq!(at(EXACT_BELOW), ("IVF256,Flat".into(), "nprobe=16".into()));
+        assert_eq!(at(100_000), ("IVF512,Flat".into(), "nprobe=32".into()));
+        assert_eq!(at(1_000_000), ("IVF1024,Flat".into(), "nprobe=64".into()));
+        let flat = IndexSpec::new("Flat", "").unwrap();
+        assert_eq!(flat.resolved(1_000_000), flat);
+        assert!(IndexSpec::new("auto", "nprobe=3").is_err());
+    }
+
+    #[test]
+    fn automatic_index_builds_what_its_size_calls_for_and_says_when_it_is_outgrown() {
+        let auto = IndexSpec::auto();
+        let data = vectors(EXACT_BELOW, 8);
+        let ids: Vec<i64> = (1..=EXACT_BELOW as i64).collect();
+        let n = EXACT_BELOW - 10;
+        let small = VectorIndex::build(&auto, 8, &ids[..n], &data[..8 * n]).unwrap();
+        assert_eq!(small.spec(), &IndexSpec::exact());
+        assert!(!small.needs_rebuild(&auto, n + 9));
+        assert!(small.needs_rebuild(&auto, EXACT_BELOW));
+        let mut large = VectorIndex::build(&auto, 8, &ids, &data).unwrap();
+        assert_eq!(large.spec().factory(), "IVF256,Flat");
+        assert_eq!(
+            large.search(&data[8 * 99..8 * 100], 1).unwrap()[0],
+            (100, 0.0)
+        );
+        let dir = tempfile::tempdir().unwrap();
+        large.write(&dir.path().join("ivf.faiss")).unwrap();
+        let read = VectorIndex::read(&dir.path().join("ivf.faiss"), &auto).unwrap();
+        assert_eq!(read.spec(), large.spec());
     }
 
     #[test]

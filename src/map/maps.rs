@@ -6,7 +6,7 @@ use std::path::Path;
 
 use rusqlite::Transaction;
 
-use super::index::VectorIndex;
+use super::index::{IndexSpec, VectorIndex};
 use super::snapshot::Snapshots;
 use super::store::{MapRow, Store};
 use super::{Hit, MapError, MapSpec, Place, Scan};
@@ -110,14 +110,21 @@ impl Maps {
         Ok(&self.get(name)?.row.spec)
     }
 
+    /// The index a map searches now: its spec, an automatic one resolved for its size.
+    pub fn index_in_use(&self, name: &str) -> Result<IndexSpec, MapError> {
+        Ok(self.index(name)?.spec().clone())
+    }
+
     /// The number of scans a map holds.
     pub fn len(&self, name: &str) -> Result<usize, MapError> {
-        let map = self.get(name)?;
-        let index = map
+        Ok(self.index(name)?.len())
+    }
+
+    fn index(&self, name: &str) -> Result<&VectorIndex, MapError> {
+        self.get(name)?
             .index
             .as_ref()
-            .map_err(|reason| unavailable(name, reason))?;
-        Ok(index.len())
+            .map_err(|reason| unavailable(name, reason))
     }
 
     /// Up to `limit` places of a map in the order they were added, after the scan whose
@@ -283,7 +290,10 @@ impl Maps {
             return Ok(reports);
         }
         let version = store.bump_version(map.row.id)?;
-        let changed = if index.is_trained() {
+        // An automatic index that this add outgrows is rebuilt as the bigger one it calls
+        // for (a second or so at 100k: it happens when the size passes a threshold).
+        let grown = index.needs_rebuild(&map.row.spec.index, index.len() + ids.len());
+        let changed = if index.is_trained() && !grown {
             index.add(&ids, &keys).map_err(index_error(name, "add"))
         } else {
             rebuild(store, &map.row).map(|fresh| *index = fresh)
@@ -308,9 +318,12 @@ impl Maps {
         }
         let version = store.bump_version(map.row.id)?;
         // HNSW cannot remove, and a partial removal cannot be trusted: rebuild from the
-        // store as this transaction leaves it.
+        // store as this transaction leaves it; so too an automatic index shrunk past a
+        // threshold, so that it is always the one its size calls for.
         let changed = match index.remove(&ids) {
-            Ok(n) if n == ids.len() => Ok(()),
+            Ok(n) if n == ids.len() && !index.needs_rebuild(&map.row.spec.index, index.len()) => {
+                Ok(())
+            }
             _ => rebuild(store, &map.row).map(|fresh| *index = fresh),
         };
         commit(store, map, tx, version, changed)?;

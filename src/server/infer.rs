@@ -215,14 +215,15 @@ fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {
         .flat_map(|j| j.images.iter().cloned())
         .collect();
     let ran_ldr = !to_restore.is_empty();
-    // The LDR runs image by image: batched it was slower per image on this machine
-    // (ORT CPU provider, 2 threads, small preset at 64 x 1024: 155 ms for one image,
-    // 177 ms per image in a batch of 4, 200 in a batch of 8), while the LPR gains from
-    // batches (83, 76, 75 ms per image): BENCHMARKS.md, "Service".
-    let mut restored_images = Vec::with_capacity(to_restore.len());
-    for image in to_restore.chunks(1) {
-        restored_images.extend(engine.restore(image).map_err(fail)?);
-    }
+    // The LDR runs on the whole batch, as the LPR does: with the shipped 64 x 256 graphs and
+    // OpenVINO, 3.98 ms an image alone, 3.34 in a batch of 4 and 3.21 in one of 8
+    // (`cargo bench --bench engine -- batch`, BENCHMARKS.md, "A 10 ms answer"). (The
+    // 64 x 1024 graphs before them on the CPU provider were slower per image batched.)
+    let restored_images = if ran_ldr {
+        engine.restore(&to_restore).map_err(fail)?
+    } else {
+        Vec::new()
+    };
     let mut restored = restored_images.into_iter();
     let ldr_ms = ms_since(started);
 

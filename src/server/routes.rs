@@ -118,16 +118,22 @@ pub struct MapInfo {
     descriptor: String,
     dim: usize,
     index: String,
+    /// The faiss index searched now, with its search parameters: `auto`'s choice.
+    index_in_use: String,
     scans: usize,
 }
 
 fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
     let spec = maps.spec(id)?;
+    let in_use = maps.index_in_use(id)?;
     Ok(MapInfo {
         id: id.to_owned(),
         descriptor: spec.descriptor.clone(),
         dim: spec.dim,
         index: spec.index.factory().to_owned(),
+        index_in_use: format!("{} {}", in_use.factory(), in_use.search())
+            .trim_end()
+            .to_owned(),
         scans: maps.len(id)?,
     })
 }
@@ -326,7 +332,7 @@ fn itdnet() -> Kind {
 fn index_spec(requested: Option<&str>) -> Result<IndexSpec, ApiError> {
     let refuse = |why: &str| {
         ApiError::unprocessable(format!(
-            "index '{}': {why} (accepted: Flat, HNSW<M> with M 4..=128, IVF<n>,Flat with n 1..=65536)",
+            "index '{}': {why} (accepted: auto, Flat, HNSW<M> with M 4..=128, IVF<n>,Flat with n 1..=65536)",
             requested.unwrap_or("")
         ))
         .with_field("index")
@@ -335,7 +341,8 @@ fn index_spec(requested: Option<&str>) -> Result<IndexSpec, ApiError> {
         s.parse::<u32>().ok().filter(|n| range.contains(n))
     };
     let (factory, search) = match requested.map(str::trim) {
-        None | Some("Flat") | Some("IDMap2,Flat") => ("Flat".to_owned(), String::new()),
+        None | Some("auto") => return Ok(IndexSpec::auto()),
+        Some("Flat") | Some("IDMap2,Flat") => ("Flat".to_owned(), String::new()),
         Some(s) if s.starts_with("HNSW") => match number(&s[4..], 4..=128) {
             Some(m) => (format!("HNSW{m}"), "efSearch=64".to_owned()),
             None => return Err(refuse("M out of range")),

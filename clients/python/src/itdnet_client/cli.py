@@ -33,7 +33,7 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("map")
     c.add_argument("source", type=Path, help="SEQ folder (velodyne/, poses.txt, calib.txt) or a bag")
     c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
-    c.add_argument("--index", help="faiss index of a new map (Flat by default)")
+    c.add_argument("--index", help="faiss index of a new map (auto by default: chosen by its size)")
     c.add_argument("--batch", type=int, default=16, help="scans per upload")
     c.add_argument("--state", type=Path, help="acknowledged frame ids (default: .itdnet-push-MAP.txt)")
     c.add_argument("--points-topic", help="bag: the PointCloud2 topic (default: the only one)")

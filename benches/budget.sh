@@ -38,12 +38,12 @@ EOF
 out=$runs/joined.json
 if [ "$record" = --record ]; then
     python3 - "$out" "$models" "$load" benches/budget.json <<'EOF'
-import json, sys
+import json, os, sys
 medians, models, load, path = json.load(open(sys.argv[1])), sys.argv[2], sys.argv[3], sys.argv[4]
 cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
 manifest = json.load(open(f"{models}/manifest.json"))
 graphs = {name: g["sha256"] for name, g in manifest["graphs"].items() if g}
-record = {"machine": f"{cpu}, {len(open('/proc/cpuinfo').read().split('processor')) - 1} vCPUs",
+record = {"machine": f"{cpu}, {os.cpu_count()} vCPUs",
           "load_average": float(load), "graphs": graphs, "stages": medians}
 json.dump(record, open(path, "w"), indent=2)
 print(f"recorded in {path}")

@@ -116,14 +116,17 @@ fn search() {
             let spec = IndexSpec::new(factory, "").unwrap();
             let mut index = VectorIndex::build(&spec, dim, &ids, &db).unwrap();
             let (cpu, wall, r1) = time_searches(&mut index, &queries, &truth);
-            let built = index.spec();
             println!(
-                "| {} {} | {dim} | {cpu:.2} | {wall:.2} | {r1:.3} |",
-                built.factory(),
-                built.search()
+                "| {} | {dim} | {cpu:.2} | {wall:.2} | {r1:.3} |",
+                index.spec()
             );
         }
     }
+}
+
+/// The graphs' folder: `ITDNET_BENCH_MODELS`, or the shipped `onnx`.
+fn models() -> PathBuf {
+    PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()))
 }
 
 /// The process's resident memory (VmRSS), KiB.
@@ -180,8 +183,7 @@ fn hnsw() {
 }
 
 fn query() {
-    let models =
-        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let models = models();
     let runs: usize = std::env::var("ITDNET_BENCH_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -210,11 +212,7 @@ fn query() {
         let db = common::unit_vectors(n, dim, 1);
         let ids: Vec<i64> = (1..=n as i64).collect();
         let mut index = VectorIndex::build(&IndexSpec::auto(), dim, &ids, &db).unwrap();
-        let search = format!(
-            "search ({} {}, 100k)",
-            index.spec().factory(),
-            index.spec().search()
-        );
+        let search = format!("search ({}, 100k)", index.spec());
         let mut stages: [Vec<f64>; 6] = Default::default();
         let mut cpu: [Vec<f64>; 6] = Default::default();
         for i in 0..runs {
@@ -277,8 +275,7 @@ fn query() {
 /// Wall and CPU ms per image of the LDR and the LPR at batch sizes 1, 2, 4 and 8 (the
 /// service's inference thread batches across concurrent queries: does it pay?).
 fn batch() {
-    let models =
-        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let models = models();
     let scans = common::real_scans();
     println!(
         "| provider | graph | batch | wall ms per image (median) | CPU ms per image (median) |"
@@ -321,8 +318,7 @@ fn batch() {
 /// service's open-loop figures at that size (benches/open_loop.sh). Its answers are no
 /// places; its search is that of an `n`-scan map.
 fn fill(dir: &Path, n: usize) {
-    let models =
-        PathBuf::from(std::env::var("ITDNET_BENCH_MODELS").unwrap_or_else(|_| "onnx".into()));
+    let models = models();
     let dim = Manifest::read(&models.join("manifest.json"))
         .unwrap()
         .descriptor_size;
@@ -346,9 +342,7 @@ fn fill(dir: &Path, n: usize) {
     let index = maps.index_in_use("synthetic").unwrap();
     maps.close().unwrap();
     eprintln!(
-        "map 'synthetic' of {n} scans ({} {}) in {}: {:.1?}",
-        index.factory(),
-        index.search(),
+        "map 'synthetic' of {n} scans ({index}) in {}: {:.1?}",
         dir.display(),
         start.elapsed()
     );
@@ -359,10 +353,17 @@ fn main() {
         .skip(1)
         .filter(|a| !a.starts_with('-'))
         .collect();
-    let wants = |name: &str| which.is_empty() || which.iter().any(|w| w == name);
-    if which.first().is_some_and(|w| w == "fill") && which.len() != 3 {
-        panic!("fill DIR N");
+    if which.first().is_some_and(|w| w == "fill") {
+        let [_, dir, n] = which.as_slice() else {
+            panic!("fill DIR N");
+        };
+        fill(
+            Path::new(dir),
+            n.parse().expect("fill DIR N: N is a number of scans"),
+        );
+        return;
     }
+    let wants = |name: &str| which.is_empty() || which.iter().any(|w| w == name);
     if wants("search") {
         search();
     }
@@ -374,13 +375,5 @@ fn main() {
     }
     if which.iter().any(|w| w == "hnsw") {
         hnsw();
-    }
-    if let [fill_mode, dir, n] = which.as_slice()
-        && fill_mode == "fill"
-    {
-        fill(
-            Path::new(dir),
-            n.parse().expect("fill DIR N: N is a number of scans"),
-        );
     }
 }

@@ -127,6 +127,17 @@ impl IndexSpec {
     }
 }
 
+/// `IVF512,Flat nprobe=32`: the factory string, then the search parameters if any.
+impl std::fmt::Display for IndexSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.factory)?;
+        if !self.search.is_empty() {
+            write!(f, " {}", self.search)?;
+        }
+        Ok(())
+    }
+}
+
 /// A faiss index over L2 distance whose vector ids are the store's row ids.
 pub struct VectorIndex {
     inner: IndexImpl,

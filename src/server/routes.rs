@@ -131,9 +131,7 @@ fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
         descriptor: spec.descriptor.clone(),
         dim: spec.dim,
         index: spec.index.factory().to_owned(),
-        index_in_use: format!("{} {}", in_use.factory(), in_use.search())
-            .trim_end()
-            .to_owned(),
+        index_in_use: in_use.to_string(),
         scans: maps.len(id)?,
     })
 }

@@ -346,6 +346,16 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
         };
         let op = &ops[c.below(ops.len())];
         ensure_maps();
+        if op.method == "POST" && op.path.ends_with("/scans") {
+            // The contract's example frame id, free again, so that an upload under it can
+            // succeed (the frame-id operations below upload it; a second upload is a 409).
+            for id in MAPS {
+                server.call(
+                    Request::new("DELETE", &format!("/v1/maps/{id}/scans/07%2F000000"))
+                        .key(&writer),
+                );
+            }
+        }
         if op.path.contains("{frame_id}") {
             // The scan the contract's example names, so that reading or deleting it can succeed;
             // its answer is not checked (a fuzzed upload may hold that frame id with other

@@ -10,7 +10,9 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::{Describe, DescribeError, Rank};
+use super::fused::SHORTLIST;
+use super::grid::Grid;
+use super::{Comparison, Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::lidar::projection::RangeImage;
 use crate::model::engine::{Engine, EngineError};
@@ -31,11 +33,14 @@ pub fn euclidean(index_distance: f32) -> f32 {
 }
 
 /// How ITDNet descriptors rank, apart from the graphs: the map index's order, on the
-/// euclidean distance of the manifest's threshold.
-#[derive(Clone, Copy, Debug)]
+/// euclidean distance of the manifest's threshold; where the graphs emit a grid, the
+/// index's [`SHORTLIST`] nearest re-ranked by the grids' distance (the threshold's scale
+/// then).
+#[derive(Clone, Debug)]
 pub struct Ranking {
     threshold: f32,
     precision: Option<f32>,
+    grid: Option<Grid>,
 }
 
 impl Ranking {
@@ -44,6 +49,7 @@ impl Ranking {
         Self {
             threshold: manifest.match_threshold,
             precision: manifest.match_precision,
+            grid: Grid::of(manifest),
         }
     }
 }
@@ -63,6 +69,21 @@ impl Rank for Ranking {
 
     fn threshold_precision(&self) -> Option<f32> {
         self.precision
+    }
+
+    fn key(&self, descriptor: &[f32]) -> Vec<f32> {
+        match &self.grid {
+            Some(grid) => grid.key(descriptor).to_vec(),
+            None => descriptor.to_vec(),
+        }
+    }
+
+    fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
+        self.grid.as_ref().map(|g| g.distance(query, candidate))
+    }
+
+    fn rerank_depth(&self) -> usize {
+        if self.grid.is_some() { SHORTLIST } else { 0 }
     }
 }
 
@@ -104,6 +125,11 @@ impl Itdnet {
     /// SSIM).
     pub fn engine_mut(&mut self) -> &mut Engine {
         &mut self.engine
+    }
+
+    /// How its descriptors rank.
+    pub fn ranking(&self) -> &Ranking {
+        &self.ranking
     }
 
     /// The engine.
@@ -165,11 +191,27 @@ impl Rank for Itdnet {
     fn threshold_precision(&self) -> Option<f32> {
         self.ranking.threshold_precision()
     }
+
+    fn key(&self, descriptor: &[f32]) -> Vec<f32> {
+        self.ranking.key(descriptor)
+    }
+
+    fn compare(&self, query: &[f32], candidate: &[f32]) -> Option<Comparison> {
+        self.ranking.compare(query, candidate)
+    }
+
+    fn rerank_depth(&self) -> usize {
+        self.ranking.rerank_depth()
+    }
 }
 
 impl Describe for Itdnet {
     fn dim(&self) -> usize {
         self.engine.manifest().descriptor_size
+    }
+
+    fn key_dim(&self) -> usize {
+        self.engine.manifest().key_size()
     }
 
     fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {

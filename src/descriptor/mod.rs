@@ -6,6 +6,7 @@
 //! with, and [`by_name`] gives it back for querying.
 
 pub mod fused;
+pub mod grid;
 pub mod itdnet;
 pub mod scancontext;
 
@@ -207,9 +208,11 @@ impl Kind {
         })
     }
 
-    /// The length of the keys its map indexes.
+    /// The length of the keys its map indexes: the learned descriptor without its grid,
+    /// the fused one's whole learned row, Scan Context's ring key.
     pub fn key_dim(self, manifest: Option<&Manifest>) -> Result<usize, DescribeError> {
         Ok(match self.graphs(manifest)? {
+            Some(m) if self == Kind::Itdnet => m.key_size(),
             Some(m) if self.is_learned() => m.descriptor_size,
             _ => scancontext::ScanContext::default().key_dim(),
         })

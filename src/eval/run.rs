@@ -16,7 +16,7 @@ use super::ssim::{self, SsimSum};
 use crate::descriptor::fused::{self, Fusion};
 use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
-use crate::descriptor::{Describe, DescribeError, DescriptorOptions};
+use crate::descriptor::{Describe, DescribeError, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::progress::{Progress, Report};
 
@@ -477,17 +477,28 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
     let depth = metrics::depth(protocol.database, options.curve);
     let t = Instant::now();
     let ranking = match &describer {
-        Describer::Learned(_, None) => metrics::rank(&queries, &database, &protocol, depth),
-        Describer::Learned(_, Some(fusion)) => {
-            let shortlist = metrics::rank_by(&protocol, depth.max(fused::SHORTLIST), |q, m| {
-                metrics::euclidean(
-                    fusion.learned_part(&queries[q]),
-                    fusion.learned_part(&database[m]),
-                )
-            });
-            metrics::rerank(shortlist, depth, |q, m| {
-                f64::from(fusion.distance(&queries[q], &database[m]).distance)
-            })
+        Describer::Learned(net, fusion) => {
+            // As a map ranks: the index's order of the keys, its nearest re-ranked by the
+            // exact comparison where there is one (a grid, or the fusion with Scan Context).
+            let ranker: &(dyn Rank + Sync) = match fusion {
+                Some(fusion) => fusion,
+                None => net.ranking(),
+            };
+            match ranker.rerank_depth() {
+                0 => metrics::rank(&queries, &database, &protocol, depth),
+                shortlist => {
+                    let keys = |rows: &[Vec<f32>]| rows.iter().map(|r| ranker.key(r)).collect();
+                    let (query_keys, database_keys): (Vec<_>, Vec<_>) =
+                        (keys(&queries), keys(&database));
+                    let nearest =
+                        metrics::rank(&query_keys, &database_keys, &protocol, depth.max(shortlist));
+                    metrics::rerank(nearest, depth, |q, m| {
+                        ranker
+                            .compare(&queries[q], &database[m])
+                            .map_or(f64::INFINITY, |c| f64::from(c.distance))
+                    })
+                }
+            }
         }
         Describer::ScanContext(sc) => metrics::rank_by(&protocol, depth, |q, m| {
             f64::from(sc.distance(&queries[q], &database[m]).distance)

@@ -61,6 +61,15 @@ pub struct Graphs {
     pub lpr: GraphSpec,
 }
 
+/// The shape of a learned grid: `features` rows of `sectors` values, row-major.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GridSpec {
+    /// Features per sector.
+    pub features: usize,
+    /// Azimuth sectors (the circular axis).
+    pub sectors: usize,
+}
+
 /// The parsed manifest.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -72,8 +81,12 @@ pub struct Manifest {
     pub projection: Projection,
     /// The graphs.
     pub graphs: Graphs,
-    /// Descriptor length.
+    /// Length of the LPR's output row: the descriptor, then the grid where there is one.
     pub descriptor_size: usize,
+    /// The learned bird's-eye grid that ends the row (`descriptor::grid`), when the LPR
+    /// has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<GridSpec>,
     /// How descriptors are compared; the service reads `euclidean` only.
     pub distance: String,
     /// Largest descriptor distance still called a match.
@@ -152,6 +165,16 @@ impl Manifest {
                 "descriptor_size must be positive and match_threshold finite".into(),
             ));
         }
+        if let Some(grid) = manifest.grid
+            && (grid.features == 0
+                || grid.sectors == 0
+                || grid.features * grid.sectors >= manifest.descriptor_size)
+        {
+            return Err(mismatch(format!(
+                "a grid of {} x {} does not fit a {}-long row after a descriptor",
+                grid.features, grid.sectors, manifest.descriptor_size
+            )));
+        }
         if manifest.distance != "euclidean" {
             return Err(mismatch(format!(
                 "distance '{}' where this build compares euclidean distances",
@@ -178,6 +201,11 @@ impl Manifest {
             }
         }
         Ok(manifest)
+    }
+
+    /// The descriptor's length: the row less the grid.
+    pub fn key_size(&self) -> usize {
+        self.descriptor_size - self.grid.map_or(0, |g| g.features * g.sectors)
     }
 
     /// The projection the graphs were trained with.
@@ -251,11 +279,25 @@ mod tests {
     }
 
     #[test]
+    fn a_grid_ends_the_row_after_the_key_and_one_that_does_not_fit_is_refused() {
+        let mut json: serde_json::Value = serde_json::from_str(&manifest_json(1, 64)).unwrap();
+        json["grid"] = serde_json::json!({"features": 3, "sectors": 64});
+        let (_dir, path) = write(&json.to_string());
+        let manifest = Manifest::read(&path).unwrap();
+        assert_eq!(manifest.key_size(), 256 - 3 * 64);
+        json["grid"] = serde_json::json!({"features": 4, "sectors": 64});
+        let (_dir, path) = write(&json.to_string());
+        let err = Manifest::read(&path).unwrap_err().to_string();
+        assert!(err.contains("a grid of 4 x 64 does not fit a 256-long row"), "{err}");
+    }
+
+    #[test]
     fn valid_manifest_gives_its_projection() {
         let (_dir, path) = write(&manifest_json(1, 64));
         let manifest = Manifest::read(&path).unwrap();
         assert_eq!(manifest.projection(), Projection::hdl64());
         assert_eq!(manifest.descriptor_size, 256);
+        assert_eq!(manifest.key_size(), 256);
         assert_eq!(manifest.graphs.lpr.output.name, "descriptor");
     }
 

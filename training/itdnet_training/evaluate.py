@@ -32,6 +32,11 @@ def main() -> None:
     parser.add_argument("--weather", required=True, type=Path, help="the weather twin's output root")
     parser.add_argument("--sequences", default="00,07", help="held-out sequences")
     parser.add_argument("--kinds", default="snow,fog,rain", help="weathers")
+    parser.add_argument(
+        "--trees",
+        default="test/{kind}_mixed",
+        help="a weather's tree under --weather ({kind}_moderate for `itdnet weather --severity moderate`)",
+    )
     parser.add_argument("--cache", default="", help="range-image cache folder (train.py's --cache)")
     parser.add_argument(
         "--exclude_recent",
@@ -47,7 +52,7 @@ def main() -> None:
         images = ImageCache(projection_of(config), args.cache)
         for sequence in args.sequences.split(","):
             for kind in args.kinds.split(","):
-                degraded = args.weather / "test" / f"{kind}_mixed"
+                degraded = args.weather / args.trees.format(kind=kind)
                 split = Split(
                     open_sequence(config.dataset, args.clean, sequence),
                     open_sequence(config.dataset, degraded, sequence),

@@ -147,9 +147,24 @@ def latency(path: Path, image: np.ndarray, provider: str, runs: int = 50, thread
     }
 
 
+class Served(nn.Module):
+    """The LPR as the service runs it: one row per image, the descriptor followed, where the
+    LPR has a bird's-eye grid, by the grid (features x sectors, row-major), which the
+    service compares over shifts to re-rank its shortlist (the manifest's "grid")."""
+
+    def __init__(self, lpr: nn.Module) -> None:
+        super().__init__()
+        self.lpr = lpr
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        descriptor, grid = self.lpr(image, grid=True)
+        return descriptor if grid is None else torch.cat([descriptor, grid.flatten(1)], dim=1)
+
+
 def graphs_of(ldr: nn.Module | None, lpr: nn.Module) -> dict[str, nn.Module]:
-    """The graphs an export writes, by name: no LDR from a direct-mode run."""
-    return {"ldr": ldr, "lpr": lpr} if ldr is not None else {"lpr": lpr}
+    """The graphs an export writes, by name, as they run (the LPR `Served`): no LDR from a
+    direct-mode run."""
+    return {"ldr": ldr, "lpr": Served(lpr)} if ldr is not None else {"lpr": Served(lpr)}
 
 
 def sha256(path: Path) -> str:
@@ -185,8 +200,11 @@ def export(
     (out / "ldr.onnx").unlink(missing_ok=True)  # no stale LDR beside an LPR-only export
     for name, model in models.items():
         export_graph(model, images, paths[name], OUTPUTS[name])
+    with torch.no_grad():
+        _, grid = lpr(images, grid=True)
     size = lpr.config.descriptor_size
-    shapes = {"ldr": ["batch", 2, h, w], "lpr": ["batch", size]}
+    served_size = size + (0 if grid is None else grid[0].numel())
+    shapes = {"ldr": ["batch", 2, h, w], "lpr": ["batch", served_size]}
     manifest = {
         "format": MANIFEST_FORMAT,
         "preset": preset_name,
@@ -200,14 +218,16 @@ def export(
             }
             for name in models
         },
-        "descriptor_size": size,
+        # The service's row: the descriptor, then the grid where there is one.
+        "descriptor_size": served_size,
+        "grid": None if grid is None else {"features": grid.shape[1], "sectors": grid.shape[2]},
         "distance": "euclidean",
         "match_threshold": threshold,
         "match_precision": precision,
-        "config": {name: dataclasses.asdict(model.config) for name, model in models.items()},
+        "config": {n: dataclasses.asdict(m.config) for n, m in (("ldr", ldr), ("lpr", lpr)) if m is not None},
         "training": training,
         "validation": validation,
-        "parity": check_parity(ldr, lpr, paths, images),
+        "parity": check_parity(ldr, models["lpr"], paths, images),
     }
     text = json.dumps(manifest, indent=2, allow_nan=False) + "\n"
     (out / "manifest.json").write_text(text)

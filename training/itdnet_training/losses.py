@@ -38,7 +38,7 @@ def triplet_loss(
 
 
 def multi_similarity_loss(
-    descriptors: torch.Tensor,
+    similarity: torch.Tensor,
     positive: torch.Tensor,
     negative: torch.Tensor,
     alpha: float = 2.0,
@@ -46,7 +46,8 @@ def multi_similarity_loss(
     base: float = 0.5,
     epsilon: float = 0.1,
 ) -> torch.Tensor:
-    """Multi-similarity loss (Wang et al., CVPR 2019) on the cosines of unit descriptors.
+    """Multi-similarity loss (Wang et al., CVPR 2019) on a batch's (V, V) similarities: the
+    cosines of unit descriptors, or any similarity on their scale (`shift_similarity`).
 
     Every pair of the batch takes part, weighted by how hard it is: a negative counts when
     it is more similar than the view's least similar positive minus `epsilon`, a positive
@@ -56,7 +57,7 @@ def multi_similarity_loss(
     that have both. Unlike triplets of random negatives, no pair is too easy to count until
     it is farther than every confusable one.
     """
-    s = descriptors @ descriptors.T
+    s = similarity
     least_positive = torch.where(positive, s, torch.full_like(s, torch.inf)).amin(dim=1, keepdim=True)
     most_negative = torch.where(negative, s, torch.full_like(s, -torch.inf)).amax(dim=1, keepdim=True)
     kept_negative = negative & (s + epsilon > least_positive)

@@ -5,6 +5,10 @@ match (`eligible`: in one sequence only frames more than `exclude_recent` earlie
 runs, all), by Euclidean distance, ties going to the lower database index. A query
 *counts* when one of its eligible frames lies within the radius (a true match).
 
+With grids (an LPR whose bird's-eye branch emits one, `BEVConfig.grid`), the descriptors'
+SHORTLIST nearest are re-ranked by the grids' distance at their best circular shift, as the
+service ranks them.
+
 - R@N: share of counted queries with a true match among their N nearest.
 - R@1%: R@N with N = ceil(1 % of the database size).
 - F1max: the best F1 over thresholds on the top-1 distance, with OverlapTransformer's rules
@@ -23,6 +27,10 @@ import math
 import numpy as np
 import torch
 from torch.nn import functional as F
+
+from .models.bev import shift_similarity
+
+SHORTLIST = 100  # the descriptor's nearest a grid re-ranks (the service's, src/descriptor/fused.rs)
 
 
 def protocol(
@@ -66,6 +74,26 @@ def rank(
     order = np.argsort(distances, axis=1, kind="stable")[:, :k]
     nearest = np.take_along_axis(distances, order, axis=1)
     return np.where(np.isfinite(nearest), order, -1), nearest
+
+
+def reranked(
+    indices: np.ndarray, query_grids: np.ndarray, database_grids: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """A shortlist (Q, n) of database indices (-1 past the eligible ones) re-ranked by the
+    Euclidean distance of unit grids at their best shift, sqrt(2 - 2 shift_similarity),
+    ties to the shortlist's order: the first k (indices, distances)."""
+    order, near = np.full((len(indices), k), -1), np.full((len(indices), k), np.inf)
+    database = torch.from_numpy(np.asarray(database_grids, dtype=np.float32))
+    for q, candidates in enumerate(indices):
+        candidates = candidates[candidates >= 0]
+        if not len(candidates):
+            continue
+        query = torch.from_numpy(np.asarray(query_grids[q : q + 1], dtype=np.float32))
+        s = shift_similarity(query, database[candidates])[0].double().numpy()
+        d = np.sqrt(np.maximum(2.0 - 2.0 * s, 0.0))
+        best = np.argsort(d, kind="stable")[:k]
+        order[q, : len(best)], near[q, : len(best)] = candidates[best], d[best]
+    return order, near
 
 
 def recall_curve(indices: np.ndarray, truth: np.ndarray, n_max: int) -> np.ndarray:
@@ -115,13 +143,21 @@ def threshold_at_precision(distances: np.ndarray, correct: np.ndarray, precision
 
 
 def place_recognition(
-    queries: np.ndarray, database: np.ndarray, eligible: np.ndarray, truth: np.ndarray, curve: int = 20
+    queries: np.ndarray,
+    database: np.ndarray,
+    eligible: np.ndarray,
+    truth: np.ndarray,
+    curve: int = 20,
+    grids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """R@1, R@5, R@1%, the R@N curve (N = 1..curve), F1max and its threshold, the threshold
-    at MATCH_PRECISION, and counts."""
+    at MATCH_PRECISION, and counts; with (query, database) `grids`, of the re-ranked shortlist."""
     one_percent = math.ceil(0.01 * len(database))
-    indices, distances = rank(queries, database, eligible, max(curve, one_percent, 5))
-    recalls = recall_curve(indices, truth, max(curve, one_percent, 5))
+    depth = max(curve, one_percent, 5)
+    indices, distances = rank(queries, database, eligible, max(depth, SHORTLIST) if grids else depth)
+    if grids is not None:
+        indices, distances = reranked(indices, *grids, depth)
+    recalls = recall_curve(indices, truth, depth)
     searched = eligible.any(axis=1)
     top1 = indices[searched, 0]
     correct = truth[searched][np.arange(len(top1)), top1]

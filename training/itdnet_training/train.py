@@ -51,6 +51,7 @@ from . import losses, metrics, plots, precision
 from .data import ImageCache, Places, Split, crop_pair
 from .datasets import ADAPTERS, open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
+from .models.bev import shift_similarity
 from .projection import EMPTY, Projection
 from .projection import PRESETS as SENSORS
 
@@ -77,7 +78,7 @@ CHOICES = {
 # What a resumed run takes from its checkpoint: the networks' architecture, the images
 # they take, and which module each epoch trains.
 RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
-RESUMED += ("bev_span", "bev_rings", "bev_frequencies")
+RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid")
 
 
 class ConfigError(ValueError):
@@ -123,6 +124,7 @@ class TrainConfig:
     bev_rings: int = 0  # their number (0 = the preset's)
     bev_frequencies: int = 0  # azimuth DFT bins kept (0 = the preset's)
     bev_phase: bool = False  # the rings' cross-spectrum, keeping their relative phase (False = the preset's)
+    bev_grid: int = 0  # features per sector of the grid compared over shifts (0 = the preset's)
     ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
     # optimisation
     mode: str = "union"  # direct | separate | union
@@ -226,10 +228,14 @@ def lpr_step(lpr, ldr, places: Places, config: TrainConfig, rng: np.random.Gener
         with torch.no_grad():
             images[queries] = ldr(images[queries]).to(images.dtype)
     positive, negative = (torch.from_numpy(m).to(config.device) for m in places.pairs(views))
-    d = lpr(images).float()
+    d, grid = lpr(images, grid=True)
+    d = d.float()
     if config.lpr_loss == "triplet":
         return losses.triplet_loss(d, positive, negative, config.margin)
-    return losses.multi_similarity_loss(d, positive, negative)
+    loss = losses.multi_similarity_loss(d @ d.T, positive, negative)
+    if grid is not None:  # the grid, as the service re-ranks with it
+        loss = loss + losses.multi_similarity_loss(shift_similarity(grid, grid), positive, negative)
+    return loss
 
 
 def without_far(image: np.ndarray, metres: float, r_max: float) -> np.ndarray:
@@ -295,6 +301,19 @@ def apply(model, images: list[np.ndarray], device: str, batch: int = 16) -> list
         ]
 
 
+def describe(
+    lpr, images: list[np.ndarray], device: str, batch: int = 16
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The LPR's descriptors of `images` (N, D), and its grids (N, G, S) where it has them."""
+    with torch.no_grad():
+        outputs = [
+            lpr(tensor(images[k : k + batch], device), grid=True) for k in range(0, len(images), batch)
+        ]
+    descriptors = np.concatenate([d.float().cpu().numpy() for d, _ in outputs])
+    has_grid = outputs[0][1] is not None
+    return descriptors, np.concatenate([g.float().cpu().numpy() for _, g in outputs]) if has_grid else None
+
+
 def evaluate(ldr, lpr, split: Split, config: TrainConfig) -> dict:
     """Place recognition of the degraded (or restored) scans against the clean ones, the
     paper's protocol; SSIM and FSS of the restorations."""
@@ -302,12 +321,13 @@ def evaluate(ldr, lpr, split: Split, config: TrainConfig) -> dict:
     queries = [split.image(i, True) for i in range(len(split))]
     if ldr is not None:
         queries = apply(ldr, queries, config.device)
-    database = np.stack(apply(lpr, clean, config.device))
-    described = np.stack(apply(lpr, queries, config.device))
+    database, database_grids = describe(lpr, clean, config.device)
+    described, query_grids = describe(lpr, queries, config.device)
     eligible, truth = metrics.protocol(
         split.positions, split.positions, config.eval_radius, config.exclude_recent, frames=split.frames
     )
-    result = metrics.place_recognition(described, database, eligible, truth)
+    grids = None if database_grids is None else (query_grids, database_grids)
+    result = metrics.place_recognition(described, database, eligible, truth, grids=grids)
     result["participation_ratio"] = metrics.participation_ratio(database)
     result.update(metrics.separation(described, database, eligible, truth))
     if ldr is not None:
@@ -351,6 +371,8 @@ def lpr_config_of(config: TrainConfig, projection: Projection):
         changes["frequencies"] = config.bev_frequencies
     if config.bev_phase:
         changes["phase"] = True
+    if config.bev_grid:
+        changes["grid"] = config.bev_grid
     geometry = dataclasses.replace(
         preset.bev_config,
         fov_up_deg=projection.fov_up_deg,

@@ -17,6 +17,7 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(tmp_path, tiny_l
     assert manifest == json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["projection"]["height"] == 16 and manifest["projection"]["sensor"] == "hdl64"
     assert manifest["descriptor_size"] == 16 and manifest["match_threshold"] == 0.7
+    assert manifest["grid"] is None
     assert manifest["config"]["lpr"]["height"] == 16
     assert manifest["parity"]["descriptor_through_both"] <= 1e-4
     for name, output, shape in [
@@ -81,3 +82,24 @@ def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp
     assert "| a | b |" in text and "## Next" not in text
     assert "| 0.500 | 0.750 | 0.400 | 7.5 | 4 |" in text
     assert "Not measured yet" in card(manifest, history, tmp_path / "missing.md")
+
+
+def test_an_lpr_with_a_grid_exports_the_descriptor_followed_by_its_grid(tmp_path):
+    from itdnet_training.models import LPR, PRESETS
+    from itdnet_training.models.bev import BEVConfig
+
+    torch.manual_seed(0)
+    tiny = PRESETS["tiny"].lpr
+    lpr = LPR(dataclasses.replace(tiny, bev_config=dataclasses.replace(tiny.bev_config, grid=3))).eval()
+    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
+    manifest = export(None, lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
+    sectors = 64 // BEVConfig().sector_pool
+    assert manifest["grid"] == {"features": 3, "sectors": sectors}
+    assert manifest["descriptor_size"] == 16 + 3 * sectors
+    assert manifest["graphs"]["lpr"]["output"]["shape"] == ["batch", 16 + 3 * sectors]
+    images = torch.rand(3, 2, 16, 64)
+    with torch.no_grad():
+        descriptors, grids = lpr(images, grid=True)
+    row = session(tmp_path / "lpr.onnx").run(None, {INPUT: images.numpy()})[0]
+    assert np.abs(row[:, :16] - descriptors.numpy()).max() <= 1e-4
+    assert np.abs(row[:, 16:].reshape(3, 3, sectors) - grids.numpy()).max() <= 1e-4

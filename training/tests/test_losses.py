@@ -35,7 +35,7 @@ def test_multi_similarity_weighs_confusable_pairs_and_ignores_easy_ones():
     positive = torch.zeros(4, 4, dtype=torch.bool)
     positive[0, 1] = positive[1, 0] = True
     negative = ~positive & ~torch.eye(4, dtype=torch.bool)
-    loss = multi_similarity_loss(a, positive, negative)
+    loss = multi_similarity_loss(a @ a.T, positive, negative)
     loss.backward()
     # Views 0 and 1 (the only ones with a positive): view 3 is a negative more similar than
     # their positive and counts; view 2 is less similar than the positive minus epsilon
@@ -54,7 +54,7 @@ def test_multi_similarity_weighs_confusable_pairs_and_ignores_easy_ones():
     easy = torch.nn.functional.normalize(
         torch.tensor([[1.0, 0.0], [0.99, 0.1], [0.0, 1.0], [-1.0, 0.1]]), dim=1
     )
-    assert multi_similarity_loss(easy, positive, negative).item() == 0.0
+    assert multi_similarity_loss(easy @ easy.T, positive, negative).item() == 0.0
 
 
 def test_reconstruction_is_l1_summed_over_range_and_intensity_averaged_over_pixels():

@@ -215,11 +215,38 @@ def test_birds_eye_features_do_not_change_when_the_sensor_turns(phase):
     torch.manual_seed(0)
     branch = BEVBranch(BEVConfig(phase=phase), height=64)
     image = torch.rand(2, 2, 64, 256)
-    features = branch(image)
-    assert features.shape == (2, branch.features)
+    features, grid = branch(image)
+    assert features.shape == (2, branch.features) and grid is None
     for shift in (4, 36, 128):  # whole sectors of 4 columns
-        assert torch.allclose(branch(torch.roll(image, shift, dims=-1)), features, atol=1e-5)
-    assert not torch.allclose(branch(torch.flip(image, dims=[-2])), features, atol=1e-3)
+        assert torch.allclose(branch(torch.roll(image, shift, dims=-1))[0], features, atol=1e-5)
+    assert not torch.allclose(branch(torch.flip(image, dims=[-2]))[0], features, atol=1e-3)
+
+
+def test_birds_eye_grid_of_a_turned_scan_is_itself_rolled_and_shift_similarity_finds_it():
+    from itdnet_training.models.bev import BEVBranch, BEVConfig, shift_similarity
+
+    torch.manual_seed(0)
+    branch = BEVBranch(BEVConfig(grid=8), height=64)
+    image = torch.rand(2, 2, 64, 256)
+    _, grid = branch(image)
+    assert grid.shape == (2, 8, 64)  # 256 columns in sectors of 4
+    assert torch.allclose(grid.flatten(1).norm(dim=1), torch.ones(2), atol=1e-5)
+    _, turned = branch(torch.roll(image, 36, dims=-1))
+    assert torch.allclose(turned, torch.roll(grid, 9, dims=-1), atol=1e-5)
+    similarity = shift_similarity(grid, turned)
+    assert torch.allclose(similarity.diagonal(), torch.ones(2), atol=1e-4)
+    assert (similarity[0, 1] < 1 - 1e-3) and (similarity[1, 0] < 1 - 1e-3)
+
+
+def test_shift_similarity_is_the_best_inner_product_over_circular_shifts():
+    from itdnet_training.models.bev import shift_similarity
+
+    torch.manual_seed(1)
+    a, b = torch.randn(3, 4, 10), torch.randn(2, 4, 10)
+    brute = torch.stack([torch.einsum("nds,mds->nm", a, torch.roll(b, k, dims=-1)) for k in range(10)]).amax(
+        dim=0
+    )
+    assert torch.allclose(shift_similarity(a, b), brute, atol=1e-4)
 
 
 def test_cross_spectrum_tells_apart_rings_turned_against_each_other():

@@ -41,9 +41,12 @@ PRESETS = {
     # CPU cores it costs 4.7x the bird's eye per training image (25.8 against 120.2 images/s
     # forward and backward, BENCHMARKS.md): this one trains within a session. Its rings stop
     # at 60 m, which fog empties beyond, and it keeps 16 azimuth frequencies where 8 lost
-    # revisits (docs/training.md, recipe C).
+    # revisits (docs/training.md, recipe C). Its grid of 16 features per sector, compared over
+    # shifts, re-ranks the descriptor's shortlist: the alignment search that Scan Context won
+    # the revisits of 00 with (docs/training.md, recipe D).
     "bev": Preset(
-        SERVING_LDR, LPRConfig(range=False, bev_config=BEVConfig(far_m=60.0, rings=15, frequencies=16))
+        SERVING_LDR,
+        LPRConfig(range=False, bev_config=BEVConfig(far_m=60.0, rings=15, frequencies=16, grid=16)),
     ),
     # The paper's layout at its size (29.86 M parameters in all): the full spectrum in every
     # FFT mixer, DDM blocks at every level, kernels growing with depth, the authors' windows,

@@ -46,6 +46,10 @@ class BEVConfig:
     # False: each feature ring's |DFT|. True: its DFT against the scan's own phase reference
     # (the cross-spectrum), which keeps how the rings line up with one another (`cross_spectrum`).
     phase: bool = False
+    # 0: none. Otherwise the branch also emits a grid of `grid` features per sector (B, grid,
+    # sectors), compared over every circular shift (`shift_similarity`) as Scan Context
+    # compares its polar grids: the alignment a one-vector descriptor cannot search.
+    grid: int = 0
 
 
 class PolarGrid(nn.Module):
@@ -123,7 +127,8 @@ def cross_spectrum(x: torch.Tensor, kept: int) -> torch.Tensor:
 
 
 class BEVBranch(nn.Module):
-    """(B, 2, H, W) range image -> (B, features) heading-invariant, L2-normalised."""
+    """(B, 2, H, W) range image -> (B, features) heading-invariant, L2-normalised, and, with
+    `config.grid`, (B, grid, sectors) unit-norm sector features compared over shifts."""
 
     def __init__(self, config: BEVConfig, height: int) -> None:
         super().__init__()
@@ -137,13 +142,15 @@ class BEVBranch(nn.Module):
             layers.append(conv)
             channels = out
         self.convs = nn.ModuleList(layers)
+        # Every sector's rings x channels to `grid` features: one linear map shared by the sectors.
+        self.sector = nn.Conv1d(channels * config.rings, config.grid, 1) if config.grid else None
 
     @property
     def features(self) -> int:
         parts = 2 if self.config.phase else 1
         return parts * self.config.channels[-1] * self.config.rings * self.config.frequencies
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         x = self.grid(image)
         pool = self.config.sector_pool
         if x.shape[-1] % pool:
@@ -152,4 +159,18 @@ class BEVBranch(nn.Module):
         for conv in self.convs:
             x = F.gelu(conv(torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)))
         spectrum = cross_spectrum if self.config.phase else azimuth_spectrum
-        return F.normalize(spectrum(x, self.config.frequencies).flatten(1), dim=1)
+        vector = F.normalize(spectrum(x, self.config.frequencies).flatten(1), dim=1)
+        if self.sector is None:
+            return vector, None
+        grid = F.normalize(self.sector(x.flatten(1, 2)).flatten(1), dim=1)
+        return vector, grid.unflatten(1, (self.config.grid, x.shape[-1]))
+
+
+def shift_similarity(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(N, D, S) and (M, D, S) unit-norm grids -> (N, M): for every pair, the largest inner
+    product of a with b rolled by any of the S sectors (Scan Context's alignment search, as
+    a similarity: 1 for a grid and any rotation of itself), through the FFT along S."""
+    sectors = a.shape[-1]
+    fa, fb = torch.fft.rfft(a.float(), dim=-1), torch.fft.rfft(b.float(), dim=-1)
+    cross = torch.einsum("ndf,mdf->nmf", fa, fb.conj())
+    return torch.fft.irfft(cross, n=sectors, dim=-1).amax(dim=-1)

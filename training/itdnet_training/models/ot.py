@@ -54,11 +54,13 @@ class OverlapTransformer(nn.Module):
         self.expand = nn.Conv2d(2 * config.dim, config.vlad_channels, kernel_size=1)
         self.head = VLADHead([(config.vlad_channels, config.clusters)], config.descriptor_size)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, grid: bool = False):
+        """The descriptors (B, D); with `grid`, (descriptors, None): OT has no grid (as LPR)."""
         if image.shape[-2] != self.config.height:
             raise ValueError(
                 f"this OverlapTransformer takes {self.config.height}-row images, got {image.shape[-2]}"
             )
         x = self.widen(self.stem(image[:, :1]))  # (B, 256, 1, W)
         context = tokens_to_columns(self.transformer(columns_to_tokens(x)), x.shape[1])
-        return self.head([self.expand(torch.cat([context, x], dim=1))])
+        descriptor = self.head([self.expand(torch.cat([context, x], dim=1))])
+        return (descriptor, None) if grid else descriptor

@@ -1,0 +1,155 @@
+//! The learned bird's-eye grid: an LPR whose manifest has a `grid` emits, after its
+//! descriptor, `features` values per azimuth sector of the scan (training's
+//! `BEVConfig.grid`, docs/training.md). Two grids are compared at the best of every
+//! circular shift of their sectors, as Scan Context compares its polar grids: the alignment
+//! a heading-invariant descriptor cannot search. A map indexes the descriptor (the key) and
+//! re-ranks its nearest scans by this distance.
+
+use std::sync::Arc;
+
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+
+use super::Comparison;
+use crate::model::manifest::{GridSpec, Manifest};
+
+/// How grids of one export compare: their place in the graph's row and the FFT plans.
+#[derive(Clone)]
+pub struct Grid {
+    /// Where the grid starts in the row: the descriptor's length.
+    offset: usize,
+    features: usize,
+    sectors: usize,
+    forward: Arc<dyn Fft<f32>>,
+    inverse: Arc<dyn Fft<f32>>,
+}
+
+impl std::fmt::Debug for Grid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Grid")
+            .field("offset", &self.offset)
+            .field("features", &self.features)
+            .field("sectors", &self.sectors)
+            .finish()
+    }
+}
+
+impl Grid {
+    /// The grid of rows `offset + features * sectors` long, the grid last.
+    pub fn new(offset: usize, spec: GridSpec) -> Self {
+        let mut planner = FftPlanner::new();
+        Self {
+            offset,
+            features: spec.features,
+            sectors: spec.sectors,
+            forward: planner.plan_fft_forward(spec.sectors),
+            inverse: planner.plan_fft_inverse(spec.sectors),
+        }
+    }
+
+    /// The grid of graphs whose manifest declares one.
+    pub fn of(manifest: &Manifest) -> Option<Self> {
+        manifest
+            .grid
+            .map(|spec| Self::new(manifest.key_size(), spec))
+    }
+
+    /// The descriptor: what the map's index searches.
+    pub fn key<'a>(&self, row: &'a [f32]) -> &'a [f32] {
+        &row[..self.offset.min(row.len())]
+    }
+
+    /// The euclidean distance of two unit grids at their best circular shift,
+    /// `sqrt(2 - 2 max_k <query, candidate rolled by k sectors>)`, and the yaw of that
+    /// shift (the image's columns, hence the sectors, run clockwise).
+    pub fn distance(&self, query: &[f32], candidate: &[f32]) -> Comparison {
+        let n = self.sectors;
+        let mut cross = vec![Complex::<f32>::default(); n];
+        let (q, c) = (&query[self.offset..], &candidate[self.offset..]);
+        for (q, c) in q.chunks_exact(n).zip(c.chunks_exact(n)).take(self.features) {
+            let (q, c) = (self.spectrum(q), self.spectrum(c));
+            for (acc, (q, c)) in cross.iter_mut().zip(q.iter().zip(&c)) {
+                *acc += q * c.conj();
+            }
+        }
+        // cross's inverse at k: sum over sectors j of query[j + k] * candidate[j].
+        self.inverse.process(&mut cross);
+        let (shift, best) = cross.iter().map(|v| v.re / n as f32).enumerate().fold(
+            (0, f32::NEG_INFINITY),
+            |b, (k, s)| if s > b.1 { (k, s) } else { b },
+        );
+        let yaw = -(shift as f32) * 360.0 / n as f32;
+        Comparison {
+            distance: (2.0 - 2.0 * best).max(0.0).sqrt(),
+            yaw_deg: Some(if yaw <= -180.0 { yaw + 360.0 } else { yaw }),
+        }
+    }
+
+    fn spectrum(&self, values: &[f32]) -> Vec<Complex<f32>> {
+        let mut buffer: Vec<Complex<f32>> = values.iter().map(|&v| Complex::new(v, 0.0)).collect();
+        self.forward.process(&mut buffer);
+        buffer
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit(values: Vec<f32>) -> Vec<f32> {
+        let norm = values.iter().map(|v| v * v).sum::<f32>().sqrt();
+        values.into_iter().map(|v| v / norm).collect()
+    }
+
+    /// A row: a 2-long descriptor, then a 3 x 8 grid.
+    fn row(grid: &[f32]) -> Vec<f32> {
+        [&[1.0, 0.0][..], grid].concat()
+    }
+
+    fn grid() -> Grid {
+        Grid::new(
+            2,
+            GridSpec {
+                features: 3,
+                sectors: 8,
+            },
+        )
+    }
+
+    fn rolled(values: &[f32], by: usize) -> Vec<f32> {
+        values
+            .chunks_exact(8)
+            .flat_map(|f| (0..8).map(move |j| f[(j + 8 - by) % 8]))
+            .collect()
+    }
+
+    #[test]
+    fn a_grid_rolled_by_some_sectors_is_at_distance_zero_with_the_yaw_of_the_roll() {
+        let values = unit((0..24).map(|i| ((i * 7) % 11) as f32 - 4.0).collect());
+        let g = grid();
+        let same = g.distance(&row(&values), &row(&values));
+        assert!(same.distance < 1e-3 && same.yaw_deg == Some(0.0));
+        // The query sees the map scan's sector j at j + 2: turned 2 sectors clockwise.
+        let turned = g.distance(&row(&rolled(&values, 2)), &row(&values));
+        assert!(turned.distance < 1e-3, "{turned:?}");
+        assert_eq!(turned.yaw_deg, Some(-90.0));
+        assert_eq!(g.key(&row(&values)), &[1.0, 0.0]);
+    }
+
+    #[test]
+    fn distance_is_that_of_the_best_shift_by_brute_force() {
+        let a = unit((0..24).map(|i| ((i * 5) % 7) as f32 - 3.0).collect());
+        let b = unit((0..24).map(|i| ((i * 3) % 13) as f32 - 6.0).collect());
+        let best = (0..8)
+            .map(|k| {
+                rolled(&b, k)
+                    .iter()
+                    .zip(&a)
+                    .map(|(x, y)| x * y)
+                    .sum::<f32>()
+            })
+            .fold(f32::NEG_INFINITY, f32::max);
+        let d = grid().distance(&row(&a), &row(&b)).distance;
+        assert!((d - (2.0 - 2.0 * best).sqrt()).abs() < 1e-4, "{d} {best}");
+    }
+}

@@ -22,6 +22,8 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use itdnet::descriptor::Rank;
+use itdnet::descriptor::itdnet::Ranking;
 use itdnet::lidar::points::{self, Format, Limits};
 use itdnet::map::index::{IndexSpec, VectorIndex};
 use itdnet::map::{MapSpec, Maps, Scan};
@@ -207,12 +209,22 @@ fn query() {
     let mut medians = serde_json::Map::new();
     for provider in [Provider::OpenVino, Provider::Cpu] {
         let mut engine = Engine::load(&models, &SessionConfig::with_provider(provider)).unwrap();
-        let dim = engine.manifest().descriptor_size;
-        let n = 100_000;
+        let ranking = Ranking::of(engine.manifest());
+        let (dim, n) = (engine.manifest().key_size(), 100_000);
         let db = common::unit_vectors(n, dim, 1);
         let ids: Vec<i64> = (1..=n as i64).collect();
         let mut index = VectorIndex::build(&IndexSpec::auto(), dim, &ids, &db).unwrap();
-        let search = format!("search ({}, 100k)", index.spec());
+        // The rows a re-ranking compares (where the graphs have a grid): a pool of random
+        // ones stands for the map's, which the service reads from its store.
+        let row_size = engine.manifest().descriptor_size;
+        let rows: Vec<Vec<f32>> = common::unit_vectors(1000, row_size, 5)
+            .chunks_exact(row_size)
+            .map(<[f32]>::to_vec)
+            .collect();
+        let search = match ranking.rerank_depth() {
+            0 => format!("search ({}, 100k)", index.spec()),
+            depth => format!("search ({}, 100k) + re-rank of {depth}", index.spec()),
+        };
         let mut stages: [Vec<f64>; 6] = Default::default();
         let mut cpu: [Vec<f64>; 6] = Default::default();
         for i in 0..runs {
@@ -232,9 +244,19 @@ fn query() {
             mark(&mut wall, &mut clock);
             let descriptor = engine.describe(&restored).unwrap();
             mark(&mut wall, &mut clock);
-            let found = index.search(&descriptor[0], 10).unwrap();
+            let found = index
+                .search(&ranking.key(&descriptor[0]), ranking.rerank_depth().max(10))
+                .unwrap();
+            let mut reranked: Vec<f32> = found
+                .iter()
+                .filter_map(|(id, _)| {
+                    let row = &rows[*id as usize % rows.len()];
+                    ranking.compare(&descriptor[0], row).map(|c| c.distance)
+                })
+                .collect();
+            reranked.sort_by(f32::total_cmp);
             mark(&mut wall, &mut clock);
-            assert_eq!(found.len(), 10);
+            assert!(found.len() >= 10);
             for k in 0..5 {
                 stages[k].push(1e3 * (wall[k + 1] - wall[k]).as_secs_f64());
                 cpu[k].push(1e3 * (clock[k + 1] - clock[k]));
@@ -319,9 +341,9 @@ fn batch() {
 /// places; its search is that of an `n`-scan map.
 fn fill(dir: &Path, n: usize) {
     let models = models();
-    let dim = Manifest::read(&models.join("manifest.json"))
-        .unwrap()
-        .descriptor_size;
+    let manifest = Manifest::read(&models.join("manifest.json")).unwrap();
+    let ranking = Ranking::of(&manifest);
+    let (dim, row_size) = (manifest.key_size(), manifest.descriptor_size);
     let start = Instant::now();
     let mut maps = Maps::create_or_open(&dir.join("maps")).unwrap();
     maps.ensure_map(
@@ -333,10 +355,15 @@ fn fill(dir: &Path, n: usize) {
         },
     )
     .unwrap();
-    let scans: Vec<Scan> = common::unit_vectors(n, dim, 3)
-        .chunks_exact(dim)
+    // Whole rows where the graphs have a grid, so that a query re-ranks as on a real map.
+    let scans: Vec<Scan> = common::unit_vectors(n, row_size, 3)
+        .chunks_exact(row_size)
         .enumerate()
-        .map(|(i, key)| common::numbered_scan(i, key.to_vec(), None))
+        .map(|(i, row)| {
+            let key = ranking.key(row);
+            let whole = (key.len() < row.len()).then(|| row.to_vec());
+            common::numbered_scan(i, key, whole)
+        })
         .collect();
     maps.add("synthetic", &scans).unwrap();
     let index = maps.index_in_use("synthetic").unwrap();

@@ -14,7 +14,8 @@ from pathlib import Path
 HEADING = "## Held-out world (issue 13): R@1 / R@1%"
 ROWS = {
     "scancontext": "Scan Context (training-free)",
-    "previous": "ITDNet (Union) shipped before this recipe (a506a70)",
+    "previous": "ITDNet (Union) shipped before issue 13's recipes (a506a70)",
+    "recipe_c": "ITDNet (Union) of recipe C, without the grid (11e0b6a)",
     "union": "ITDNet (Union, shipped: LDR + LPR)",
     "union_raw": "the shipped LPR without its LDR",
     "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",

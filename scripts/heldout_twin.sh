@@ -25,15 +25,19 @@ for kind in fog snow rain; do
     [ -d "$DATA/heldout11_weather/${kind}_moderate" ] ||
         $ITDNET weather "$SIM" --out "$DATA/heldout11_weather" --kind "$kind" --severity moderate --seed 11
 done
-# The graphs shipped before issue 13's training recipe, for the comparison.
-PREVIOUS=a506a70
-if [ ! -f "$RUNS/previous/manifest.json" ]; then
-    mkdir -p "$RUNS/previous"
-    for file in ldr.onnx lpr.onnx manifest.json; do git show "$PREVIOUS:onnx/$file" >"$RUNS/previous/$file"; done
-fi
+# The graphs shipped before issue 13's training recipe, and those of recipe C (before the
+# grid), for the comparison.
+for row in "previous a506a70" "recipe_c 11e0b6a"; do
+    read -r name commit <<<"$row"
+    if [ ! -f "$RUNS/$name/manifest.json" ]; then
+        mkdir -p "$RUNS/$name"
+        for file in ldr.onnx lpr.onnx manifest.json; do git show "$commit:onnx/$file" >"$RUNS/$name/$file"; done
+    fi
+done
 ROWS=(
     "scancontext scancontext direct -"
     "previous itdnet union $RUNS/previous"
+    "recipe_c itdnet union $RUNS/recipe_c"
     "union itdnet union onnx"
     "union_raw itdnet direct onnx"
     "fused itdnet-sc union onnx"

@@ -17,9 +17,10 @@ source scripts/twin_training.sh
 # Direct trains the LPR every epoch; Union and Separate every other epoch, so they get the
 # same LPR steps at twice the epochs.
 train union union 12
+# Shipped without a fused threshold: the graphs' own grid ranks better than itdnet-sc on the
+# held-out world (docs/training.md, recipe D), so the default map is `itdnet`.
+# scripts/calibrate_fusion.py adds one for those who want itdnet-sc maps.
 export_run "$RUNS/union/ckpt.pt" onnx
-# The fused descriptor's threshold (itdnet-sc), on the validation weathers of the new graphs.
-$PYTHON scripts/calibrate_fusion.py --models onnx --data "$DATA"
 train direct direct 6
 export_run "$RUNS/direct/ckpt.pt" "$RUNS/direct/onnx" "${TABLE_EXPORT[@]}"
 # Union against Direct over three training seeds (issue 13's bar), the shipped one included.

@@ -501,6 +501,8 @@ impl FakeGraphs {
         let mut manifest: Manifest = serde_json::from_str(&text).unwrap();
         manifest.fusion_threshold = Some(0.3);
         manifest.fusion_precision = Some(0.95);
+        // One global descriptor of the row's length: these fakes emit no grid.
+        manifest.grid = None;
         Self {
             projection: manifest.projection(),
             manifest,

@@ -78,10 +78,11 @@ impl Grid {
             (0, f32::NEG_INFINITY),
             |b, (k, s)| if s > b.1 { (k, s) } else { b },
         );
-        let yaw = -(shift as f32) * 360.0 / n as f32;
+        // A shift of k sectors clockwise is a yaw of -k sectors: n - k, in (-180, 180].
+        let yaw = ((n - shift) % n) as f32 * 360.0 / n as f32;
         Comparison {
             distance: (2.0 - 2.0 * best).max(0.0).sqrt(),
-            yaw_deg: Some(if yaw <= -180.0 { yaw + 360.0 } else { yaw }),
+            yaw_deg: Some(if yaw > 180.0 { yaw - 360.0 } else { yaw }),
         }
     }
 
@@ -128,7 +129,11 @@ mod tests {
         let values = unit((0..24).map(|i| ((i * 7) % 11) as f32 - 4.0).collect());
         let g = grid();
         let same = g.distance(&row(&values), &row(&values));
-        assert!(same.distance < 1e-3 && same.yaw_deg == Some(0.0));
+        assert!(same.distance < 1e-3);
+        assert!(
+            same.yaw_deg
+                .is_some_and(|y| y == 0.0 && y.is_sign_positive())
+        );
         // The query sees the map scan's sector j at j + 2: turned 2 sectors clockwise.
         let turned = g.distance(&row(&rolled(&values, 2)), &row(&values));
         assert!(turned.distance < 1e-3, "{turned:?}");

@@ -288,7 +288,10 @@ mod tests {
         json["grid"] = serde_json::json!({"features": 4, "sectors": 64});
         let (_dir, path) = write(&json.to_string());
         let err = Manifest::read(&path).unwrap_err().to_string();
-        assert!(err.contains("a grid of 4 x 64 does not fit a 256-long row"), "{err}");
+        assert!(
+            err.contains("a grid of 4 x 64 does not fit a 256-long row"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -52,6 +52,13 @@ def card(manifest: dict, history: list[dict], results: Path | None) -> str:
         if precision
         else "given by hand (no precision stated)"
     )
+    grid = (
+        f" and a grid of {manifest['grid']['features']} features x {manifest['grid']['sectors']} sectors,"
+        " compared over every shift to re-rank the descriptor's 100 nearest"
+        if manifest.get("grid")
+        else ""
+    )
+    distance = "the grids' Euclidean distance at their best shift" if grid else "Euclidean distance"
     lpr_parts = [
         part
         for part, on in [
@@ -70,12 +77,12 @@ def card(manifest: dict, history: list[dict], results: Path | None) -> str:
         "",
         f"- Preset `{manifest['preset']}`. LDR (ITDNet-D, restoration): "
         + (f"{parameters(ldr)} parameters." if ldr else "none (a Direct export)."),
-        f"- LPR (ITDNet-P, a {manifest['descriptor_size']}-d L2-normalised descriptor, {parameters(lpr)}"
+        f"- LPR (ITDNet-P, a {lpr.config.descriptor_size}-d L2-normalised descriptor{grid}, {parameters(lpr)}"
         f" parameters): {' and '.join(lpr_parts)}.",
         f"- Input: a scan of the {p['sensor']} geometry projected to 2 x {p['height']} x {p['width']}"
         f" (range / {p['r_max']:g} m, intensity), field of view {p['fov_up_deg']:g} to"
         f" {p['fov_down_deg']:g} degrees.",
-        f"- Match: Euclidean distance at most {threshold}, {calibration}.",
+        f"- Match: {distance} at most {threshold}, {calibration}.",
         "",
         "## Training",
         "",

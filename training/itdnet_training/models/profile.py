@@ -34,7 +34,8 @@ from torch.utils.flop_counter import FlopCounterMode
 from .. import points
 from ..projection import PRESETS as SENSORS
 from ..projection import Projection
-from . import LDR, LPR, PRESETS, OTConfig, OverlapTransformer
+from . import LDR, LPR, PRESETS, LPRConfig, OTConfig, OverlapTransformer
+from .bev import shift_similarity
 
 
 def parameters(model: nn.Module) -> int:
@@ -94,16 +95,20 @@ def yaw_table(projection: Projection, scans: list[Path]) -> list[str]:
     return rows
 
 
-def throughput(preset: str, height: int, width: int, batch: int = 48, steps: int = 5) -> tuple[float, float]:
-    """(images/s, achieved GFLOP/s) of the preset's LPR training step in fp32."""
-    config = dataclasses.replace(PRESETS[preset].lpr, height=height)
-    forward = flops(LPR(config), height, width)
+def throughput(config: LPRConfig, width: int, batch: int = 48, steps: int = 5) -> tuple[float, float]:
+    """(images/s, achieved GFLOP/s) of an LPR's training step in fp32: forward, the loss over
+    the batch's pairs (the grid's over every shift, where it has one), backward."""
+    forward = flops(LPR(config), config.height, width)
     model = LPR(config)
-    images = torch.rand(batch, 2, height, width)
+    images = torch.rand(batch, 2, config.height, width)
     times = []
     for _ in range(steps + 1):
         started = time.perf_counter()
-        model(images).sum().backward()
+        descriptors, grid = model(images, grid=True)
+        loss = (descriptors @ descriptors.T).sum()
+        if grid is not None:
+            loss = loss + shift_similarity(grid, grid).sum()
+        loss.backward()
         times.append(time.perf_counter() - started)
     seconds = statistics.median(times[1:])
     return batch / seconds, 3 * forward * batch / seconds / 1e9
@@ -127,9 +132,12 @@ def main() -> None:
             f"| LPR (preset) | images/s | achieved GFLOP/s ({projection.height} x {args.columns}, batch 48) |"
         )
         print("|---|---|---|")
-        for preset in ("small", "bev"):
-            rate, gflops = throughput(preset, projection.height, args.columns)
-            print(f"| {preset} | {rate:.1f} | {gflops:.1f} |")
+        bev = PRESETS["bev"].lpr
+        without_grid = dataclasses.replace(bev, bev_config=dataclasses.replace(bev.bev_config, grid=0))
+        configs = {"small": PRESETS["small"].lpr, "bev without its grid": without_grid, "bev": bev}
+        for name, config in configs.items():
+            rate, gflops = throughput(dataclasses.replace(config, height=projection.height), args.columns)
+            print(f"| {name} | {rate:.1f} | {gflops:.1f} |")
         return
     print(f"| preset | network | parameters (M) | GFLOP per {projection.height} x {projection.width} scan |")
     print("|---|---|---|---|")

@@ -350,10 +350,10 @@ paths:
       tags: [queries]
       summary: Where am I? One scan to the top-k places of a map.
       description: |
-        `restore=auto` restores with the LDR whenever the map's descriptor is `itdnet` or
-        `itdnet-sc` (whose Scan Context half always sees the scan as it came): the
-        graphs always include an LDR, trained to leave clean scans as they are, and the
-        service has no weather detector that could decide better. Scan Context maps are
+        `restore=auto` on an `itdnet` or `itdnet-sc` map (whose Scan Context half always
+        sees the scan as it came) describes the scan as it came and, only when its nearest
+        place is no match, restores it with the LDR and searches again; `restored` says
+        which answer came back. `always` restores every query, `never` none. Scan Context maps are
         queried without restoration unless `restore=always` (then the scan is projected,
         restored and unprojected first; this needs the graphs). `descriptor` must be the
         map's own (a map has one descriptor, fixed at creation). For `itdnet` maps the
@@ -549,10 +549,10 @@ components:
             For ITDNet maps: the share of accepted top-1 matches that were right on held-out
             data at this threshold (the manifest's match_precision, or fusion_precision for
             itdnet-sc); absent when the graphs' threshold was set by hand.
-        restored: {type: boolean}
+        restored: {type: boolean, description: "Whether the answer is that of the scan restored by the LDR (restore=auto restores only a scan that found no match as it came)."}
         dropped_points: {type: integer, minimum: 1, description: "Points of the scan left out for a NaN or infinite value (missing returns of an organized cloud); absent when none was."}
         descriptor: {type: string}
         timings_ms:
           type: object
-          description: "Per stage, milliseconds: decode, project, ldr (when restored), lpr (itdnet) or describe (Scan Context), search."
+          description: "Per stage, milliseconds: decode, project, ldr (when restored), lpr (itdnet) or describe (Scan Context), search; a query restored under restore=auto adds both passes' lpr and search."
           additionalProperties: {type: number}

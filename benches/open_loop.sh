@@ -8,8 +8,15 @@
 # - a 100k-scan map, `synthetic` (random keys of the graphs' size under the automatic index,
 #   `cargo bench --bench engine -- fill`): its answers are no places, its search is a 100k map's.
 #
-# Every request is make run's demo query, the twin's scan 100 of 07 under moderate fog
-# (restore=auto restores it: decode, project, LDR, LPR, search).
+# Two loads, each a traffic a fleet could send:
+#
+# - `mix`, restore=auto: the twin's every 5th scan of 07 under moderate and heavy fog, snow
+#   and rain (270 scans from `itdnet weather`, in turn): a vehicle on the mapped road. A scan is
+#   restored only when it finds no match as it came (decode, project, LPR, search; and
+#   LDR, LPR, search again where needed), so on the 100k map, whose keys are no places,
+#   every query is restored.
+# - `fog`, restore=always: make run's demo query (the twin's scan 100 of 07 under moderate
+#   fog), restored every time: decode, project, LDR, LPR, search.
 #
 #   benches/open_loop.sh [MODELS] [TWIN] [SECONDS] [RATES]
 #   benches/open_loop.sh onnx out/twin 20 25,50,100,125,150
@@ -25,33 +32,53 @@ work=$(mktemp -d)
 pid=
 trap '[ -n "$pid" ] && kill -TERM $pid 2>/dev/null; wait 2>/dev/null; rm -rf "$work"' EXIT
 
-# One map: start the server on DATA (with any further serve options), run every rate, stop.
+# Queries the server has restored so far (its LDR stage's count).
+restored() {
+    curl -s http://$addr/metrics | awk '/^itdnet_stage_duration_seconds_count[{]stage="ldr"[}]/ {n = $2} END {print n + 0}'
+}
+
+# One map: start the server on DATA (with any further serve options), run each load at
+# every rate, stop.
 run() {
-    local data=$1 map=$2 key
+    local data=$1 map=$2 key load
     shift 2
     $bin serve --addr $addr --data "$data" --models "$models" "$@" > /dev/null 2> "$data/server.log" &
     pid=$!
     until curl -sf http://$addr/readyz > /dev/null; do sleep 0.5; done
     key=$($bin keys create --data "$data" --name bench --scope write)
     echo "# map $map: $(curl -s -H "Authorization: Bearer $key" http://$addr/v1/maps/$map)"
-    $gen --addr $addr --map "$map" --key "$key" --scan "$scan" --rate "$rates" --clients 64 \
-        --seconds "$seconds" --params "k=5" | sed "s/^{/{\"map\":\"$map\",/"
+    for load in "mix $work/mix restore=auto" "fog $scan restore=always"; do
+        read -r name scans params <<<"$load"
+        before=$(restored)
+        $gen --addr $addr --map "$map" --key "$key" --scan "$scans" --rate "$rates" --clients 64 \
+            --seconds "$seconds" --params "k=5&$params" | sed "s/^{/{\"map\":\"$map\",\"load\":\"$name\",/"
+        echo "# map $map, load $name: $(($(restored) - before)) queries restored (LDR) at all rates"
+    done
     kill -TERM $pid
     wait $pid || true
     pid=
 }
 
 echo "# machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs); load $(cut -d' ' -f1-3 /proc/loadavg)"
-mkdir -p "$work/default" "$work/100k"
+mkdir -p "$work/default" "$work/100k" "$work/mix" "$work/weather"
+for f in $(ls "$twin"/sequences/07/velodyne/*.bin | awk 'NR % 5 == 1'); do
+    for kind in fog snow rain; do
+        for severity in moderate heavy; do
+            $bin weather "$f" --out "$work/weather/$kind-$severity-$(basename "$f")" --kind $kind \
+                --severity $severity 2> /dev/null
+        done
+    done
+done
+mv "$work"/weather/*.bin "$work/mix/"
 run "$work/default" kitti-07 --seed-dataset "$twin" --seed-seq 07 | tee "$work/lines"
 ITDNET_BENCH_MODELS=$models cargo bench --bench engine -- fill "$work/100k" 100000
 run "$work/100k" synthetic | tee -a "$work/lines"
 python3 - "$work/lines" <<'PY'
 import json, sys
-print("\n| map | rate (q/s) | answered/s | p50 ms | p99 ms | errors |\n|---|---|---|---|---|---|")
+print("\n| map | load | rate (q/s) | answered/s | p50 ms | p99 ms | errors |\n|---|---|---|---|---|---|---|")
 for line in open(sys.argv[1]):
     if line.startswith("{"):
         r = json.loads(line)
         errors = r["requests"] - r["ok"]
-        print(f"| {r['map']} | {r['rate']:g} | {r['ok_per_s']} | {r['p50_ms']} | {r['p99_ms']} | {errors} |")
+        print(f"| {r['map']} | {r['load']} | {r['rate']:g} | {r['ok_per_s']} | {r['p50_ms']} | {r['p99_ms']} | {errors} |")
 PY

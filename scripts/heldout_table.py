@@ -18,6 +18,7 @@ ROWS = {
     "recipe_c": "ITDNet (Union) of recipe C, without the grid (11e0b6a)",
     "union": "ITDNet (Union, shipped: LDR + LPR)",
     "union_raw": "the shipped LPR without its LDR",
+    "auto": "the shipped graphs as restore=auto runs them (LDR only where no match)",
     "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",
     "union_seed1": "ITDNet (Union), training seed 1",
     "union_seed2": "ITDNet (Union), training seed 2",

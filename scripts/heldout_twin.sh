@@ -40,6 +40,7 @@ ROWS=(
     "recipe_c itdnet union $RUNS/recipe_c"
     "union itdnet union onnx"
     "union_raw itdnet direct onnx"
+    "auto itdnet auto onnx"
     "fused itdnet-sc union onnx"
     "union_seed1 itdnet union $RUNS/union_seed1/onnx"
     "union_seed2 itdnet union $RUNS/union_seed2/onnx"

@@ -70,7 +70,7 @@ impl App {
     fn new(data: &Path, limits: Limits, engine: Option<Arc<dyn Graphs>>) -> Self {
         let metrics = Arc::new(Metrics::default());
         let keys_file = data.join("keys.json");
-        let key = KeyStore::create(&keys_file, "mapper", &[Scope::Write]).unwrap();
+        let key = KeyStore::create(&keys_file, "mapper", &[Scope::Write], None).unwrap();
         let state = AppState::new(limits, metrics.clone());
         state.set_core(Core {
             maps: MapService::open(&data.join("maps"), metrics).unwrap(),
@@ -554,6 +554,37 @@ impl Graphs for FakeGraphs {
 }
 
 #[tokio::test]
+async fn restore_auto_restores_only_a_query_that_finds_no_match_as_it_came() {
+    let dir = tempfile::tempdir().unwrap();
+    // A threshold that only a scan's own copy meets.
+    let mut graphs = FakeGraphs::new();
+    graphs.manifest.match_threshold = 1e-4;
+    let app = App::new(dir.path(), Limits::default(), Some(Arc::new(graphs)));
+    app.create_map("net", "itdnet").await;
+    for place in 1..=5 {
+        assert_eq!(
+            app.upload("net", &format!("p{place}"), scan(place))
+                .await
+                .status,
+            200
+        );
+    }
+    for (place, restored) in [(3, false), (40, true)] {
+        let r = app.post("/v1/maps/net/query", OCTET, scan(place)).await;
+        let answer = r.json();
+        assert_eq!(r.status, 200, "{answer}");
+        assert_eq!(answer["match"], !restored, "{answer}");
+        assert_eq!(answer["restored"], restored, "{answer}");
+        assert_eq!(
+            answer["timings_ms"].get("ldr").is_some(),
+            restored,
+            "{answer}"
+        );
+        assert!(answer["timings_ms"]["lpr"].is_number(), "{answer}");
+    }
+}
+
+#[tokio::test]
 async fn learned_maps_answer_through_the_engine_with_the_manifests_threshold() {
     let dir = tempfile::tempdir().unwrap();
     let app = App::new(
@@ -577,12 +608,24 @@ async fn learned_maps_answer_through_the_engine_with_the_manifests_threshold() {
         assert_eq!(answer["places"][0]["frame_id"], "p3", "{answer}");
         assert_eq!(answer["places"].as_array().unwrap().len(), 3);
         assert_eq!(answer["match"], true, "{answer}");
-        assert_eq!(answer["restored"], true);
-        assert!(answer["timings_ms"]["ldr"].is_number(), "{answer}");
+        // restore=auto: the map's own scan matches as it came, so the LDR does not run.
+        assert_eq!(answer["restored"], false, "{answer}");
+        assert!(answer["timings_ms"].get("ldr").is_none(), "{answer}");
         assert_eq!(
             answer["threshold_precision"].as_f64().map(|p| p as f32),
             precision.or(FakeGraphs::new().manifest.match_precision),
         );
+        let r = app
+            .post(
+                &format!("/v1/maps/{map}/query?restore=always"),
+                OCTET,
+                scan(3),
+            )
+            .await;
+        let answer = r.json();
+        assert_eq!(answer["restored"], true, "{answer}");
+        assert!(answer["timings_ms"]["ldr"].is_number(), "{answer}");
+        assert_eq!(answer["places"][0]["frame_id"], "p3", "{answer}");
         let r = app
             .post(
                 &format!("/v1/maps/{map}/query?restore=never"),

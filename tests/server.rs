@@ -227,6 +227,64 @@ fn the_dashboard_and_alert_rules_read_only_metrics_the_server_exports() {
 }
 
 #[test]
+fn a_key_revoked_while_the_server_runs_is_refused_at_once_and_stays_listed() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "fleet", "read");
+    let maps = || server.call(Request::new("GET", "/v1/maps").key(&key));
+    assert_eq!(maps().status, 200);
+    let keys = |args: &[&str]| {
+        common::itdnet()
+            .arg("keys")
+            .args(args)
+            .arg("--data")
+            .arg(&server.data)
+            .output()
+            .unwrap()
+    };
+    assert!(keys(&["revoke", "--name", "fleet"]).status.success());
+    let refused = maps().assert_error(401, Some("authorization"));
+    assert!(
+        refused["message"]
+            .as_str()
+            .unwrap()
+            .contains("the key 'fleet' no longer works: revoked at"),
+        "{refused}"
+    );
+    let again = keys(&["revoke", "--name", "fleet"]);
+    assert!(!again.status.success());
+    let listed = String::from_utf8(keys(&["list"]).stdout).unwrap();
+    assert!(
+        listed
+            .lines()
+            .any(|l| l.starts_with("fleet\tread\t20") && l.contains("\t-\trevoked at 20")),
+        "{listed}"
+    );
+    // A key made to expire now is refused as expired.
+    let brief = common::itdnet()
+        .args(["keys", "create", "--data"])
+        .arg(&server.data)
+        .args([
+            "--name",
+            "brief",
+            "--scope",
+            "read",
+            "--expires-in-days",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    let brief = String::from_utf8(brief.stdout).unwrap();
+    let refused = server
+        .call(Request::new("GET", "/v1/maps").key(brief.trim()))
+        .assert_error(401, Some("authorization"));
+    assert!(
+        refused["message"].as_str().unwrap().contains("expired at"),
+        "{refused}"
+    );
+}
+
+#[test]
 fn keys_scopes_and_no_key_in_the_log() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("data"), None, &[]);
@@ -474,8 +532,14 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
     }
     assert_eq!(answer["threshold"], 0.5);
 
-    // auto restores (the graphs ship an LDR); the answer says so and times it.
+    // auto answers a scan the map holds as it came; always restores, and says so.
     let answer = query("", &scans[2]).json();
+    assert_eq!(
+        (answer["restored"].clone(), answer["match"].clone()),
+        (json!(false), json!(true)),
+        "{answer}"
+    );
+    let answer = query("restore=always", &scans[2]).json();
     assert_eq!(answer["restored"], true, "{answer}");
     assert!(
         answer["timings_ms"]["ldr"].as_f64().unwrap() > 0.0,
@@ -564,7 +628,8 @@ fn itdnet_sc_maps_rank_by_both_descriptors_with_the_calibrated_threshold() {
             ),
             (json!(0.25), json!(0.95))
         );
-        assert_eq!(answer["restored"], restore == "auto", "{answer}");
+        // The map's own scan matches as it came: auto does not restore it.
+        assert_eq!(answer["restored"], false, "{answer}");
         for stage in ["decode", "describe", "project", "lpr", "search"] {
             assert!(
                 answer["timings_ms"][stage].as_f64().is_some(),

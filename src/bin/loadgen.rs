@@ -17,7 +17,9 @@
 //! ```
 //!
 //! Uploads send each request with a frame id of its own (`load-<pid>-<n>`), so every one
-//! is a new scan that the store must make durable.
+//! is a new scan that the store must make durable. `--scan` takes one file, a folder
+//! (every file in it, by name) or a comma-separated list of either: requests take the
+//! scans in turn, so that a load can mix weathers and places as a fleet's does.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
@@ -29,7 +31,8 @@ use std::time::{Duration, Instant};
 struct Args {
     addr: SocketAddr,
     map: String,
-    scan: Vec<u8>,
+    /// The bodies requests take in turn.
+    scans: Vec<Vec<u8>>,
     key: Option<String>,
     clients: Vec<usize>,
     rates: Vec<f64>,
@@ -60,7 +63,7 @@ fn parse() -> Result<Args, String> {
         raw.insert(name.to_owned(), value);
     }
     let get = |n: &str, default: &str| raw.get(n).cloned().unwrap_or_else(|| default.to_owned());
-    let scan_path = raw.get("scan").ok_or("--scan FILE is required")?;
+    let scans = read_scans(raw.get("scan").ok_or("--scan FILE|DIR is required")?)?;
     let rates: Vec<f64> = match raw.get("rate") {
         Some(r) => list(r, "rate")?,
         None => Vec::new(),
@@ -77,7 +80,7 @@ fn parse() -> Result<Args, String> {
             .parse()
             .map_err(|e| format!("--addr: {e}"))?,
         map: get("map", "kitti-07"),
-        scan: std::fs::read(scan_path).map_err(|e| format!("{scan_path}: {e}"))?,
+        scans,
         key: raw.get("key").cloned(),
         clients: list(
             &get("clients", if rates.is_empty() { "1,4,16" } else { "64" }),
@@ -91,6 +94,33 @@ fn parse() -> Result<Args, String> {
         params: get("params", "k=5"),
         sent: AtomicU64::new(0),
     })
+}
+
+/// The scans of `--scan`: each file named, and the files of each folder named, by name.
+fn read_scans(list: &str) -> Result<Vec<Vec<u8>>, String> {
+    let mut files = Vec::new();
+    for path in list.split(',').map(std::path::Path::new) {
+        match path.is_dir() {
+            true => {
+                let entries =
+                    std::fs::read_dir(path).map_err(|e| format!("{}: {e}", path.display()))?;
+                let mut inside: Vec<_> = entries
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.is_file())
+                    .collect();
+                inside.sort();
+                files.extend(inside);
+            }
+            false => files.push(path.to_path_buf()),
+        }
+    }
+    if files.is_empty() {
+        return Err(format!("--scan {list}: no files"));
+    }
+    files
+        .iter()
+        .map(|f| std::fs::read(f).map_err(|e| format!("{}: {e}", f.display())))
+        .collect()
 }
 
 /// One request on a keep-alive connection; returns the status, and whether the server
@@ -131,9 +161,10 @@ fn call(
     Ok((status, close))
 }
 
-/// The next request's head.
-fn head(args: &Args) -> String {
+/// The next request: its head and its body.
+fn next_request(args: &Args) -> (String, &[u8]) {
     let n = args.sent.fetch_add(1, Ordering::Relaxed);
+    let scan = &args.scans[n as usize % args.scans.len()];
     let path = match args.mode.as_str() {
         "upload" => format!(
             "/v1/maps/{}/scans?frame_id=load-{}-{n}&pose=1,0,0,{n},0,1,0,0,0,0,1,0",
@@ -147,12 +178,13 @@ fn head(args: &Args) -> String {
         .as_ref()
         .map(|k| format!("authorization: Bearer {k}\r\n"))
         .unwrap_or_default();
-    format!(
+    let head = format!(
         "POST {path} HTTP/1.1\r\nhost: {}\r\ncontent-type: application/octet-stream\r\n\
          content-length: {}\r\n{auth}\r\n",
         args.addr,
-        args.scan.len()
-    )
+        scan.len()
+    );
+    (head, scan)
 }
 
 /// A keep-alive connection, opened again after an error or a `Connection: close`.
@@ -192,7 +224,8 @@ impl Connection<'_> {
                 self.stream.insert(BufReader::new(s))
             }
         };
-        call(stream, &head(args), &args.scan)
+        let (head, body) = next_request(args);
+        call(stream, &head, body)
     }
 }
 

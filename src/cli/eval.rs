@@ -37,7 +37,8 @@ pub struct EvalArgs {
     /// The queries' weather: fog, rain, snow or clean.
     #[arg(long, default_value = "snow")]
     weather: QueryWeather,
-    /// direct (LPR only), separate or union (LDR then LPR).
+    /// direct (LPR only), separate or union (LDR then LPR), auto (union's graphs as the
+    /// service's restore=auto runs them: restored only where the scan as it came finds no match).
     #[arg(long, default_value = "union")]
     mode: Mode,
     /// itdnet, scancontext (the training-free row, --mode direct), or itdnet-sc (both fused).

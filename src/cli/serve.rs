@@ -1,4 +1,4 @@
-//! `itdnet serve` and `itdnet keys create`: the HTTP service and its keys.
+//! `itdnet serve` and `itdnet keys`: the HTTP service and its keys.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Subcommand, ValueEnum};
-use itdnet::server::keys::{KeyStore, Scope};
+use itdnet::server::keys::{KeyStore, Scope, unix_now, utc};
 use itdnet::server::limits::Limits;
 use itdnet::server::{self, Config, Seed};
 
@@ -58,6 +58,10 @@ pub struct ServeArgs {
     /// Most images per inference batch (1: no batching).
     #[arg(long, env = "ITDNET_MAX_BATCH", default_value_t = Limits::default().max_batch)]
     max_batch: usize,
+    /// Inference worker threads, each with its own copy of the graphs (and --threads
+    /// threads for each graph).
+    #[arg(long, env = "ITDNET_INFERENCE_WORKERS", default_value_t = Limits::default().inference_workers)]
+    inference_workers: usize,
     /// Seconds a connection may take to send a request's headers, or stay idle.
     #[arg(long, env = "ITDNET_HEADER_TIMEOUT_S", default_value_t = Limits::default().header_timeout.as_secs_f64())]
     header_timeout_s: f64,
@@ -88,6 +92,17 @@ pub struct ServeArgs {
 pub enum KeysCommand {
     /// Make a key; it is printed once, on stdout, and stored only as its sha256.
     Create(KeyArgs),
+    /// List the keys: name, scopes, when made, when they expire, and whether they work.
+    List(DataArg),
+    /// Revoke a key by name: a running server refuses it at once; it stays listed.
+    Revoke(RevokeArgs),
+}
+
+#[derive(clap::Args)]
+pub struct DataArg {
+    /// The server's data folder.
+    #[arg(long)]
+    data: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -101,6 +116,19 @@ pub struct KeyArgs {
     /// read: list and query maps; write: also create, upload and delete.
     #[arg(long, value_enum)]
     scope: ScopeArg,
+    /// Days until the key stops working (fractions allowed); it never expires without.
+    #[arg(long)]
+    expires_in_days: Option<f64>,
+}
+
+#[derive(clap::Args)]
+pub struct RevokeArgs {
+    /// The server's data folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// The key's name.
+    #[arg(long)]
+    name: String,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -124,6 +152,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             queue: args.queue,
             inference_queue: args.inference_queue,
             max_batch: args.max_batch,
+            inference_workers: args.inference_workers,
             header_timeout: seconds(args.header_timeout_s, "--header-timeout-s")?,
             max_connections: args.max_connections,
             grace: seconds(args.grace_s, "--grace-s")?,
@@ -170,14 +199,46 @@ fn seconds(value: f64, flag: &str) -> anyhow::Result<Duration> {
 }
 
 pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
-    let KeysCommand::Create(args) = command;
-    itdnet::fsutil::create_private_dir(&args.data)
-        .with_context(|| format!("creating {}", args.data.display()))?;
-    let scope = match args.scope {
-        ScopeArg::Read => Scope::Read,
-        ScopeArg::Write => Scope::Write,
-    };
-    let key = KeyStore::create(&args.data.join("keys.json"), &args.name, &[scope])?;
-    println!("{key}");
+    match command {
+        KeysCommand::Create(args) => {
+            itdnet::fsutil::create_private_dir(&args.data)
+                .with_context(|| format!("creating {}", args.data.display()))?;
+            let scope = match args.scope {
+                ScopeArg::Read => Scope::Read,
+                ScopeArg::Write => Scope::Write,
+            };
+            let expires = match args.expires_in_days {
+                None => None,
+                Some(days) if days.is_finite() && days >= 0.0 => {
+                    Some(unix_now().saturating_add((days * 86_400.0) as u64))
+                }
+                Some(days) => anyhow::bail!("--expires-in-days {days} is not a number of days"),
+            };
+            let path = args.data.join("keys.json");
+            let key = KeyStore::create(&path, &args.name, &[scope], expires)?;
+            println!("{key}");
+        }
+        KeysCommand::List(DataArg { data }) => {
+            let store = KeyStore::read(&data.join("keys.json"))?;
+            let now = unix_now();
+            println!("name\tscopes\tcreated\texpires\tstate");
+            for k in store.records() {
+                let scopes: Vec<&str> = k.scopes.iter().map(|s| s.name()).collect();
+                let when = |t: Option<u64>| t.map_or("-".to_owned(), utc);
+                println!(
+                    "{}\t{}\t{}\t{}\t{}",
+                    k.name,
+                    scopes.join(","),
+                    when(k.created),
+                    when(k.expires),
+                    k.state(now)
+                );
+            }
+        }
+        KeysCommand::Revoke(RevokeArgs { data, name }) => {
+            KeyStore::revoke(&data.join("keys.json"), name)?;
+            eprintln!("revoked the key '{name}'");
+        }
+    }
     Ok(())
 }

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::EvalError;
-use super::metrics::{self, PlaceMetrics, Protocol};
+use super::metrics::{self, PlaceMetrics, Protocol, Ranking};
 use super::plan::{self, BoreasSplit, Plan, PlanOptions, ProtocolKind, QueryWeather};
 use super::ssim::{self, SsimSum};
 use crate::descriptor::fused::{self, Fusion};
@@ -34,6 +34,10 @@ pub enum Mode {
     Separate,
     /// The LDR, then the LPR, trained together (full ITDNet).
     Union,
+    /// Union's graphs as the service's `restore=auto` runs them: a query is described as
+    /// it came, and restored and described again only when its nearest place is no match
+    /// (farther than the descriptor's threshold).
+    Auto,
 }
 
 impl Mode {
@@ -43,6 +47,7 @@ impl Mode {
             Mode::Direct => "direct",
             Mode::Separate => "separate",
             Mode::Union => "union",
+            Mode::Auto => "auto",
         }
     }
 
@@ -52,7 +57,10 @@ impl Mode {
     }
 }
 
-plan::from_names!(Mode, [Mode::Direct, Mode::Separate, Mode::Union]);
+plan::from_names!(
+    Mode,
+    [Mode::Direct, Mode::Separate, Mode::Union, Mode::Auto]
+);
 
 /// What to evaluate.
 #[derive(Clone, Debug)]
@@ -160,6 +168,10 @@ pub struct Evaluation {
     pub ssim: Option<f64>,
     /// Mean cosine between query descriptors and their clean twins' descriptors.
     pub fss: Option<f64>,
+    /// Share of the queries answered restored (mode auto; the other modes restore all
+    /// or none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub restored_share: Option<f64>,
     /// Stage times.
     pub timing: StageTimes,
     /// The database descriptors (not in the JSON: written as .npy).
@@ -187,6 +199,50 @@ pub struct Positions {
     pub database_frames: Vec<u32>,
     /// Query frame numbers.
     pub query_frames: Vec<u32>,
+}
+
+/// The `depth` nearest database rows of each query as a map ranks them: by the index's
+/// key, its shortlist re-ranked by the exact comparison where the ranking has one.
+fn rank_rows(
+    ranker: &(dyn Rank + Sync),
+    queries: &[Vec<f32>],
+    database: &[Vec<f32>],
+    protocol: &Protocol,
+    depth: usize,
+) -> Ranking {
+    match ranker.rerank_depth() {
+        0 => metrics::rank(queries, database, protocol, depth),
+        shortlist => {
+            let keys = |rows: &[Vec<f32>]| rows.iter().map(|r| ranker.key(r)).collect();
+            let (query_keys, database_keys): (Vec<_>, Vec<_>) = (keys(queries), keys(database));
+            let nearest =
+                metrics::rank(&query_keys, &database_keys, protocol, depth.max(shortlist));
+            metrics::rerank(nearest, depth, |q, m| {
+                ranker
+                    .compare(&queries[q], &database[m])
+                    .map_or(f64::INFINITY, |c| f64::from(c.distance))
+            })
+        }
+    }
+}
+
+/// Mode auto's answers: each query's ranking as it came where its nearest is a match
+/// (within `threshold`), else its restored ranking; with the share restored.
+fn auto(as_sent: Ranking, restored: Ranking, threshold: f32) -> (Ranking, f64) {
+    let n = as_sent.len().max(1);
+    let mut restores = 0;
+    let ranking = as_sent
+        .into_iter()
+        .zip(restored)
+        .map(|(first, second)| match first.first() {
+            Some(Some((_, d))) if *d <= f64::from(threshold) => first,
+            _ => {
+                restores += 1;
+                second
+            }
+        })
+        .collect();
+    (ranking, restores as f64 / n as f64)
 }
 
 /// Decodes scans in parallel.
@@ -397,6 +453,8 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
         .collect();
 
     let mut queries = Vec::with_capacity(plan.queries.len());
+    // Mode auto: the queries described as they came, besides the restored ones.
+    let mut as_sent = Vec::new();
     let mut clean = Vec::with_capacity(plan.queries.len());
     let mut ssim_sum = SsimSum::default();
     for chunk in plan.queries.chunks(CHUNK) {
@@ -412,19 +470,24 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
                 let images = net.project_all(&clouds);
                 lap(&mut clock.project.0, t);
                 clock.project.1 += chunk.len();
-                let seen = if options.mode.restores() {
+                let restored = if options.mode.restores() {
                     let t = Instant::now();
                     let restored = net.restore_images(&images)?;
                     lap(&mut clock.ldr.0, t);
                     clock.ldr.1 += chunk.len();
-                    restored
+                    Some(restored)
                 } else {
-                    images
+                    None
                 };
+                let seen = restored.as_ref().unwrap_or(&images);
                 let t = Instant::now();
                 // Scan Context sees the scan as it came: restoration serves the learned part.
-                let learned = net.describe_images(&seen, false)?;
+                let learned = net.describe_images(seen, false)?;
                 queries.extend(with_scan_context(fusion.as_ref(), learned, &clouds)?);
+                if options.mode == Mode::Auto {
+                    let learned = net.describe_images(&images, false)?;
+                    as_sent.extend(with_scan_context(fusion.as_ref(), learned, &clouds)?);
+                }
                 lap(&mut clock.describe.0, t);
                 clock.describe.1 += chunk.len();
                 // The clean twins: their images for SSIM, their descriptors for FSS (the
@@ -476,7 +539,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
     );
     let depth = metrics::depth(protocol.database, options.curve);
     let t = Instant::now();
-    let ranking = match &describer {
+    let (ranking, restored_share) = match &describer {
         Describer::Learned(net, fusion) => {
             // As a map ranks: the index's order of the keys, its nearest re-ranked by the
             // exact comparison where there is one (a grid, or the fusion with Scan Context).
@@ -484,25 +547,22 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
                 Some(fusion) => fusion,
                 None => net.ranking(),
             };
-            match ranker.rerank_depth() {
-                0 => metrics::rank(&queries, &database, &protocol, depth),
-                shortlist => {
-                    let keys = |rows: &[Vec<f32>]| rows.iter().map(|r| ranker.key(r)).collect();
-                    let (query_keys, database_keys): (Vec<_>, Vec<_>) =
-                        (keys(&queries), keys(&database));
-                    let nearest =
-                        metrics::rank(&query_keys, &database_keys, &protocol, depth.max(shortlist));
-                    metrics::rerank(nearest, depth, |q, m| {
-                        ranker
-                            .compare(&queries[q], &database[m])
-                            .map_or(f64::INFINITY, |c| f64::from(c.distance))
-                    })
+            let ranking = rank_rows(ranker, &queries, &database, &protocol, depth);
+            match options.mode {
+                Mode::Auto => {
+                    let first = rank_rows(ranker, &as_sent, &database, &protocol, depth);
+                    let (ranking, restored) = auto(first, ranking, ranker.threshold());
+                    (ranking, Some(restored))
                 }
+                _ => (ranking, None),
             }
         }
-        Describer::ScanContext(sc) => metrics::rank_by(&protocol, depth, |q, m| {
-            f64::from(sc.distance(&queries[q], &database[m]).distance)
-        }),
+        Describer::ScanContext(sc) => (
+            metrics::rank_by(&protocol, depth, |q, m| {
+                f64::from(sc.distance(&queries[q], &database[m]).distance)
+            }),
+            None,
+        ),
     };
     let rank_ms_per_query = 1e3 * t.elapsed().as_secs_f64() / plan.queries.len().max(1) as f64;
     let place = metrics::place_recognition(&ranking, &protocol, options.curve);
@@ -522,6 +582,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
                 .collect();
             metrics::fss(&restored, &clean)
         }),
+        restored_share,
         timing: StageTimes {
             decode_ms: Clock::per_scan(clock.decode),
             project_ms: Clock::per_scan(clock.project),
@@ -539,4 +600,29 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
             query_frames: q_frames,
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_keeps_a_query_that_matches_as_it_came_and_takes_the_restored_ranking_otherwise() {
+        let as_sent = vec![vec![Some((3, 0.2))], vec![Some((4, 0.9))], vec![None]];
+        let restored = vec![
+            vec![Some((5, 0.1))],
+            vec![Some((6, 0.5))],
+            vec![Some((7, 0.4))],
+        ];
+        let (ranking, share) = auto(as_sent, restored, 0.5);
+        assert_eq!(
+            ranking,
+            vec![
+                vec![Some((3, 0.2))],
+                vec![Some((6, 0.5))],
+                vec![Some((7, 0.4))]
+            ]
+        );
+        assert!((share - 2.0 / 3.0).abs() < 1e-12);
+    }
 }

@@ -220,13 +220,17 @@ fn openvino_precision() -> &'static str {
 }
 
 /// The OpenVINO provider as DESIGN.md verified it: device CPU, the precision hint of
-/// [`openvino_precision`], `threads` inference threads. An unknown key here makes
+/// [`openvino_precision`], `threads` inference threads, unpinned. An unknown key here makes
 /// registration fail (caught).
 fn openvino(threads: usize) -> ort::ep::ExecutionProviderDispatch {
     let load_config = serde_json::json!({
         "CPU": {
             "INFERENCE_PRECISION_HINT": openvino_precision(),
             "INFERENCE_NUM_THREADS": threads.to_string(),
+            // Pinned, the engines of two inference workers share the first core (measured:
+            // 85 answered/s at 100 q/s against 99.5 unpinned); the cores are shared with the
+            // HTTP, projection and search threads anyway.
+            "ENABLE_CPU_PINNING": "NO",
         }
     });
     ort::ep::OpenVINO::default()

@@ -1,7 +1,8 @@
 //! Who may do what: the bearer key of a request checked against the key file.
 //!
 //! The key file is read again when it changes (its size or modification time), so a key
-//! made with `itdnet keys create` while the server runs works at once. Every read needs a
+//! made with `itdnet keys create` while the server runs works at once, and one revoked
+//! with `itdnet keys revoke` (or past its expiry) stops working at once. Every read needs a
 //! key with the read scope, and every write one with the write scope (which includes
 //! reading), unless the server was started with open reads (`--open-reads`): then reads
 //! need no key. A fresh server is readable and writable by no one until a key exists.
@@ -13,7 +14,7 @@ use std::time::SystemTime;
 use axum::http::{HeaderMap, header};
 
 use super::error::ApiError;
-use super::keys::{KeyError, KeyStore, Scope};
+use super::keys::{KeyError, KeyState, KeyStore, Scope, unix_now};
 
 /// The accepted keys, kept in step with the key file.
 pub struct Keys {
@@ -125,10 +126,7 @@ impl Keys {
             if need == Scope::Read && self.open_reads {
                 return Ok(Caller::Anonymous);
             }
-            let scope = match need {
-                Scope::Read => "read",
-                Scope::Write => "write",
-            };
+            let scope = need.name();
             let hint = if store.is_empty() {
                 " (no key exists yet: make one with `itdnet keys create`)"
             } else {
@@ -142,16 +140,20 @@ impl Keys {
         let Some(record) = store.find(key) else {
             return Err(ApiError::unauthorized("unknown key").with_field("authorization"));
         };
+        if let state @ (KeyState::Expired(_) | KeyState::Revoked(_)) = record.state(unix_now()) {
+            return Err(ApiError::unauthorized(format!(
+                "the key '{}' no longer works: {state}",
+                record.name
+            ))
+            .with_field("authorization"));
+        }
         let allowed = record.scopes.contains(&need)
             || (need == Scope::Read && record.scopes.contains(&Scope::Write));
         if !allowed {
             return Err(ApiError::forbidden(format!(
                 "the key '{}' lacks the {} scope",
                 record.name,
-                match need {
-                    Scope::Read => "read",
-                    Scope::Write => "write",
-                }
+                need.name()
             ))
             .with_field("authorization"));
         }
@@ -189,8 +191,8 @@ mod tests {
             );
         }
 
-        let reader = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
-        let writer = KeyStore::create(&path, "mapper", &[Scope::Write]).unwrap();
+        let reader = KeyStore::create(&path, "fleet", &[Scope::Read], None).unwrap();
+        let writer = KeyStore::create(&path, "mapper", &[Scope::Write], None).unwrap();
         // The file changed: the new keys count without a restart.
         assert_eq!(
             keys.authorize(&none, Scope::Read).unwrap_err().status(),
@@ -217,6 +219,31 @@ mod tests {
     }
 
     #[test]
+    fn a_revoked_or_expired_key_is_refused_with_when() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        let fleet = KeyStore::create(&path, "fleet", &[Scope::Read], None).unwrap();
+        let old = KeyStore::create(&path, "old", &[Scope::Read], Some(unix_now() - 1)).unwrap();
+        let keys = Keys::open(&path, false).unwrap();
+        assert!(keys.authorize(&bearer(&fleet), Scope::Read).is_ok());
+        let expired = keys.authorize(&bearer(&old), Scope::Read).unwrap_err();
+        assert_eq!(expired.status(), 401);
+        assert!(
+            expired
+                .to_string()
+                .contains("the key 'old' no longer works: expired at 20"),
+            "{expired}"
+        );
+        KeyStore::revoke(&path, "fleet").unwrap();
+        let revoked = keys.authorize(&bearer(&fleet), Scope::Read).unwrap_err();
+        assert_eq!(revoked.status(), 401);
+        assert!(
+            revoked.to_string().contains("no longer works: revoked at"),
+            "{revoked}"
+        );
+    }
+
+    #[test]
     fn open_reads_need_no_key_and_writes_still_do() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
@@ -230,7 +257,7 @@ mod tests {
             keys.authorize(&none, Scope::Write).unwrap_err().status(),
             401
         );
-        let writer = KeyStore::create(&path, "mapper", &[Scope::Write]).unwrap();
+        let writer = KeyStore::create(&path, "mapper", &[Scope::Write], None).unwrap();
         assert_eq!(
             keys.authorize(&none, Scope::Read).unwrap(),
             Caller::Anonymous
@@ -242,7 +269,7 @@ mod tests {
     fn the_bearer_scheme_is_case_insensitive() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
-        let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
+        let key = KeyStore::create(&path, "fleet", &[Scope::Read], None).unwrap();
         let keys = Keys::open(&path, false).unwrap();
         for scheme in ["Bearer", "bearer", "BEARER"] {
             let mut h = HeaderMap::new();
@@ -258,7 +285,7 @@ mod tests {
     fn a_removed_or_emptied_key_file_keeps_the_last_keys() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("keys.json");
-        let key = KeyStore::create(&path, "fleet", &[Scope::Read]).unwrap();
+        let key = KeyStore::create(&path, "fleet", &[Scope::Read], None).unwrap();
         let keys = Keys::open(&path, false).unwrap();
         let none = HeaderMap::new();
         for change in ["[]", "", "remove"] {

@@ -1,14 +1,15 @@
-//! Inference off the async runtime: one thread owns the engine (an ONNX Runtime session
-//! runs mutably, and two sessions on 2 cores would only fight) and takes jobs from a
-//! bounded queue. Jobs waiting together run as one batch; a full queue is refused at
-//! once, so memory stays bounded and clients get a 503 to retry.
+//! Inference off the async runtime: worker threads, each owning an engine (an ONNX Runtime
+//! session runs mutably), take jobs from one bounded queue. Jobs waiting together run as
+//! one batch; a full queue is refused at once, so memory stays bounded and clients get a
+//! 503 to retry.
 //!
-//! Whether batching pays is measured, not assumed (BENCHMARKS.md, "Service"): the LPR
-//! runs the waiting images as one batch (`--max-batch 1` turns that off), the LDR one
-//! image at a time, which measured faster per image.
+//! Whether batching pays is measured, not assumed (BENCHMARKS.md, "A 10 ms answer"): the
+//! LDR and the LPR run the waiting images as one batch (`--max-batch 1` turns that off).
+//! How many workers, and how many threads each engine has, is a measured choice too
+//! (`--inference-workers`, `--threads`).
 
 use std::panic::AssertUnwindSafe;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use tokio::sync::{mpsc, oneshot};
@@ -105,20 +106,27 @@ pub struct InferenceQueue {
 }
 
 impl InferenceQueue {
-    /// Starts the worker thread that owns `engine`; `capacity` jobs may wait, and jobs
-    /// of up to `max_batch` images in all run together.
+    /// Starts one worker thread per engine (at least one: `engines` must not be empty, and
+    /// all must be loaded from the same graphs); `capacity` jobs may wait, and jobs of up
+    /// to `max_batch` images in all run together.
     pub fn start(
-        engine: Engine,
+        engines: Vec<Engine>,
         capacity: usize,
         max_batch: usize,
         metrics: Arc<Metrics>,
     ) -> std::io::Result<Self> {
+        let first = engines.first().ok_or_else(|| {
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "no inference engine")
+        })?;
+        let (manifest, projection) = (first.manifest().clone(), first.projection().clone());
         let (sender, receiver) = mpsc::channel(capacity.max(1));
-        let manifest = engine.manifest().clone();
-        let projection = engine.projection().clone();
-        std::thread::Builder::new()
-            .name("itdnet-inference".into())
-            .spawn(move || run_worker(engine, receiver, max_batch.max(1), &metrics))?;
+        let receiver = Arc::new(Mutex::new(receiver));
+        for (i, engine) in engines.into_iter().enumerate() {
+            let (receiver, metrics) = (receiver.clone(), metrics.clone());
+            std::thread::Builder::new()
+                .name(format!("itdnet-inference-{i}"))
+                .spawn(move || run_worker(engine, &receiver, max_batch.max(1), &metrics))?;
+        }
         Ok(Self {
             sender,
             capacity: capacity.max(1),
@@ -161,23 +169,12 @@ impl Graphs for InferenceQueue {
 
 fn run_worker(
     mut engine: Engine,
-    mut receiver: mpsc::Receiver<Job>,
+    receiver: &Mutex<mpsc::Receiver<Job>>,
     max_batch: usize,
     metrics: &Metrics,
 ) {
-    while let Some(first) = receiver.blocking_recv() {
-        let mut images = first.images.len();
-        let mut jobs = vec![first];
-        while images < max_batch {
-            match receiver.try_recv() {
-                Ok(job) => {
-                    images += job.images.len();
-                    jobs.push(job);
-                }
-                Err(_) => break,
-            }
-        }
-        metrics.batch(images);
+    while let Some(jobs) = next_batch(receiver, max_batch) {
+        metrics.batch(jobs.iter().map(|j| j.images.len()).sum());
         // A panic inside ONNX Runtime's bindings must not take the thread down with it:
         // the jobs of that batch fail, the next batch runs.
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| run_batch(&mut engine, &jobs)))
@@ -203,6 +200,26 @@ fn run_worker(
             }
         }
     }
+}
+
+/// The next job and those waiting behind it, up to `max_batch` images; `None` once the
+/// queue has closed. One worker takes a batch at a time; the others wait for the next.
+fn next_batch(receiver: &Mutex<mpsc::Receiver<Job>>, max_batch: usize) -> Option<Vec<Job>> {
+    // A worker that panicked while holding the lock held no job half-taken: go on.
+    let mut receiver = receiver.lock().unwrap_or_else(|e| e.into_inner());
+    let first = receiver.blocking_recv()?;
+    let mut images = first.images.len();
+    let mut jobs = vec![first];
+    while images < max_batch {
+        match receiver.try_recv() {
+            Ok(job) => {
+                images += job.images.len();
+                jobs.push(job);
+            }
+            Err(_) => break,
+        }
+    }
+    Some(jobs)
 }
 
 fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {

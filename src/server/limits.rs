@@ -35,8 +35,10 @@ pub struct Limits {
     pub queue: usize,
     /// Jobs that may wait for the inference thread.
     pub inference_queue: usize,
-    /// Most images the inference thread runs as one batch.
+    /// Most images an inference worker runs as one batch.
     pub max_batch: usize,
+    /// Inference worker threads, each with its own copy of the graphs.
+    pub inference_workers: usize,
     /// How long a connection may take to send a request's headers, and stay idle between
     /// requests, before it is closed: slow or idle clients cannot hold connections.
     pub header_timeout: Duration,
@@ -67,6 +69,7 @@ impl Default for Limits {
             queue: 64,
             inference_queue: 64,
             max_batch: 8,
+            inference_workers: 1,
             header_timeout: Duration::from_secs(10),
             // Below the usual 1024 file descriptors, with room for the maps' files.
             max_connections: 768,

@@ -250,10 +250,12 @@ async fn load(state: AppState, config: Config) -> Result<(), ServeError> {
         let engine = match models {
             None => None,
             Some(dir) => {
-                let engine = Engine::load(&dir, &session)
+                let engines = (0..limits.inference_workers.max(1))
+                    .map(|_| Engine::load(&dir, &session))
+                    .collect::<Result<Vec<_>, _>>()
                     .map_err(|cause| ServeError::Engine { dir, cause })?;
                 let queue = InferenceQueue::start(
-                    engine,
+                    engines,
                     limits.inference_queue,
                     limits.max_batch,
                     metrics,

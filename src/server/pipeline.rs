@@ -125,6 +125,7 @@ pub fn ranking(core: &Core, kind: Kind) -> Result<Box<dyn Rank + Send + Sync>, A
 }
 
 /// A decoded scan on its way: Scan Context's matrix and the graphs' image, where needed.
+#[derive(Clone)]
 struct Prepared {
     field: String,
     matrix: Option<Vec<f32>>,
@@ -156,42 +157,73 @@ pub async fn describe(
     restore: bool,
     scans: Vec<RawScan>,
 ) -> Result<Described, ApiError> {
-    let graphs: Option<Arc<dyn Graphs>> = match (kind.is_learned() || restore, &core.engine) {
-        (false, _) => None,
-        (true, Some(graphs)) => Some(graphs.clone()),
-        (true, None) => return Err(no_graphs()),
-    };
-    let restores_cloud = restore && !kind.is_learned();
-    let metrics = state.metrics.clone();
-    let (mut prepared, mut timings, dropped_points) = {
-        let (graphs, metrics, max_points) =
-            (graphs.clone(), metrics.clone(), state.limits.max_points);
-        blocking(move || {
-            let mut timings = Timings::default();
-            let mut dropped = 0;
-            let prepared = scans
-                .iter()
-                .map(|raw| {
-                    let cloud = decode(raw, max_points, &mut timings, &metrics)?;
-                    dropped += cloud.dropped;
-                    let matrix = (kind.has_scan_context() && !restores_cloud)
-                        .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
-                        .transpose()?;
-                    let image = graphs.as_ref().map(|g| {
-                        timings.time(&metrics, Stage::Project, || g.projection().project(&cloud))
-                    });
-                    Ok(Prepared {
-                        field: raw.field.clone(),
-                        matrix,
-                        image,
-                    })
-                })
-                .collect::<Result<Vec<_>, ApiError>>()?;
-            Ok((prepared, timings, dropped))
-        })
-        .await?
-    };
+    let graphs = graphs_for(core, kind, restore)?;
+    let (prepared, timings, dropped_points) =
+        prepare(state, graphs.clone(), kind, restore, scans).await?;
+    let (descriptors, timings) = finish(state, graphs, kind, restore, prepared, timings).await?;
+    Ok(Described {
+        descriptors,
+        timings,
+        dropped_points,
+    })
+}
 
+/// The graphs describing with `kind` (and restoring, with `restore`) needs, if any.
+fn graphs_for(core: &Core, kind: Kind, restore: bool) -> Result<Option<Arc<dyn Graphs>>, ApiError> {
+    match (kind.is_learned() || restore, &core.engine) {
+        (false, _) => Ok(None),
+        (true, Some(graphs)) => Ok(Some(graphs.clone())),
+        (true, None) => Err(no_graphs()),
+    }
+}
+
+/// Decodes the scans and makes what describing them takes: Scan Context's matrix of the
+/// cloud as it came (unless the cloud is to be restored first), the graphs' image.
+async fn prepare(
+    state: &AppState,
+    graphs: Option<Arc<dyn Graphs>>,
+    kind: Kind,
+    restore: bool,
+    scans: Vec<RawScan>,
+) -> Result<(Vec<Prepared>, Timings, usize), ApiError> {
+    let restores_cloud = restore && !kind.is_learned();
+    let (metrics, max_points) = (state.metrics.clone(), state.limits.max_points);
+    blocking(move || {
+        let mut timings = Timings::default();
+        let mut dropped = 0;
+        let prepared = scans
+            .iter()
+            .map(|raw| {
+                let cloud = decode(raw, max_points, &mut timings, &metrics)?;
+                dropped += cloud.dropped;
+                let matrix = (kind.has_scan_context() && !restores_cloud)
+                    .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
+                    .transpose()?;
+                let image = graphs.as_ref().map(|g| {
+                    timings.time(&metrics, Stage::Project, || g.projection().project(&cloud))
+                });
+                Ok(Prepared {
+                    field: raw.field.clone(),
+                    matrix,
+                    image,
+                })
+            })
+            .collect::<Result<Vec<_>, ApiError>>()?;
+        Ok((prepared, timings, dropped))
+    })
+    .await
+}
+
+/// The descriptors of prepared scans: the graphs' work on their images (restored first
+/// with `restore`), joined with their Scan Context matrices as `kind` wants.
+async fn finish(
+    state: &AppState,
+    graphs: Option<Arc<dyn Graphs>>,
+    kind: Kind,
+    restore: bool,
+    mut prepared: Vec<Prepared>,
+    mut timings: Timings,
+) -> Result<(Vec<Vec<f32>>, Timings), ApiError> {
     let (mut learned, mut restored) = (Vec::new(), Vec::new());
     if let Some(graphs) = &graphs {
         let work = match kind.is_learned() {
@@ -216,7 +248,8 @@ pub async fn describe(
             restored.extend(output.restored);
         }
     }
-    if let (true, Some(graphs)) = (restores_cloud, graphs) {
+    if let (true, false, Some(graphs)) = (restore, kind.is_learned(), graphs) {
+        let metrics = state.metrics.clone();
         (prepared, timings) = blocking(move || {
             for (p, image) in prepared.iter_mut().zip(&restored) {
                 let cloud = graphs.projection().unproject(image);
@@ -245,11 +278,7 @@ pub async fn describe(
         })
         .collect::<Option<Vec<_>>>()
         .ok_or_else(|| ApiError::internal("the engine returned fewer descriptors than images"))?;
-    Ok(Described {
-        descriptors,
-        timings,
-        dropped_points,
-    })
+    Ok((descriptors, timings))
 }
 
 fn place_error(e: PlaceError) -> ApiError {
@@ -259,40 +288,86 @@ fn place_error(e: PlaceError) -> ApiError {
     }
 }
 
+/// When a query's scan is restored (LDR) before it is described.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Restoration {
+    /// Never: the scan is described as it came.
+    Never,
+    /// Always.
+    Always,
+    /// Only when the scan as it came finds no match (its nearest place is farther than the
+    /// match threshold): a scan the map recognises is answered without the LDR, which then
+    /// cannot move it, and the LDR's time goes to the scans that need help. On the held-out
+    /// twin this ranks as restoring every query does (docs/service.md).
+    WhenNoMatch,
+}
+
+/// A query's answer, and how the service reached it.
+pub struct Queried {
+    /// The library's answer.
+    pub answer: Answer,
+    /// Per stage (both passes of [`Restoration::WhenNoMatch`] added up).
+    pub timings: Timings,
+    /// Records dropped at decoding.
+    pub dropped_points: usize,
+    /// Whether the answer is that of the restored scan.
+    pub restored: bool,
+}
+
 /// The `k` nearest places to a scan in map `map` (whose descriptor is `kind`), and
 /// whether the nearest is a match: [`crate::place::query::answer`] on the scan described
-/// here, ranked and decided by the registry's ranking; with the stages' times and the
-/// records dropped at decoding.
+/// here, restored as `restoration` says, ranked and decided by the registry's ranking.
 pub async fn query(
     state: &AppState,
     core: &Core,
     map: String,
     kind: Kind,
-    restore: bool,
+    restoration: Restoration,
     raw: RawScan,
     k: usize,
-) -> Result<(Answer, Timings, usize), ApiError> {
-    let rank = ranking(core, kind)?;
-    let Described {
-        mut descriptors,
+) -> Result<Queried, ApiError> {
+    let rank: Arc<dyn Rank + Send + Sync> = ranking(core, kind)?.into();
+    let restore = restoration == Restoration::Always;
+    let graphs = graphs_for(core, kind, restoration != Restoration::Never)?;
+    let (prepared, timings, dropped_points) =
+        prepare(state, graphs.clone(), kind, restore, vec![raw]).await?;
+    let retry = (restoration == Restoration::WhenNoMatch).then(|| prepared.clone());
+    let search = |restore: bool, prepared: Vec<Prepared>, timings: Timings| {
+        let (graphs, rank, map) = (graphs.clone(), rank.clone(), map.clone());
+        async move {
+            let (mut descriptors, timings) =
+                finish(state, graphs, kind, restore, prepared, timings).await?;
+            let descriptor = descriptors
+                .pop()
+                .ok_or_else(|| ApiError::internal("the query scan was not described"))?;
+            let metrics = state.metrics.clone();
+            let (answer, timings) = core
+                .maps
+                .with(move |maps| {
+                    let mut timings = timings;
+                    let answer = timings.time(&metrics, Stage::Search, || {
+                        crate::place::query::answer(maps, &map, &*rank, &descriptor, k, None)
+                    });
+                    (answer, timings)
+                })
+                .await?;
+            Ok::<_, ApiError>((answer.map_err(place_error)?, timings))
+        }
+    };
+    let (answer, timings) = search(restore, prepared, timings).await?;
+    let (answer, timings, restored) = match retry {
+        Some(prepared) if !answer.is_match => {
+            let (answer, timings) = search(true, prepared, timings).await?;
+            (answer, timings, true)
+        }
+        _ => (answer, timings, restore),
+    };
+    Ok(Queried {
+        answer,
         timings,
         dropped_points,
-    } = describe(state, core, kind, restore, vec![raw]).await?;
-    let descriptor = descriptors
-        .pop()
-        .ok_or_else(|| ApiError::internal("the query scan was not described"))?;
-    let metrics = state.metrics.clone();
-    let (answer, timings) = core
-        .maps
-        .with(move |maps| {
-            let mut timings = timings;
-            let answer = timings.time(&metrics, Stage::Search, || {
-                crate::place::query::answer(maps, &map, &*rank, &descriptor, k, None)
-            });
-            (answer, timings)
-        })
-        .await?;
-    Ok((answer.map_err(place_error)?, timings, dropped_points))
+        restored,
+    })
 }
 
 /// Describes uploaded scans with the map's descriptor (no restoration: map scans are the

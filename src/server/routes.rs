@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::error::ApiError;
 use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write, valid_id};
 use super::metrics::{Gauges, ServedGraphs};
-use super::pipeline::{self, RawScan};
+use super::pipeline::{self, Queried, RawScan, Restoration};
 use super::recent::{self, RecentQuery};
 use super::request::{self, BodyKind};
 use super::state::{AppState, Core};
@@ -405,13 +405,25 @@ pub async fn create_map(
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Restore {
-    /// Whenever the map's descriptor is learned.
+    /// A learned map's query is restored when the scan as it came finds no match; a
+    /// Scan Context map's never.
     #[default]
     Auto,
     /// Always (a Scan Context map too).
     Always,
     /// Never.
     Never,
+}
+
+impl Restore {
+    /// What the query does on a map of `kind`.
+    fn restoration(self, kind: Kind) -> Restoration {
+        match (self, kind.is_learned()) {
+            (Restore::Always, _) => Restoration::Always,
+            (Restore::Auto, true) => Restoration::WhenNoMatch,
+            (Restore::Never, _) | (Restore::Auto, false) => Restoration::Never,
+        }
+    }
 }
 
 /// The query string of a query.
@@ -446,11 +458,11 @@ fn is_zero(n: &usize) -> bool {
 
 /// `POST /v1/maps/{id}/query`.
 ///
-/// `restore=auto` restores with the LDR whenever the map's descriptor is learned: the
-/// graphs always ship an LDR, which is trained to leave a clean scan as it is, and the
-/// service has no weather detector that could decide better. A Scan Context map is
-/// queried without restoration unless `restore=always` asks for it (the scan is then
-/// projected, restored and unprojected before Scan Context sees it).
+/// `restore=auto` on a map of a learned descriptor describes the scan as it came and,
+/// when its nearest place is no match, restores it with the LDR and searches again
+/// ([`Restoration::WhenNoMatch`]); `restored` says which answer came back. A Scan Context
+/// map is queried without restoration unless `restore=always` asks for it (the scan is
+/// then projected, restored and unprojected before Scan Context sees it).
 pub async fn query(
     State(state): State<AppState>,
     auth: Authorized<Read>,
@@ -481,18 +493,19 @@ pub async fn query(
         ))
         .with_field("descriptor"));
     }
-    let restore = match kind.is_learned() {
-        true => params.restore != Restore::Never,
-        false => params.restore == Restore::Always,
-    };
-    let (answer, timings, dropped_points) =
-        pipeline::query(&state, &core, id, kind, restore, raw, k).await?;
+    let restoration = params.restore.restoration(kind);
+    let Queried {
+        answer,
+        timings,
+        dropped_points,
+        restored,
+    } = pipeline::query(&state, &core, id, kind, restoration, raw, k).await?;
     let nearest = answer.places.first().map(|p| p.distance);
     state.metrics.answer(&answer.map, answer.is_match, nearest);
     state.recent.push(&answer, timings.0.values().sum());
     Ok(Json(QueryAnswer {
         answer,
-        restored: restore,
+        restored,
         timings_ms: timings.0,
         dropped_points,
     }))

@@ -256,6 +256,7 @@ paths:
         - {name: timestamp, in: query, schema: {type: number}, description: "Single-scan form: seconds."}
         - {name: sequence, in: query, schema: {type: string}}
         - {name: frame, in: query, schema: {type: integer, minimum: 0}}
+        - $ref: "#/components/parameters/ContentEncoding"
       requestBody:
         required: true
         content:
@@ -365,6 +366,7 @@ paths:
         - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 5}}
         - {name: restore, in: query, schema: {type: string, enum: [auto, always, never], default: auto}}
         - {name: descriptor, in: query, schema: {type: string, enum: [itdnet, scancontext, itdnet-sc]}, description: "Defaults to the map's descriptor."}
+        - $ref: "#/components/parameters/ContentEncoding"
       requestBody:
         required: true
         content:
@@ -398,6 +400,12 @@ components:
       type: http
       scheme: bearer
   parameters:
+    ContentEncoding:
+      name: Content-Encoding
+      in: header
+      required: false
+      schema: {type: string, enum: [gzip, zstd, identity]}
+      description: "A compressed body (a scan, or a whole multipart batch), inflated to at most the route's body limit (413 past it); another encoding is a 415 naming content-encoding."
     MapId:
       name: id
       in: path

@@ -5,6 +5,7 @@
 
 mod common;
 
+use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -287,6 +288,41 @@ async fn maps_crud_uploads_and_scancontext_queries() {
     app.upload("town", "f0", scan(0))
         .await
         .assert_error(404, None);
+}
+
+#[tokio::test]
+async fn a_gzip_or_zstd_scan_is_read_as_the_scan_and_an_unknown_encoding_is_415() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    app.create_map("m", "scancontext").await;
+    assert_eq!(app.upload("m", "seen", scan(1)).await.status, 200);
+    let plain = app
+        .post("/v1/maps/m/query?k=2", OCTET, scan(1))
+        .await
+        .json();
+    let mut gzip = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    gzip.write_all(&scan(1)).unwrap();
+    let zstd = |bytes: &[u8]| zstd::encode_all(bytes, 3).unwrap();
+    let encoded = |path: &str, encoding: &str, body: Vec<u8>| {
+        app.request("POST", path, OCTET)
+            .header(header::CONTENT_ENCODING, encoding)
+            .body(Body::from(body))
+            .unwrap()
+    };
+    for (encoding, body) in [("gzip", gzip.finish().unwrap()), ("zstd", zstd(&scan(1)))] {
+        let (r, _) = app
+            .send(encoded("/v1/maps/m/query?k=2", encoding, body))
+            .await;
+        assert_eq!(r.status, 200, "{encoding}: {}", r.json());
+        assert_eq!(r.json()["places"], plain["places"], "{encoding}");
+    }
+    let upload = format!("/v1/maps/m/scans?frame_id=z&pose={}", pose(2.0));
+    let (r, _) = app.send(encoded(&upload, "zstd", zstd(&scan(2)))).await;
+    assert_eq!(r.json(), json!({"added": 1, "unchanged": 0}));
+    let (r, _) = app.send(encoded("/v1/maps/m/query", "br", scan(1))).await;
+    r.assert_error(415, Some("content-encoding"));
+    let (r, _) = app.send(encoded("/v1/maps/m/query", "gzip", scan(1))).await;
+    r.assert_error(400, Some("body"));
 }
 
 #[tokio::test]

@@ -17,6 +17,7 @@
 //! and graphs load behind it, and `/readyz` says when they have.
 
 pub mod auth;
+pub mod encoding;
 pub mod error;
 pub mod extract;
 pub mod infer;
@@ -55,6 +56,7 @@ pub use seed::Seed;
 use crate::map::MapError;
 use crate::model::engine::{Engine, EngineError};
 use crate::model::runtime::SessionConfig;
+use encoding::Encoding;
 use error::ApiError;
 use infer::InferenceQueue;
 use keys::KeyError;
@@ -171,7 +173,8 @@ pub fn app(state: AppState) -> Router {
 /// The middleware of the heavy routes: a declared body over the route's limit is refused
 /// before anything is read; then the body is read whole, within the body budget and at
 /// the floor rate ([`slow_body`], 408 past it), before the request asks the gate for a
-/// slot, so a slow sender never holds one; then the handler; all within the request's
+/// slot, so a slow sender never holds one; a gzip or zstd body is inflated in the slot
+/// ([`encoding`], to at most the same limit); then the handler; all within the request's
 /// deadline (504 past it). A timed-out upload may still commit: it is idempotent by frame
 /// id, so the client's retry is safe. An error answer may leave the body unread in the
 /// socket, so it closes the connection rather than read a stranger's bytes as the next
@@ -192,11 +195,17 @@ async fn guard(
             ))
             .with_field("body"));
         }
+        let encoding = Encoding::of(request.headers())?;
+        // An encoded body is held twice: as sent, and inflated to at most the limit.
+        let inflated = match encoding {
+            Encoding::Identity => 0,
+            _ => max_body as u64,
+        };
         let _room = state
             .bodies
-            .reserve(declared.unwrap_or(max_body as u64))
+            .reserve(declared.unwrap_or(max_body as u64) + inflated)
             .await?;
-        let (parts, body) = request.into_parts();
+        let (mut parts, body) = request.into_parts();
         let limits = &state.limits;
         let bytes = slow_body::read_whole(
             body,
@@ -207,6 +216,16 @@ async fn guard(
         )
         .await?;
         let _slot = state.gate.enter().await?;
+        let bytes = match encoding {
+            Encoding::Identity => bytes,
+            _ => {
+                parts.headers.remove(header::CONTENT_ENCODING);
+                pipeline::blocking(move || encoding.decode(bytes, max_body)).await?
+            }
+        };
+        parts
+            .headers
+            .insert(header::CONTENT_LENGTH, bytes.len().into());
         Ok::<_, ApiError>(
             next.run(Request::from_parts(parts, Body::from(bytes)))
                 .await,

@@ -7,6 +7,7 @@ use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{HeaderMap, StatusCode, header};
 use serde::de::DeserializeOwned;
 
+use super::encoding::Encoding;
 use super::error::ApiError;
 use crate::lidar::points::Format;
 
@@ -65,8 +66,15 @@ fn rejection(status: StatusCode, text: String, field: &str) -> ApiError {
     .with_field(field)
 }
 
-/// The whole body, within the route's body limit (413 past it).
+/// The whole body, within the route's body limit (413 past it). The scan routes' guard
+/// has inflated an encoded body already; any other route takes its body unencoded (415).
 pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
+    if Encoding::of(request.headers())? != Encoding::Identity {
+        return Err(ApiError::unsupported_media_type(
+            "this endpoint takes its body without a Content-Encoding (the scan routes read gzip and zstd)",
+        )
+        .with_field("content-encoding"));
+    }
     Bytes::from_request(request, &())
         .await
         .map_err(|r| rejection(r.status(), r.body_text(), "body"))

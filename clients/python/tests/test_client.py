@@ -177,7 +177,7 @@ def test_a_pushed_ros2_bag_builds_a_map_that_answers_its_own_scans_at_top_1(twin
     write_bag(bag, scans)
     report = push(url, key, "drive", str(bag), "--batch", "4", cwd=tmp_path)
     assert (report["created"], report["added"], report["skipped"]) == (True, len(scans), 0)
-    client = Client(url, key)
+    client = Client(url, key, gzip=True)  # the queries' scans gzip-compressed
     assert client.map("drive")["scans"] == len(scans)
     for n, scan in enumerate(scans):
         answer = client.query("drive", scan.points, k=1)

@@ -27,6 +27,9 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="itdnet-client", description=__doc__.split("\n\n")[0])
     p.add_argument("--server", default=os.environ.get("ITDNET_URL", "http://127.0.0.1:8080"))
     p.add_argument("--key", default=os.environ.get("ITDNET_KEY"), help="from `itdnet keys create`")
+    p.add_argument(
+        "--gzip", action="store_true", help="send scans gzip-compressed (0.77 of a KITTI scan's bytes)"
+    )
     commands = p.add_subparsers(dest="command", required=True)
 
     c = commands.add_parser("push", help="upload a KITTI sequence folder or a ROS 2 bag into a map")
@@ -68,7 +71,7 @@ def mounting(text: str | None) -> np.ndarray | None:
 
 
 def run(args: argparse.Namespace) -> object:
-    client = Client(args.server, args.key)
+    client = Client(args.server, args.key, gzip=args.gzip)
     if args.command == "maps":
         return client.maps()
     if args.command == "create-map":

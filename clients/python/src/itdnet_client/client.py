@@ -10,9 +10,11 @@ error answer, or an idle connection). A 503 (the server is loading, or its queue
 and a 507 (its disk is full) are retried after the `Retry-After` the server sends, a few
 times; every other error is an `ItdnetError` with the server's code, message and field.
 Uploads are idempotent by frame id and queries change nothing, so a request cut off with
-its connection is sent again.
+its connection is sent again. `Client(..., gzip=True)` sends scan bodies gzip-compressed
+(`Content-Encoding: gzip`: 0.77 of a KITTI scan's bytes at level 1, for a cellular link).
 """
 
+import gzip
 import http.client
 import io
 import json
@@ -114,11 +116,14 @@ def multipart(parts: Sequence[tuple[str, str, bytes]]) -> tuple[bytes, str]:
 class Client:
     """The service at `url` (http://host:port), with a key from `itdnet keys create`."""
 
-    def __init__(self, url: str, key: str | None = None, timeout: float = 60.0, retries: int = 5) -> None:
+    def __init__(
+        self, url: str, key: str | None = None, timeout: float = 60.0, retries: int = 5, gzip: bool = False
+    ) -> None:
         parts = urlsplit(url)
         if parts.scheme not in ("http", "https") or not parts.hostname:
             raise ValueError(f"'{url}': the server's address is http://HOST:PORT")
         self.url, self.key, self.timeout, self.retries = url.rstrip("/"), key, timeout, retries
+        self.gzip = gzip
         self._parts = parts
         self._connection: http.client.HTTPConnection | None = None
 
@@ -162,7 +167,7 @@ class Client:
         params = {"frame_id": meta["frame_id"], "pose": ",".join(repr(v) for v in meta["pose"])}
         params |= {k: meta[k] for k in ("timestamp", "sequence", "frame") if k in meta}
         path = f"/v1/maps/{quote(map_id)}/scans?{urlencode(params)}"
-        return self._json("POST", path, body.data, body.content_type)
+        return self._scans("POST", path, body.data, body.content_type)
 
     def upload_batch(self, map_id: str, scans: Sequence[Scan]) -> dict:
         """Many scans in one request, stored all or none."""
@@ -171,7 +176,7 @@ class Client:
         parts = [("manifest", "application/json", manifest)]
         parts += [(f"scan{n}", b.content_type, b.data) for n, b in enumerate(bodies)]
         data, content_type = multipart(parts)
-        return self._json("POST", f"/v1/maps/{quote(map_id)}/scans", data, content_type)
+        return self._scans("POST", f"/v1/maps/{quote(map_id)}/scans", data, content_type)
 
     def query(
         self,
@@ -185,17 +190,40 @@ class Client:
         body = Body.of(scan)
         params = {"k": k, "restore": restore} | ({"descriptor": descriptor} if descriptor else {})
         path = f"/v1/maps/{quote(map_id)}/query?{urlencode(params)}"
-        return self._json("POST", path, body.data, body.content_type)
+        return self._scans("POST", path, body.data, body.content_type)
 
     # HTTP.
 
-    def _json(self, method: str, path: str, body: bytes | None = None, content_type: str = "", retry=True):
-        return json.loads(self._request(method, path, body, content_type, retry) or b"null")
+    def _scans(self, method: str, path: str, body: bytes, content_type: str):
+        """A request whose body carries scans: gzip-compressed when the client was made so."""
+        if not self.gzip:
+            return self._json(method, path, body, content_type)
+        compressed = gzip.compress(body, compresslevel=1)
+        return self._json(method, path, compressed, content_type, encoding="gzip")
+
+    def _json(
+        self,
+        method: str,
+        path: str,
+        body: bytes | None = None,
+        content_type: str = "",
+        retry: bool = True,
+        encoding: str = "",
+    ):
+        return json.loads(self._request(method, path, body, content_type, retry, encoding) or b"null")
 
     def _request(
-        self, method: str, path: str, body: bytes | None = None, content_type: str = "", retry: bool = True
+        self,
+        method: str,
+        path: str,
+        body: bytes | None = None,
+        content_type: str = "",
+        retry: bool = True,
+        encoding: str = "",
     ) -> bytes:
         headers = {"Content-Type": content_type} if content_type else {}
+        if encoding:
+            headers["Content-Encoding"] = encoding
         if self.key:
             headers["Authorization"] = f"Bearer {self.key}"
         for attempt in range(self.retries + 1):

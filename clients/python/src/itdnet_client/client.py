@@ -201,16 +201,9 @@ class Client:
         compressed = gzip.compress(body, compresslevel=1)
         return self._json(method, path, compressed, content_type, encoding="gzip")
 
-    def _json(
-        self,
-        method: str,
-        path: str,
-        body: bytes | None = None,
-        content_type: str = "",
-        retry: bool = True,
-        encoding: str = "",
-    ):
-        return json.loads(self._request(method, path, body, content_type, retry, encoding) or b"null")
+    def _json(self, method: str, path: str, body: bytes | None = None, content_type: str = "", **options):
+        """`_request`'s answer as JSON (`options`: its retry and encoding)."""
+        return json.loads(self._request(method, path, body, content_type, **options) or b"null")
 
     def _request(
         self,

@@ -13,6 +13,9 @@ use rustfft::{Fft, FftPlanner};
 use super::Comparison;
 use crate::model::manifest::{GridSpec, Manifest};
 
+/// A query grid's spectra ([`Grid::prepare`]).
+pub struct PreparedGrid(Vec<Vec<Complex<f32>>>);
+
 /// How grids of one export compare: their place in the graph's row and the FFT plans.
 #[derive(Clone)]
 pub struct Grid {
@@ -63,12 +66,30 @@ impl Grid {
     /// `sqrt(2 - 2 max_k <query, candidate rolled by k sectors>)`, and the yaw of that
     /// shift (the image's columns, hence the sectors, run clockwise).
     pub fn distance(&self, query: &[f32], candidate: &[f32]) -> Comparison {
+        self.distance_from(&self.prepare(query), candidate)
+    }
+
+    /// The query's side of [`Grid::distance`], made once for all of its candidates: the
+    /// spectrum of each of its feature rows.
+    pub fn prepare(&self, query: &[f32]) -> PreparedGrid {
+        let rows = query[self.offset..]
+            .chunks_exact(self.sectors)
+            .take(self.features);
+        PreparedGrid(rows.map(|row| self.spectrum(row)).collect())
+    }
+
+    /// [`Grid::distance`] of a prepared query.
+    pub fn distance_from(&self, query: &PreparedGrid, candidate: &[f32]) -> Comparison {
         let n = self.sectors;
         let mut cross = vec![Complex::<f32>::default(); n];
-        let (q, c) = (&query[self.offset..], &candidate[self.offset..]);
-        for (q, c) in q.chunks_exact(n).zip(c.chunks_exact(n)).take(self.features) {
-            let (q, c) = (self.spectrum(q), self.spectrum(c));
-            for (acc, (q, c)) in cross.iter_mut().zip(q.iter().zip(&c)) {
+        let mut buffer = vec![Complex::<f32>::default(); n];
+        let rows = candidate[self.offset..].chunks_exact(n);
+        for (q, c) in query.0.iter().zip(rows) {
+            for (b, &v) in buffer.iter_mut().zip(c) {
+                *b = Complex::new(v, 0.0);
+            }
+            self.forward.process(&mut buffer);
+            for (acc, (q, c)) in cross.iter_mut().zip(q.iter().zip(&buffer)) {
                 *acc += q * c.conj();
             }
         }

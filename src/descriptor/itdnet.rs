@@ -82,6 +82,19 @@ impl Rank for Ranking {
         self.grid.as_ref().map(|g| g.distance(query, candidate))
     }
 
+    fn compare_all(&self, query: &[f32], candidates: &[&[f32]]) -> Vec<Option<Comparison>> {
+        match &self.grid {
+            None => vec![None; candidates.len()],
+            Some(grid) => {
+                let prepared = grid.prepare(query);
+                candidates
+                    .iter()
+                    .map(|c| Some(grid.distance_from(&prepared, c)))
+                    .collect()
+            }
+        }
+    }
+
     fn rerank_depth(&self) -> usize {
         if self.grid.is_some() { SHORTLIST } else { 0 }
     }
@@ -200,6 +213,10 @@ impl Rank for Itdnet {
         self.ranking.compare(query, candidate)
     }
 
+    fn compare_all(&self, query: &[f32], candidates: &[&[f32]]) -> Vec<Option<Comparison>> {
+        self.ranking.compare_all(query, candidates)
+    }
+
     fn rerank_depth(&self) -> usize {
         self.ranking.rerank_depth()
     }
@@ -223,5 +240,41 @@ impl Describe for Itdnet {
     fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
         let images = self.project_all(clouds);
         Ok(self.describe_images(&images, self.restore)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::manifest::GridSpec;
+
+    #[test]
+    fn compare_all_answers_as_compare_does_for_each_candidate() {
+        let grid = Grid::new(
+            2,
+            GridSpec {
+                features: 3,
+                sectors: 8,
+            },
+        );
+        let ranking = Ranking {
+            threshold: 0.5,
+            precision: None,
+            grid: Some(grid),
+        };
+        let row = |seed: usize| -> Vec<f32> {
+            (0..26)
+                .map(|i| ((i * seed + 3) % 11) as f32 / 10.0 - 0.5)
+                .collect()
+        };
+        let (q, a, b) = (row(3), row(5), row(7));
+        let all = ranking.compare_all(&q, &[&a, &b]);
+        assert_eq!(all, vec![ranking.compare(&q, &a), ranking.compare(&q, &b)]);
+        assert!(all.iter().all(Option::is_some));
+        let global = Ranking {
+            grid: None,
+            ..ranking
+        };
+        assert_eq!(global.compare_all(&q, &[&a]), vec![None]);
     }
 }

@@ -97,6 +97,12 @@ pub trait Rank {
         None
     }
 
+    /// [`Rank::compare`] of one query with each of `candidates`, in order: the same
+    /// answers, made faster where the query's side is prepared once (a grid's spectra).
+    fn compare_all(&self, query: &[f32], candidates: &[&[f32]]) -> Vec<Option<Comparison>> {
+        candidates.iter().map(|c| self.compare(query, c)).collect()
+    }
+
     /// How many of the index's nearest candidates a query re-ranks with [`Rank::compare`]
     /// (0 without an exact comparison: the index's order is final).
     fn rerank_depth(&self) -> usize {

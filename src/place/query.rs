@@ -96,13 +96,20 @@ pub fn answer(
         &describer.key(descriptor),
         k.max(describer.rerank_depth()),
     )?;
+    // The exact comparison of every candidate that kept its descriptor, the query's side
+    // prepared once.
+    let stored: Vec<&[f32]> = candidates
+        .iter()
+        .filter_map(|h| h.descriptor.as_deref())
+        .collect();
+    let mut compared = describer.compare_all(descriptor, &stored).into_iter();
     let mut places: Vec<Found> = candidates
         .into_iter()
         .map(|hit| {
             let exact = hit
                 .descriptor
-                .as_deref()
-                .and_then(|d| describer.compare(descriptor, d));
+                .as_ref()
+                .and_then(|_| compared.next().flatten());
             Found {
                 place: hit.place,
                 distance: exact.map_or_else(

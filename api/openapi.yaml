@@ -244,18 +244,23 @@ paths:
         parameters. Many scans (a mapping run): `multipart/form-data` with one part
         `manifest` (JSON: a list of `ScanMeta`, one per scan part, in order) followed by one
         part per scan. Re-sending a frame id with the same scan is accepted and changes
-        nothing; the same frame id with other contents is a 409. The response comes only
+        nothing; the same frame id with other contents is a 409, and so is a map described
+        by other graphs than the server's (see `queryMap`). The response comes only
         after every scan is durable (it survives a crash of the server); a batch is
         all or nothing. Scans of an `itdnet` map are described by the LPR alone (map scans
         are the clean reference), those of an `itdnet-sc` map by the LPR and Scan Context;
         Scan Context maps need no graphs. The batch form takes
-        no query parameters; an unknown query parameter is a 400 in either form.
+        only `sensor` and `intensity_scale` (for all its scans); an unknown query parameter
+        is a 400 in either form. A scan must fit the map's sensor and intensity scale (see
+        `queryMap`); one that does not is a 422, and a batch with one is refused whole.
       parameters:
         - {name: frame_id, in: query, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "Single-scan form (required there): the client's id for the scan."}
         - {name: pose, in: query, schema: {type: string, examples: ["1,0,0,0,0,1,0,0,0,0,1,0"]}, description: "Single-scan form (required there): 12 or 16 comma-separated numbers, row-major 3x4 or 4x4 LiDAR-to-world (a 4x4's last row is 0 0 0 1)."}
         - {name: timestamp, in: query, schema: {type: number}, description: "Single-scan form: seconds."}
         - {name: sequence, in: query, schema: {type: string}}
         - {name: frame, in: query, schema: {type: integer, minimum: 0}}
+        - $ref: "#/components/parameters/Sensor"
+        - $ref: "#/components/parameters/IntensityScale"
         - $ref: "#/components/parameters/ContentEncoding"
       requestBody:
         required: true
@@ -361,11 +366,16 @@ paths:
         distance is the euclidean distance of the unit descriptors (the manifest's
         threshold is on it); for Scan Context, its column-shift distance in [0, 1]; for
         `itdnet-sc`, Scan Context's distance plus half the learned descriptors' cosine
-        distance, over the learned descriptor's 100 nearest map scans.
+        distance, over the learned descriptor's 100 nearest map scans. A map described by
+        other graphs than the server's (`MapInfo.graphs`) is a 409: descriptors of other
+        graphs are not comparable (`itdnet map redescribe` describes a map that keeps its
+        scans again).
       parameters:
         - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 5}}
         - {name: restore, in: query, schema: {type: string, enum: [auto, always, never], default: auto}}
         - {name: descriptor, in: query, schema: {type: string, enum: [itdnet, scancontext, itdnet-sc]}, description: "Defaults to the map's descriptor."}
+        - $ref: "#/components/parameters/Sensor"
+        - $ref: "#/components/parameters/IntensityScale"
         - $ref: "#/components/parameters/ContentEncoding"
       requestBody:
         required: true
@@ -389,6 +399,7 @@ paths:
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "408": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
@@ -406,6 +417,18 @@ components:
       required: false
       schema: {type: string, enum: [gzip, zstd, identity]}
       description: "A compressed body (a scan, or a whole multipart batch), inflated to at most the route's body limit (413 past it); another encoding is a 415 naming content-encoding."
+    Sensor:
+      name: sensor
+      in: query
+      required: false
+      schema: {type: string, enum: [hdl64, os1-64, vls128], examples: [hdl64]}
+      description: "The sensor that took the scan, when not the map's: another sensor is a 422 (its beams and field are not the map's). A stated sensor brings its intensity scale (1 for hdl64, 255 for os1-64 and vls128) unless intensity_scale is given."
+    IntensityScale:
+      name: intensity_scale
+      in: query
+      required: false
+      schema: {type: number, exclusiveMinimum: 0, examples: [1, 255]}
+      description: "The full scale of the scan's intensities, when not the map's: rescaled to the map's (`scan.rescaled` says so). A scan that states neither this nor its sensor and whose intensities pass the map's full scale is a 422 naming intensity_scale, never clamped in silence."
     MapId:
       name: id
       in: path
@@ -447,6 +470,15 @@ components:
         storage:
           type: string
           description: present when degraded, says why
+        maps_of_other_graphs:
+          type: array
+          description: "Maps described by other graphs than the served ones, refused for search and upload (readyz; absent when none)."
+          items:
+            type: object
+            required: [id, graphs]
+            properties:
+              id: {type: string}
+              graphs: {type: [string, "null"], description: "the sha256 of the graph that described the map"}
     NewMap:
       type: object
       required: [id]
@@ -455,9 +487,12 @@ components:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
         descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
         index: {type: string, description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
+        keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.5 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
+        sensor: {type: string, enum: [hdl64, os1-64, vls128], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
+        intensity_scale: {type: number, exclusiveMinimum: 0, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
     MapInfo:
       type: object
-      required: [id, descriptor, dim, index, index_in_use, scans]
+      required: [id, descriptor, dim, index, index_in_use, scans, graphs, keep_scans, sensor, intensity_scale]
       properties:
         id: {type: string}
         descriptor: {type: string}
@@ -465,6 +500,10 @@ components:
         index: {type: string, description: "as created: auto, Flat, HNSW<M> or IVF<n>,Flat"}
         index_in_use: {type: string, description: "the faiss index searched now and its search parameters (auto's choice for the map's size)", examples: ["IDMap2,Flat", "IVF512,Flat nprobe=32"]}
         scans: {type: integer}
+        graphs: {type: [string, "null"], description: "the sha256 of the graph (the LPR) that described the map's scans; null for Scan Context, and for a map made before maps recorded it"}
+        keep_scans: {type: boolean, description: "whether the map keeps its scans' points"}
+        sensor: {type: string, enum: [hdl64, os1-64, vls128], description: "the sensor of its scans"}
+        intensity_scale: {type: number, description: "the full scale of its scans' intensities"}
     ScanMeta:
       type: object
       required: [frame_id, pose]
@@ -543,9 +582,18 @@ components:
         ms: {type: number, description: "The server's time on the query (the stages' sum), milliseconds."}
     QueryAnswer:
       type: object
-      required: [places, match, threshold, timings_ms]
+      required: [places, match, threshold, timings_ms, scan]
       properties:
         map: {type: string}
+        scan:
+          type: object
+          required: [sensor, intensity_scale, rescaled]
+          additionalProperties: false
+          description: How the scan was read.
+          properties:
+            sensor: {type: string, enum: [hdl64, os1-64, vls128]}
+            intensity_scale: {type: number, description: "the full scale its intensities were read with"}
+            rescaled: {type: boolean, description: "whether its intensities were rescaled to the map's scale"}
         places:
           type: array
           items: {$ref: "#/components/schemas/Place"}

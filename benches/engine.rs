@@ -349,9 +349,8 @@ fn fill(dir: &Path, n: usize) {
     maps.ensure_map(
         "synthetic",
         &MapSpec {
-            descriptor: "itdnet".into(),
-            dim,
             index: IndexSpec::auto(),
+            ..MapSpec::exact("itdnet", dim)
         },
     )
     .unwrap();

@@ -65,6 +65,9 @@ fn main() -> ExitCode {
         Command::Map(map::MapCommand::Build(args)) => {
             map::map_build(args).context("itdnet map build")
         }
+        Command::Map(map::MapCommand::Redescribe(args)) => {
+            map::map_redescribe(args).context("itdnet map redescribe")
+        }
         Command::Query(args) => map::run_query(args).context("itdnet query"),
         Command::Eval(args) => eval::eval(args).context("itdnet eval"),
         Command::Simulate(args) => simulate::simulate(args).context("itdnet simulate"),

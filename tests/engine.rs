@@ -10,6 +10,7 @@ use std::sync::OnceLock;
 use itdnet::descriptor::itdnet::Itdnet;
 use itdnet::descriptor::{self, Describe, DescriptorOptions};
 use itdnet::lidar::points::{self, Format, Limits, PointCloud};
+use itdnet::lidar::source::ScanSource;
 use itdnet::model::engine::{Engine, EngineError};
 use itdnet::model::manifest::ManifestError;
 use itdnet::model::runtime::{Provider, SessionConfig};
@@ -156,6 +157,7 @@ fn itdnet_descriptor_batches_equal_single_scans_and_take_the_manifest() {
         models: Some(exported().to_owned()),
         session: SessionConfig::with_provider(Provider::Cpu),
         restore: true,
+        ..DescriptorOptions::default()
     };
     let mut net = descriptor::by_name("itdnet", &options).unwrap();
     let manifest = Engine::load(exported(), &options.session)
@@ -197,6 +199,7 @@ fn fused_descriptor_needs_its_calibrated_threshold_and_ranks_by_both_parts() {
         models: Some(exported().to_owned()),
         session: SessionConfig::with_provider(Provider::Cpu),
         restore: false,
+        ..DescriptorOptions::default()
     };
     let refused = descriptor::by_name("itdnet-sc", &options).err().unwrap();
     assert!(
@@ -245,15 +248,19 @@ fn an_intensity_scale_reads_eight_bit_scans_as_the_graphs_read_reflectance() {
     let as_stored = engine.projection().project(&eight_bit);
     assert_ne!(as_stored, engine.projection().project(&reflectance));
 
-    engine.set_intensity_scale(255.0).unwrap();
+    let scale = |intensity_scale| ScanSource {
+        intensity_scale,
+        ..ScanSource::default()
+    };
+    engine.set_source(&scale(255.0)).unwrap();
     let read = engine.projection().project(&eight_bit);
-    engine.set_intensity_scale(1.0).unwrap();
+    engine.set_source(&scale(1.0)).unwrap();
     let expected = engine.projection().project(&reflectance);
     let error = common::max_abs_difference(&read.data, &expected.data);
     assert!(error < 1e-6, "{error}");
     for bad in [0.0, -1.0, f64::NAN] {
         assert!(matches!(
-            engine.set_intensity_scale(bad),
+            engine.set_source(&scale(bad)),
             Err(EngineError::IntensityScale(_))
         ));
     }

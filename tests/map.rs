@@ -5,7 +5,9 @@
 mod common;
 
 use std::path::Path;
+use std::sync::Arc;
 
+use itdnet::lidar::cloud::{Point, PointCloud};
 use itdnet::map::{Hit, IndexSpec, MapError, MapSpec, Maps, Place, Scan};
 
 const DIM: usize = 32;
@@ -27,6 +29,7 @@ fn scans(range: std::ops::Range<usize>, seed: u64) -> Vec<Scan> {
             },
             key: key.to_vec(),
             descriptor: None,
+            cloud: None,
         })
         .collect()
 }
@@ -459,13 +462,40 @@ fn a_row_changed_outside_itdnet_is_an_error_naming_the_map_and_frame_never_a_wro
     assert_eq!(hit.place, scans(8..9, 1)[0].place);
 }
 
+/// What schema version 3 added, taken away again: a store as version 2 wrote it.
+const AS_SCHEMA_2: &str = "DROP TABLE clouds; ALTER TABLE maps DROP COLUMN graphs; \
+    ALTER TABLE maps DROP COLUMN keeps_scans; ALTER TABLE maps DROP COLUMN sensor; \
+    ALTER TABLE maps DROP COLUMN intensity_scale; PRAGMA user_version = 2;";
+
+/// The schema version of a closed map directory's store.
+fn schema_version(dir: &Path) -> i64 {
+    let conn = rusqlite::Connection::open(dir.join("store.sqlite")).unwrap();
+    conn.query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap()
+}
+
+#[test]
+fn a_store_of_schema_2_opens_with_its_maps_recording_no_graphs_and_keeping_no_scans() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = built(dir.path(), &exact(), 50);
+    tamper(dir.path(), AS_SCHEMA_2);
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(answers(&mut maps, "m"), before);
+    let spec = maps.spec("m").unwrap().clone();
+    assert_eq!((spec.graphs.as_deref(), spec.keeps_scans), (None, false));
+    // A map that recorded no graphs is taken on trust by any.
+    spec.check_graphs("m", Some("ab12")).unwrap();
+    drop(maps);
+    assert_eq!(schema_version(dir.path()), 3);
+}
+
 #[test]
 fn a_store_of_schema_1_gets_its_row_checksums_at_open() {
     let dir = tempfile::tempdir().unwrap();
     let before = built(dir.path(), &exact(), 50);
     tamper(
         dir.path(),
-        "ALTER TABLE scans DROP COLUMN crc; PRAGMA user_version = 1;",
+        &format!("{AS_SCHEMA_2} ALTER TABLE scans DROP COLUMN crc; PRAGMA user_version = 1;"),
     );
     let mut maps = Maps::open(dir.path()).unwrap();
     assert_eq!(answers(&mut maps, "m"), before);
@@ -477,7 +507,175 @@ fn a_store_of_schema_1_gets_its_row_checksums_at_open() {
     let unchecked: i64 = conn
         .query_row("SELECT count(*) FROM scans WHERE crc = 0", [], |r| r.get(0))
         .unwrap();
-    assert_eq!((version, unchecked), (2, 0));
+    assert_eq!((version, unchecked), (3, 0));
+}
+
+/// A map of learned-descriptor shape described by the graph `graphs`, keeping its scans.
+fn kept(graphs: &str) -> MapSpec {
+    MapSpec {
+        graphs: Some(graphs.into()),
+        keeps_scans: true,
+        ..exact()
+    }
+}
+
+/// Scans `range` with a cloud each: one point whose x is the scan's number.
+fn scans_with_clouds(range: std::ops::Range<usize>) -> Vec<Scan> {
+    scans(range, 1)
+        .into_iter()
+        .map(|scan| Scan {
+            cloud: Some(Arc::new(PointCloud::new(vec![Point {
+                x: scan.place.frame as f32,
+                y: 2.0,
+                z: 3.0,
+                intensity: 0.5,
+            }]))),
+            ..scan
+        })
+        .collect()
+}
+
+/// A key of `dim` values that only a cloud whose point has x = `i` gets: what a new
+/// descriptor of the kept points could be.
+fn key_of_point(x: f32, dim: usize) -> Vec<f32> {
+    let i = x as usize;
+    (0..dim)
+        .map(|k| {
+            if k == i % dim {
+                1.0
+            } else {
+                0.01 * (i / dim) as f32
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn a_map_described_by_other_graphs_is_refused_naming_both_and_the_way_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    maps.ensure_map("m", &kept("aaaa")).unwrap();
+    maps.ensure_map("m", &kept("aaaa")).unwrap();
+    let err = maps.ensure_map("m", &kept("bbbb")).unwrap_err();
+    assert!(matches!(err, MapError::OtherGraphs { .. }), "{err}");
+    let text = err.to_string();
+    assert!(
+        text.contains("aaaa") && text.contains("bbbb") && text.contains("itdnet map redescribe"),
+        "{text}"
+    );
+    let spec = maps.spec("m").unwrap();
+    assert!(spec.check_graphs("m", Some("aaaa")).is_ok());
+    assert!(spec.check_graphs("m", None).is_err());
+    // Keeping scans is part of the layout: asking for a map that keeps none is a mismatch.
+    let err = maps
+        .ensure_map(
+            "m",
+            &MapSpec {
+                keeps_scans: false,
+                ..kept("aaaa")
+            },
+        )
+        .unwrap_err();
+    assert!(matches!(err, MapError::SpecMismatch { .. }), "{err}");
+}
+
+#[test]
+fn a_map_that_keeps_its_scans_refuses_one_without_points_and_deletes_points_with_their_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    maps.ensure_map("m", &kept("aaaa")).unwrap();
+    let err = maps.add("m", &scans(0..1, 1)).unwrap_err();
+    assert!(err.to_string().contains("without its points"), "{err}");
+    maps.add("m", &scans_with_clouds(0..10)).unwrap();
+    // The same scans again: unchanged.
+    assert_eq!(
+        maps.add("m", &scans_with_clouds(0..10)).unwrap().present,
+        10
+    );
+    maps.remove("m", &["00/000003"]).unwrap();
+    maps.close().unwrap();
+    let conn = rusqlite::Connection::open(dir.path().join("store.sqlite")).unwrap();
+    let clouds: i64 = conn
+        .query_row("SELECT count(*) FROM clouds", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(clouds, 9);
+}
+
+#[test]
+fn redescribe_gives_every_kept_scan_its_new_key_and_records_the_graphs_across_a_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    maps.ensure_map("m", &kept("aaaa")).unwrap();
+    maps.add("m", &scans_with_clouds(0..40)).unwrap();
+    maps.snapshot("m").unwrap();
+    // New keys of another length, made from each scan's kept points, in chunks of 7.
+    let mut chunks = 0;
+    let described = maps
+        .redescribe("m", Some("bbbb"), 7, |clouds: &[PointCloud]| {
+            chunks += 1;
+            Ok::<_, MapError>(
+                clouds
+                    .iter()
+                    .map(|c| (key_of_point(c.points[0].x, 48), None))
+                    .collect(),
+            )
+        })
+        .unwrap();
+    assert_eq!((described, chunks), (40, 6));
+    maps.close().unwrap();
+
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let spec = maps.spec("m").unwrap().clone();
+    assert_eq!((spec.graphs.as_deref(), spec.dim), (Some("bbbb"), 48));
+    for i in [0usize, 17, 39] {
+        let hit = &maps.search("m", &key_of_point(i as f32, 48), 1).unwrap()[0];
+        assert_eq!(hit.place.frame as usize, i);
+        assert!(hit.distance < 1e-6, "{}", hit.distance);
+    }
+}
+
+#[test]
+fn a_redescription_that_fails_midway_leaves_the_map_as_it_was() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = {
+        let mut maps = Maps::create_or_open(dir.path()).unwrap();
+        maps.ensure_map("m", &kept("aaaa")).unwrap();
+        maps.add("m", &scans_with_clouds(0..30)).unwrap();
+        let mut chunk = 0;
+        let err = maps
+            .redescribe("m", Some("bbbb"), 10, |clouds: &[PointCloud]| {
+                chunk += 1;
+                if chunk == 3 {
+                    return Err(MapError::BadSpec {
+                        name: "m".into(),
+                        reason: "the graphs failed".into(),
+                    });
+                }
+                Ok(clouds.iter().map(|_| (vec![1.0; DIM], None)).collect())
+            })
+            .unwrap_err();
+        assert!(err.to_string().contains("the graphs failed"), "{err}");
+        assert_eq!(maps.spec("m").unwrap().graphs.as_deref(), Some("aaaa"));
+        let answers = answers(&mut maps, "m");
+        maps.close().unwrap();
+        answers
+    };
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(answers(&mut maps, "m"), before);
+}
+
+#[test]
+fn redescribe_of_a_map_that_keeps_no_scans_is_refused_saying_how_to_rebuild() {
+    let dir = tempfile::tempdir().unwrap();
+    built(dir.path(), &exact(), 5);
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let err = maps
+        .redescribe("m", None, 8, |_: &[PointCloud]| -> Result<_, MapError> {
+            unreachable!("no scan is kept")
+        })
+        .unwrap_err();
+    assert!(matches!(err, MapError::NoKeptScans { .. }), "{err}");
+    assert!(err.to_string().contains("--keep-scans"), "{err}");
 }
 
 #[test]
@@ -486,9 +684,8 @@ fn automatic_index_turns_to_ivf_as_the_map_grows_past_the_threshold_and_back_as_
     let dir = tempfile::tempdir().unwrap();
     let mut maps = Maps::create_or_open(dir.path()).unwrap();
     let spec = MapSpec {
-        descriptor: "test".into(),
-        dim: DIM,
         index: IndexSpec::auto(),
+        ..MapSpec::exact("test", DIM)
     };
     maps.ensure_map("m", &spec).unwrap();
     let all = scans(0..EXACT_BELOW, 1);

@@ -973,3 +973,213 @@ fn the_pages_and_every_asset_the_contract_names_are_served_with_their_types() {
         .call(Request::new("GET", "/assets/nothing.js"))
         .assert_error(404, None);
 }
+
+#[test]
+fn a_map_of_other_graphs_is_refused_for_search_until_map_redescribe_describes_it_again() {
+    let (tiny, shipped) = (service::tiny_model(), common::root().join("onnx"));
+    let lpr_sha256 = |models: &std::path::Path| {
+        let text = std::fs::read_to_string(models.join("manifest.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()["graphs"]["lpr"]["sha256"].clone()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let server = Server::start(&data, Some(&tiny), &[]);
+    let key = create_key(&data, "mapper", "write");
+    let r = server.call(
+        Request::new("POST", "/v1/maps")
+            .key(&key)
+            .body(JSON, r#"{"id":"itd","keep_scans":true}"#),
+    );
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(
+        (r.json()["graphs"].clone(), r.json()["keep_scans"].clone()),
+        (lpr_sha256(&tiny), json!(true))
+    );
+    let scans = upload_three_real_scans(&server, &key, "itd");
+    server.signal_term();
+    assert!(server.wait().success());
+
+    // The shipped graphs did not describe the map: listed by /readyz, refused for search.
+    let query = |server: &Server| {
+        server.call(
+            Request::new("POST", "/v1/maps/itd/query?restore=never")
+                .key(&key)
+                .body(OCTET, scans[1].clone()),
+        )
+    };
+    let server = Server::start(&data, Some(&shipped), &[]);
+    let ready = server.call(Request::new("GET", "/readyz")).json();
+    assert_eq!(
+        ready["maps_of_other_graphs"],
+        json!([{"id": "itd", "graphs": lpr_sha256(&tiny)}]),
+        "{ready}"
+    );
+    let refused = query(&server).assert_error(409, None);
+    assert!(
+        refused["message"]
+            .as_str()
+            .unwrap()
+            .contains("itdnet map redescribe"),
+        "{refused}"
+    );
+    upload(&server, &key, "itd", "r3", scans[0].clone()).assert_error(409, None);
+    server.signal_term();
+    assert!(server.wait().success());
+    let maps = data.join("maps");
+    let output = common::itdnet()
+        .arg("query")
+        .arg("--map")
+        .arg(&maps)
+        .arg("--models")
+        .arg(&shipped)
+        .arg(&common::real_scans()[1].2)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("itdnet map redescribe"),
+        "{stderr}"
+    );
+
+    let output = common::itdnet()
+        .args(["map", "redescribe", "--name", "itd", "--maps"])
+        .arg(&maps)
+        .arg("--models")
+        .arg(&shipped)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(
+        (
+            report["described"].clone(),
+            report["graphs_before"].clone(),
+            report["graphs"].clone()
+        ),
+        (json!(3), lpr_sha256(&tiny), lpr_sha256(&shipped))
+    );
+
+    let server = Server::start(&data, Some(&shipped), &[]);
+    let ready = server.call(Request::new("GET", "/readyz")).json();
+    assert!(ready.get("maps_of_other_graphs").is_none(), "{ready}");
+    let answer = query(&server).json();
+    assert_eq!(
+        (
+            answer["places"][0]["frame_id"].clone(),
+            answer["match"].clone()
+        ),
+        (json!("r1"), json!(true)),
+        "{answer}"
+    );
+    let map = server
+        .call(Request::new("GET", "/v1/maps/itd").key(&key))
+        .json();
+    assert_eq!(
+        (map["graphs"].clone(), map["scans"].clone()),
+        (lpr_sha256(&shipped), json!(3))
+    );
+}
+
+#[test]
+fn an_os1_map_answers_eight_bit_scans_and_an_hdl64_map_refuses_them_unless_told_to_rescale() {
+    let twin = tempfile::tempdir().unwrap();
+    let status = common::itdnet()
+        .args([
+            "simulate", "--world", "kitti", "--seq", "07", "--stride", "200",
+        ])
+        .args(["--sensor", "os1-64", "--out"])
+        .arg(twin.path())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let mut paths: Vec<_> = std::fs::read_dir(twin.path().join("sequences/07/velodyne"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    paths.sort();
+    let scans: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
+    let eight_bit = scans[1]
+        .chunks_exact(16)
+        .map(|p| f32::from_le_bytes(p[12..16].try_into().unwrap()))
+        .fold(0.0f32, f32::max);
+    assert!(
+        eight_bit > 1.0,
+        "the twin's os1-64 intensities are 8-bit: {eight_bit}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let models = common::root().join("onnx");
+    let server = Server::start(&dir.path().join("data"), Some(&models), &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    let r = server.call(
+        Request::new("POST", "/v1/maps")
+            .key(&key)
+            .body(JSON, r#"{"id":"ouster","sensor":"os1-64"}"#),
+    );
+    assert_eq!(
+        (
+            r.status,
+            r.json()["sensor"].clone(),
+            r.json()["intensity_scale"].clone()
+        ),
+        (201, json!("os1-64"), json!(255.0)),
+        "{}",
+        r.text()
+    );
+    let manifest: Vec<_> = (0..scans.len())
+        .map(|i| json!({"frame_id": format!("o{i}"), "pose": [1,0,0,10*i,0,1,0,0,0,0,1,0]}))
+        .collect();
+    let (ct, body) = multipart(&json!(manifest), &scans);
+    let r = server.call(
+        Request::new("POST", "/v1/maps/ouster/scans")
+            .key(&key)
+            .body(&ct, body),
+    );
+    assert_eq!(r.json()["added"], scans.len(), "{}", r.text());
+    create_map(&server, &key, "kitti", "itdnet");
+    upload_three_real_scans(&server, &key, "kitti");
+
+    let query = |map: &str, params: &str| {
+        server.call(
+            Request::new("POST", &format!("/v1/maps/{map}/query?{params}"))
+                .key(&key)
+                .body(OCTET, scans[1].clone()),
+        )
+    };
+    let answer = query("ouster", "").json();
+    assert_eq!(
+        (
+            answer["places"][0]["frame_id"].clone(),
+            answer["match"].clone()
+        ),
+        (json!("o1"), json!(true)),
+        "{answer}"
+    );
+    assert_eq!(
+        answer["scan"],
+        json!({"sensor": "os1-64", "intensity_scale": 255.0, "rescaled": false})
+    );
+    // The hdl64 map's scans are reflectance in [0, 1]: 8-bit values are refused, not
+    // clamped; another sensor is refused; a stated scale is rescaled, and the answer says so.
+    let refused = query("kitti", "").assert_error(422, Some("intensity_scale"));
+    assert!(
+        refused["message"]
+            .as_str()
+            .unwrap()
+            .contains("intensity_scale = 255"),
+        "{refused}"
+    );
+    query("kitti", "sensor=os1-64").assert_error(422, Some("sensor"));
+    query("kitti", "sensor=hdl32").assert_error(422, Some("sensor"));
+    let r = query("kitti", "intensity_scale=255");
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        r.json()["scan"],
+        json!({"sensor": "hdl64", "intensity_scale": 255.0, "rescaled": true})
+    );
+}

@@ -100,7 +100,16 @@ fn value(spec: &Value, schema: &Value, c: &mut Choices, depth: usize) -> Value {
                 _ => json!(min + c.below((max - min + 1) as usize) as i64),
             }
         }
-        "number" => json!([0.0, 1.5, -3.25, 1e300, 42.0][c.below(5)]),
+        "number" => {
+            let values = [0.0, 1.5, -3.25, 1e300, 42.0];
+            // A valid request keeps above a declared bound; a flawed one need not.
+            let above = schema["exclusiveMinimum"].as_f64();
+            let allowed: Vec<f64> = values
+                .into_iter()
+                .filter(|v| c.flawed || above.is_none_or(|m| *v > m))
+                .collect();
+            json!(allowed[c.below(allowed.len())])
+        }
         "boolean" => json!(c.one_in(2)),
         "string" => {
             if schema["pattern"].is_string() && !c.flaw(4) {
@@ -222,6 +231,20 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
     }
 }
 
+/// `bytes` in the Content-Encoding `encoding` (gzip, zstd; identity leaves them).
+fn encoded(encoding: &str, bytes: Vec<u8>) -> Vec<u8> {
+    match encoding {
+        "gzip" => {
+            use std::io::Write;
+            let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+            gz.write_all(&bytes).unwrap();
+            gz.finish().unwrap()
+        }
+        "zstd" => zstd::encode_all(&bytes[..], 1).unwrap(),
+        _ => bytes,
+    }
+}
+
 /// Whether `v` matches `schema` (the subset of JSON Schema the contract uses).
 fn conforms(spec: &Value, schema: &Value, v: &Value) -> Result<(), String> {
     let schema = resolve(spec, schema);
@@ -333,7 +356,7 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
     let statuses =
         std::cell::RefCell::new(std::collections::BTreeMap::<(String, u16), usize>::new());
     let mut runner = TestRunner::new(Config {
-        cases: 3000,
+        cases: 6000,
         failure_persistence: None,
         ..Config::default()
     });
@@ -372,19 +395,16 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
             }
         }
         let mut path = op.path.clone();
-        let mut query = Vec::new();
+        let (mut query, mut headers) = (Vec::new(), Vec::new());
         for p in &op.parameters {
             let v = text(&value(&spec, &p["schema"], &mut c, 0));
+            let name = p["name"].as_str().unwrap();
             match p["in"].as_str() {
-                Some("path") => {
-                    path =
-                        path.replace(&format!("{{{}}}", p["name"].as_str().unwrap()), &encode(&v))
-                }
+                Some("path") => path = path.replace(&format!("{{{name}}}"), &encode(&v)),
                 // A valid request names most parameters; a flawed one any half of them.
-                _ if c.below(4) < if c.flawed { 2 } else { 3 } => {
-                    query.push(format!("{}={}", p["name"].as_str().unwrap(), encode(&v)))
-                }
-                _ => {}
+                _ if c.below(4) >= if c.flawed { 2 } else { 3 } => {}
+                Some("header") => headers.push((name, v)),
+                _ => query.push(format!("{name}={}", encode(&v))),
             }
         }
         if c.flaw(10) {
@@ -402,11 +422,20 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
         };
         if !op.body.is_empty() {
             let (t, schema) = &op.body[c.below(op.body.len())];
-            let (mut content_type, bytes) = body(&spec, t, schema, &mut c);
+            let (mut content_type, mut bytes) = body(&spec, t, schema, &mut c);
             if c.flaw(12) {
                 content_type = "text/csv".into();
             }
+            // A valid request's body is encoded as its Content-Encoding says.
+            if !c.flawed
+                && let Some((_, encoding)) = headers.iter().find(|(n, _)| *n == "Content-Encoding")
+            {
+                bytes = encoded(encoding, bytes);
+            }
             request = request.body(&content_type, bytes);
+        }
+        for (name, v) in headers {
+            request = request.header(name, v);
         }
         let r = server
             .send(&request)

@@ -8,6 +8,7 @@ use itdnet::eval::run::{self, EvalOptions, Mode};
 
 use super::models::ModelArgs;
 use super::progress::with_bar;
+use super::source::SourceArgs;
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
@@ -56,10 +57,10 @@ pub struct EvalArgs {
     /// Frames excluded before each query, instead of the protocol's 50 (kitti).
     #[arg(long)]
     exclude_recent: Option<u32>,
-    /// The full scale of the dataset's intensities when it is not the graphs' (255 for the
-    /// 8-bit intensities of Ouster or VLS-128 scans read by graphs trained on KITTI).
-    #[arg(long)]
-    intensity_scale: Option<f64>,
+    /// What the dataset's scans are, when not KITTI's (os1-64 or 255 for the 8-bit
+    /// intensities of Ouster scans read by graphs trained on KITTI).
+    #[command(flatten)]
+    source: SourceArgs,
     /// The longest N of the Recall@N curve.
     #[arg(long, default_value_t = 20)]
     curve: usize,
@@ -82,7 +83,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         stride: args.stride as usize,
         radius: args.radius,
         exclude_recent: args.exclude_recent,
-        intensity_scale: args.intensity_scale,
+        source: args.source.stated(),
         curve: args.curve.max(1),
     };
     let evaluation = with_bar("scans", |progress| run::evaluate(&options, progress))?;

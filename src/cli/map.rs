@@ -1,4 +1,5 @@
-//! `itdnet map build` and `itdnet query`: maps of described scans, and "where am I?".
+//! `itdnet map build`, `itdnet map redescribe` and `itdnet query`: maps of described
+//! scans, and "where am I?".
 
 use std::path::PathBuf;
 
@@ -6,6 +7,7 @@ use clap::Subcommand;
 
 use super::models::ModelArgs;
 use super::progress::with_bar;
+use super::source::SourceArgs;
 use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
@@ -16,6 +18,10 @@ use itdnet::place::query;
 pub enum MapCommand {
     /// Describe a KITTI-layout sequence into a map (frames already in the map are kept).
     Build(BuildArgs),
+    /// Describe every scan of a map that keeps its scans again, with the graphs of
+    /// --models (after new graphs ship: a map described by other graphs is refused for
+    /// search).
+    Redescribe(RedescribeArgs),
 }
 
 #[derive(clap::Args)]
@@ -49,13 +55,32 @@ pub struct BuildArgs {
     /// normally built from clean scans, described by the LPR alone.
     #[arg(long)]
     restore: bool,
+    /// What the sequence's scans are (recorded by a new map).
+    #[command(flatten)]
+    source: SourceArgs,
+    /// A new map keeps each scan's points (zstd, about 1.5 MB a KITTI scan), so that
+    /// `itdnet map redescribe` can describe it again with other graphs.
+    #[arg(long)]
+    keep_scans: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+#[derive(clap::Args)]
+pub struct RedescribeArgs {
+    /// The map directory (no server may have it open).
+    #[arg(long)]
+    maps: PathBuf,
+    /// The map's name in the directory.
+    #[arg(long)]
+    name: String,
     #[command(flatten)]
     model: ModelArgs,
 }
 
 #[derive(clap::Args)]
 pub struct QueryArgs {
-    /// The scan: KITTI .bin or .pcd.
+    /// The scan: KITTI .bin, .pcd, .ply or .npy.
     scan: PathBuf,
     /// The map directory.
     #[arg(long)]
@@ -74,6 +99,10 @@ pub struct QueryArgs {
     /// (LDR) first; restoring is the default, as a query may come in any weather.
     #[arg(long)]
     no_restore: bool,
+    /// What the scan is, when not what the map holds (another intensity scale is rescaled
+    /// to the map's; another sensor is refused).
+    #[command(flatten)]
+    source: SourceArgs,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -84,6 +113,8 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
         stride: args.stride as usize,
         index: IndexSpec::new(&args.index, &args.search_params).map_err(anyhow::Error::msg)?,
         limits: Limits::default(),
+        keep_scans: args.keep_scans,
+        source: args.source.source()?,
     };
     let report = with_bar("scans described", |progress| {
         build::build_dir(
@@ -100,11 +131,25 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+pub fn map_redescribe(args: &RedescribeArgs) -> anyhow::Result<()> {
+    let report = with_bar("scans described", |progress| {
+        build::redescribe_dir(
+            &args.maps,
+            &args.name,
+            &args.model.descriptor_options(false),
+            progress,
+        )
+    })?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
 pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
     let answer = query::query_dir(
         &args.map,
         args.name.as_deref(),
         &args.scan,
+        &args.source.stated(),
         args.k,
         args.threshold,
         &args.model.descriptor_options(!args.no_restore),

@@ -7,4 +7,5 @@ pub mod progress;
 pub mod project;
 pub mod serve;
 pub mod simulate;
+pub mod source;
 pub mod weather;

@@ -29,12 +29,14 @@ impl ModelArgs {
         }
     }
 
-    /// What `descriptor::by_name` needs, restoring scans or not.
+    /// What `descriptor::by_name` needs, restoring scans or not (of KITTI's scans: the
+    /// command sets another source where it has one).
     pub fn descriptor_options(&self, restore: bool) -> DescriptorOptions {
         DescriptorOptions {
             models: Some(self.models.clone()),
             session: self.session(),
             restore,
+            source: Default::default(),
         }
     }
 }

@@ -26,7 +26,6 @@ use super::{Comparison, Describe, DescribeError, Rank};
 use crate::lidar::points::PointCloud;
 use crate::model::engine::EngineError;
 use crate::model::manifest::Manifest;
-use crate::model::runtime::SessionConfig;
 
 /// The name maps record.
 pub const NAME: &str = "itdnet-sc";
@@ -157,9 +156,9 @@ pub enum FusedError {
 }
 
 impl Fused {
-    /// Loads the export in `models`; its manifest must hold the fused threshold.
-    pub fn load(models: &Path, config: &SessionConfig, restore: bool) -> Result<Self, FusedError> {
-        let net = Itdnet::load(models, config, restore)?;
+    /// The fused descriptor of the loaded export in `models`, whose manifest must hold the
+    /// fused threshold.
+    pub fn new(net: Itdnet, models: &Path) -> Result<Self, FusedError> {
         let fusion = Fusion::calibrated(net.engine().manifest(), &models.display().to_string())?;
         Ok(Self { net, fusion })
     }
@@ -170,7 +169,7 @@ impl Rank for Fusion {
         NAME
     }
 
-    /// The calibrated threshold; without one nothing is a match ([`Fused::load`] refuses
+    /// The calibrated threshold; without one nothing is a match ([`Fused::new`] refuses
     /// such graphs).
     fn threshold(&self) -> f32 {
         self.threshold.unwrap_or(f32::NEG_INFINITY)
@@ -236,6 +235,10 @@ impl Describe for Fused {
 
     fn key_dim(&self) -> usize {
         self.fusion.learned
+    }
+
+    fn graphs(&self) -> Option<&str> {
+        self.net.graphs()
     }
 }
 

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use super::fused::SHORTLIST;
 use super::grid::Grid;
-use super::{Comparison, Describe, DescribeError, Rank};
+use super::{Comparison, Describe, DescribeError, Kind, Rank};
 use crate::lidar::points::PointCloud;
 use crate::lidar::projection::RangeImage;
 use crate::model::engine::{Engine, EngineError};
@@ -229,6 +229,10 @@ impl Describe for Itdnet {
 
     fn key_dim(&self) -> usize {
         self.engine.manifest().key_size()
+    }
+
+    fn graphs(&self) -> Option<&str> {
+        Kind::Itdnet.graphs_sha256(Some(self.engine.manifest()))
     }
 
     fn describe(&mut self, cloud: &PointCloud) -> Result<Vec<f32>, DescribeError> {

@@ -16,6 +16,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::lidar::points::PointCloud;
+use crate::lidar::source::{Misfit, ScanSource};
 use crate::model::engine::EngineError;
 use crate::model::manifest::Manifest;
 use crate::model::runtime::SessionConfig;
@@ -46,6 +47,9 @@ pub enum DescribeError {
     /// The fused descriptor could not load.
     #[error(transparent)]
     Fused(#[from] fused::FusedError),
+    /// What was said of the scans cannot be.
+    #[error(transparent)]
+    Source(#[from] Misfit),
     /// The scan holds nothing the descriptor can see.
     #[error("no point within the descriptor's range ({reason})")]
     NothingInRange {
@@ -133,6 +137,12 @@ pub trait Describe: Rank {
     fn key_dim(&self) -> usize {
         self.dim()
     }
+
+    /// The sha256 of the graph whose output a map stores (a learned descriptor's LPR), as
+    /// [`crate::map::MapSpec::graphs`] records it; `None` for a training-free descriptor.
+    fn graphs(&self) -> Option<&str> {
+        None
+    }
 }
 
 /// What a descriptor needs beyond its name: the learned one needs its graphs.
@@ -144,6 +154,9 @@ pub struct DescriptorOptions {
     pub session: SessionConfig,
     /// Whether it restores scans (LDR) before describing them (weather queries).
     pub restore: bool,
+    /// The sensor and intensity scale of the scans it describes (the learned descriptors
+    /// project them for it; Scan Context sees only their geometry).
+    pub source: ScanSource,
 }
 
 /// The descriptors a map can be built with: the one place their names are matched.
@@ -214,6 +227,14 @@ impl Kind {
         })
     }
 
+    /// The sha256 a map of this descriptor records as the graphs that described it, for
+    /// graphs with this manifest ([`Describe::graphs`]).
+    pub fn graphs_sha256(self, manifest: Option<&Manifest>) -> Option<&str> {
+        manifest
+            .filter(|_| self.is_learned())
+            .map(|m| m.graphs.lpr.sha256.as_str())
+    }
+
     /// The length of the keys its map indexes: the learned descriptor without its grid,
     /// the fused one's whole learned row, Scan Context's ring key.
     pub fn key_dim(self, manifest: Option<&Manifest>) -> Result<usize, DescribeError> {
@@ -248,9 +269,11 @@ pub fn by_name(
         (_, Some(models)) => models,
     };
     let (session, restore) = (&options.session, options.restore);
+    let mut net = itdnet::Itdnet::load(models, session, restore)?;
+    net.engine_mut().set_source(&options.source)?;
     Ok(match kind {
-        Kind::Fused => Box::new(fused::Fused::load(models, session, restore)?),
-        _ => Box::new(itdnet::Itdnet::load(models, session, restore)?),
+        Kind::Fused => Box::new(fused::Fused::new(net, models)?),
+        _ => Box::new(net),
     })
 }
 

@@ -18,6 +18,7 @@ use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
+use crate::lidar::source::{ScanSource, Stated};
 use crate::progress::{Progress, Report};
 
 /// Scans decoded together.
@@ -91,9 +92,9 @@ pub struct EvalOptions {
     pub radius: Option<f64>,
     /// The recent-frame exclusion, if not the protocol's (kitti).
     pub exclude_recent: Option<u32>,
-    /// The dataset's intensity full scale, if not the graphs' (see
-    /// [`crate::model::engine::Engine::set_intensity_scale`]).
-    pub intensity_scale: Option<f64>,
+    /// What the dataset's scans are, where not KITTI's (see
+    /// [`crate::model::engine::Engine::set_source`]).
+    pub source: Stated,
     /// The longest N of the Recall@N curve.
     pub curve: usize,
 }
@@ -147,9 +148,9 @@ pub struct RunConfig {
     pub radius: f64,
     /// Frames excluded before each query.
     pub exclude_recent: Option<u32>,
-    /// The intensity full scale the scans were read with (the graphs'), when not the manifest's.
+    /// The sensor and intensity full scale the graphs read the scans as, when not KITTI's.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub intensity_scale: Option<f64>,
+    pub source: Option<ScanSource>,
 }
 
 /// What an evaluation found.
@@ -361,6 +362,8 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
         exclude_recent: options.exclude_recent,
     })?;
 
+    let source =
+        ScanSource::stated(&options.source, &ScanSource::default()).map_err(DescribeError::from)?;
     let mut describer = match options.descriptor.as_str() {
         itdnet::NAME | fused::NAME => {
             let dir =
@@ -372,9 +375,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
                         name: options.descriptor.clone(),
                     })?;
             let mut net = Itdnet::load(dir, &options.models.session, false)?;
-            if let Some(scale) = options.intensity_scale {
-                net.engine_mut().set_intensity_scale(scale)?;
-            }
+            net.engine_mut().set_source(&source)?;
             let fusion =
                 (options.descriptor == fused::NAME).then(|| Fusion::of(net.engine().manifest()));
             Describer::Learned(Box::new(net), fusion)
@@ -426,9 +427,8 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
         stride: options.stride,
         radius: plan.radius,
         exclude_recent: plan.exclude_recent,
-        intensity_scale: options
-            .intensity_scale
-            .filter(|_| matches!(describer, Describer::Learned(..))),
+        source: (source != ScanSource::default() && matches!(describer, Describer::Learned(..)))
+            .then_some(source),
     };
     tracing::info!(
         database = plan.database.len(),

@@ -1,4 +1,5 @@
-//! Point clouds, their file formats, poses, the sensors and the range projection.
+//! Point clouds, their file formats, poses, the sensors, what a scan's numbers mean, and
+//! the range projection.
 
 pub mod cloud;
 pub mod kitti;
@@ -8,5 +9,6 @@ pub mod points;
 pub mod pose;
 pub mod projection;
 pub mod sensor;
+pub mod source;
 
 pub use sensor::Sensor;

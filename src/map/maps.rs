@@ -9,8 +9,9 @@ use rusqlite::Transaction;
 use super::index::{IndexSpec, VectorIndex};
 use super::snapshot::Snapshots;
 use super::store::{MapRow, Store};
-use super::{Hit, MapError, MapSpec, Place, Scan};
+use super::{Description, Hit, MapError, MapSpec, Place, Scan};
 use crate::fsutil::IoError;
+use crate::lidar::cloud::PointCloud;
 
 const STORE: &str = "store.sqlite";
 const LOCK: &str = "lock";
@@ -152,17 +153,22 @@ impl Maps {
 
     /// Creates a map, or checks that the one of this name has this spec. A name is 1 to
     /// 64 letters, digits, `.`, `_` or `-`, not starting with `.` (it names files).
+    /// An existing map described by other graphs is [`MapError::OtherGraphs`].
     pub fn ensure_map(&mut self, name: &str, spec: &MapSpec) -> Result<(), MapError> {
         if let Some(map) = self.maps.get(name) {
-            return if map.row.spec == *spec {
-                Ok(())
-            } else {
-                Err(MapError::SpecMismatch {
+            let existing = &map.row.spec;
+            let same_layout = MapSpec {
+                graphs: existing.graphs.clone(),
+                ..spec.clone()
+            } == *existing;
+            if !same_layout {
+                return Err(MapError::SpecMismatch {
                     name: name.to_owned(),
-                    existing: Box::new(map.row.spec.clone()),
+                    existing: Box::new(existing.clone()),
                     requested: Box::new(spec.clone()),
-                })
-            };
+                });
+            }
+            return existing.check_graphs(name, spec.graphs.as_deref());
         }
         let bad = |reason: String| MapError::BadSpec {
             name: name.to_owned(),
@@ -240,7 +246,7 @@ impl Maps {
         for batch in batches {
             let scans = match batch
                 .iter()
-                .map(|scan| checked(name, &map.row.spec, scan))
+                .map(|scan| checked(name, scan, map.row.spec.dim, map.row.spec.keeps_scans))
                 .collect::<Result<Vec<_>, _>>()
             {
                 Ok(scans) => scans,
@@ -327,6 +333,71 @@ impl Maps {
             _ => rebuild(store, &map.row).map(|fresh| *index = fresh),
         };
         commit(store, map, tx, version, changed)?;
+        Ok(ids.len())
+    }
+
+    /// Describes every scan of a map that keeps its scans again, and records `graphs` (the
+    /// new descriptor's graph sha256) as what described the map. `describe` gets the kept
+    /// clouds of up to `chunk` scans at a time and returns each one's key and descriptor
+    /// ([`Scan::key`], [`Scan::descriptor`]), of any length that is the same for all. One
+    /// transaction, the index rebuilt after: an error anywhere leaves the map as it was.
+    /// Returns how many scans were described.
+    pub fn redescribe<E, F>(
+        &mut self,
+        name: &str,
+        graphs: Option<&str>,
+        chunk: usize,
+        mut describe: F,
+    ) -> Result<usize, E>
+    where
+        E: From<MapError>,
+        F: FnMut(&[PointCloud]) -> Result<Vec<Description>, E>,
+    {
+        let Self { store, maps, .. } = self;
+        let map = map_mut(maps, name)?;
+        if !map.row.spec.keeps_scans {
+            return Err(MapError::NoKeptScans {
+                map: name.to_owned(),
+            }
+            .into());
+        }
+        let tx = store.begin()?;
+        let ids = store.ids(map.row.id)?;
+        let mut dim = None;
+        for ids in ids.chunks(chunk.max(1)) {
+            let clouds = ids
+                .iter()
+                .map(|&id| store.cloud(&map.row, id))
+                .collect::<Result<Vec<_>, _>>()?;
+            let described = describe(&clouds)?;
+            if described.len() != clouds.len() {
+                return Err(MapError::BadVector {
+                    map: name.to_owned(),
+                    what: "redescribe".into(),
+                    reason: format!("{} descriptions of {} scans", described.len(), clouds.len()),
+                }
+                .into());
+            }
+            for (&id, (key, descriptor)) in ids.iter().zip(described) {
+                let dim = *dim.get_or_insert(key.len());
+                let scan = Scan {
+                    key,
+                    descriptor,
+                    ..store.scan(&map.row, id)?
+                };
+                store.redescribe(&map.row, id, &checked(name, &scan, dim, false)?)?;
+            }
+        }
+        let mut row = map.row.clone();
+        row.spec.graphs = graphs.map(str::to_owned);
+        row.spec.dim = dim.unwrap_or(row.spec.dim);
+        store.set_description(&row)?;
+        row.version = store.bump_version(row.id)?;
+        let index = rebuild(store, &row)?;
+        tx.commit().map_err(store.sql())?;
+        // Only now: until the commit, the old index stands for the old store.
+        map.row = row;
+        map.index = Ok(index);
         Ok(ids.len())
     }
 
@@ -502,14 +573,20 @@ fn repair(store: &Store, map: &mut Map, error: MapError) -> MapError {
     error
 }
 
-/// The scan with its key normalised, or why it is refused.
-fn checked(name: &str, spec: &MapSpec, scan: &Scan) -> Result<Scan, MapError> {
+/// The scan with its key (of `dim` values) normalised, or why it is refused; with
+/// `needs_points` (a map that keeps its scans) a scan must bring its points.
+fn checked(name: &str, scan: &Scan, dim: usize, needs_points: bool) -> Result<Scan, MapError> {
     let bad = |reason: String| MapError::BadVector {
         map: name.to_owned(),
         what: format!("frame id '{}'", scan.place.frame_id),
         reason,
     };
-    let key = normalised(&scan.key, spec.dim).map_err(bad)?;
+    if needs_points && scan.cloud.is_none() {
+        return Err(bad(
+            "the map keeps its scans, and this one comes without its points".into(),
+        ));
+    }
+    let key = normalised(&scan.key, dim).map_err(bad)?;
     if scan.place.pose.iter().any(|v| !v.is_finite()) || !scan.place.timestamp.is_finite() {
         return Err(bad("the pose or the timestamp is not finite".into()));
     }

@@ -4,7 +4,8 @@
 //! faiss index per map:
 //!
 //! ```text
-//! MAPDIR/store.sqlite         maps, scans (frame id, sequence, frame, time, pose, key, descriptor)
+//! MAPDIR/store.sqlite         maps (spec, the graphs that described them), scans (frame id,
+//!                             sequence, frame, time, pose, key, descriptor), kept points
 //! MAPDIR/snapshots/NAME.json  which store state the snapshot below covers, and its checksum
 //! MAPDIR/snapshots/NAME-SEQ.faiss
 //! ```
@@ -32,7 +33,7 @@
 //!     timestamp: 0.0,
 //!     pose: [1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.],
 //! };
-//! maps.add("kitti-00", &[Scan { place, key: vec![1.0; 256], descriptor: None }])?;
+//! maps.add("kitti-00", &[Scan { place, key: vec![1.0; 256], descriptor: None, cloud: None }])?;
 //! let hits = maps.search("kitti-00", &vec![1.0; 256], 5)?;
 //! assert_eq!(hits[0].place.frame_id, "00/000000");
 //! maps.close()?;
@@ -46,17 +47,21 @@ mod snapshot;
 mod store;
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use serde::Serialize;
 use thiserror::Error;
 
 use crate::fsutil::IoError;
+use crate::lidar::cloud::PointCloud;
+use crate::lidar::source::ScanSource;
 
 pub use index::IndexSpec;
 pub use maps::{AddReport, Maps};
 
-/// How a map describes and indexes its scans; fixed when the map is created.
-#[derive(Clone, Debug, PartialEq, Eq)]
+/// How a map describes and indexes its scans; fixed when the map is created, except
+/// `graphs`, which [`Maps::redescribe`] changes.
+#[derive(Clone, Debug, PartialEq)]
 pub struct MapSpec {
     /// The descriptor's name ([`crate::descriptor::by_name`]).
     pub descriptor: String,
@@ -64,15 +69,43 @@ pub struct MapSpec {
     pub dim: usize,
     /// The faiss index.
     pub index: IndexSpec,
+    /// The sha256 of the graph whose output the map stores (a learned descriptor's LPR);
+    /// `None` for a training-free descriptor, and for a map made before maps recorded it.
+    pub graphs: Option<String>,
+    /// Whether the map keeps each scan's points beside its descriptor, so that it can be
+    /// described again with other graphs.
+    pub keeps_scans: bool,
+    /// The sensor that took its scans and the scale of their intensities: what a query's
+    /// scan must fit ([`crate::lidar::source::fit`]).
+    pub source: ScanSource,
 }
 
 impl MapSpec {
-    /// A map searched exactly (faiss `IDMap2,Flat`).
+    /// A map searched exactly (faiss `IDMap2,Flat`), of a training-free descriptor, that
+    /// keeps no scans, of KITTI's scans.
     pub fn exact(descriptor: &str, dim: usize) -> Self {
         Self {
             descriptor: descriptor.to_owned(),
             dim,
             index: IndexSpec::exact(),
+            graphs: None,
+            keeps_scans: false,
+            source: ScanSource::default(),
+        }
+    }
+
+    /// Whether scans described by `graphs` (a graph's sha256, `None` for a training-free
+    /// descriptor) may be searched against this map or added to it: a map records the
+    /// graphs that described it, and descriptors of other graphs are not comparable with
+    /// its own. A map that records none (made before maps recorded them) is taken on trust.
+    pub fn check_graphs(&self, map: &str, graphs: Option<&str>) -> Result<(), MapError> {
+        match (self.graphs.as_deref(), graphs) {
+            (Some(made_by), given) if given != Some(made_by) => Err(MapError::OtherGraphs {
+                map: map.to_owned(),
+                made_by: made_by.to_owned(),
+                given: given.unwrap_or("none").to_owned(),
+            }),
+            _ => Ok(()),
         }
     }
 }
@@ -102,7 +135,14 @@ pub struct Scan {
     /// The full descriptor for re-ranking, when the key is not all of it (Scan Context's
     /// matrix beside its ring key); `None` for a descriptor that is its own key.
     pub descriptor: Option<Vec<f32>>,
+    /// The scan's points, which a map that keeps its scans stores (and requires) and
+    /// another map ignores; searches never read them back.
+    pub cloud: Option<Arc<PointCloud>>,
 }
+
+/// A scan's key and its whole descriptor, where the key is not all of it ([`Scan::key`],
+/// [`Scan::descriptor`]).
+pub type Description = (Vec<f32>, Option<Vec<f32>>);
 
 /// One search result.
 #[derive(Clone, Debug, PartialEq)]
@@ -162,6 +202,30 @@ pub enum MapError {
         name: String,
         /// The maps there are, comma-separated.
         known: String,
+    },
+    /// The map was described by other graphs than the ones given: their descriptors are
+    /// not comparable.
+    #[error(
+        "map '{map}' was described by the graphs with sha256 {made_by}, not by these \
+         ({given}): serve the graphs that made it, or describe it again with these \
+         (`itdnet map redescribe`, for a map that keeps its scans)"
+    )]
+    OtherGraphs {
+        /// The map.
+        map: String,
+        /// The sha256 of the graph that described it.
+        made_by: String,
+        /// The sha256 of the graph given ("none" for a training-free descriptor).
+        given: String,
+    },
+    /// The map keeps no scans, so it cannot be described again.
+    #[error(
+        "map '{map}' keeps no scans, so it cannot be described again: build it again \
+         from its sequence, created to keep its scans (`--keep-scans`, or `keep_scans` in the API)"
+    )]
+    NoKeptScans {
+        /// The map.
+        map: String,
     },
     /// A map of this name exists with another spec.
     #[error("map '{name}' exists with {existing:?}, not {requested:?}")]

@@ -8,15 +8,20 @@ use std::path::{Path, PathBuf};
 use rusqlite::{Connection, OptionalExtension, Transaction, params};
 
 use super::{IndexSpec, MapError, MapSpec, Place, Scan};
+use crate::lidar::cloud::{Point, PointCloud};
+use crate::lidar::source::ScanSource;
 
-/// The schema this build reads and writes (`PRAGMA user_version`); version 1 (no row
-/// checksums) is upgraded at open.
-const SCHEMA_VERSION: i64 = 2;
+/// The schema this build reads and writes (`PRAGMA user_version`); older versions are
+/// upgraded at open: 1 had no row checksums, 2 no graphs, kept points nor sensor (its
+/// maps were all of KITTI's scans).
+const SCHEMA_VERSION: i64 = 3;
 
 // AUTOINCREMENT: ids are never reused, so an id in an old snapshot cannot name a newer
 // scan. `version` counts the committed changes of a map: a snapshot records the version
 // it covers. `crc` is the CRC-32 of a scan's row (`row_crc`), checked on every read: a
-// row changed outside itdnet is an error, never a wrong pose.
+// row changed outside itdnet is an error, never a wrong pose. `graphs` is the sha256 of
+// the graph that described a map (NULL: none, or not recorded). `clouds` holds the points
+// of a map that keeps its scans, zstd with its checksum: a damaged blob fails to decode.
 const SCHEMA: &str = "
 CREATE TABLE maps (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -25,7 +30,11 @@ CREATE TABLE maps (
     dim INTEGER NOT NULL,
     factory TEXT NOT NULL,
     search TEXT NOT NULL,
-    version INTEGER NOT NULL DEFAULT 0
+    version INTEGER NOT NULL DEFAULT 0,
+    graphs TEXT,
+    keeps_scans INTEGER NOT NULL DEFAULT 0,
+    sensor TEXT NOT NULL DEFAULT 'hdl64',
+    intensity_scale REAL NOT NULL DEFAULT 1.0
 );
 CREATE TABLE scans (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -41,6 +50,22 @@ CREATE TABLE scans (
     UNIQUE (map, frame_id)
 );
 CREATE INDEX scans_by_map ON scans (map, id);
+CREATE TABLE clouds (
+    scan INTEGER PRIMARY KEY REFERENCES scans(id) ON DELETE CASCADE,
+    points BLOB NOT NULL
+);
+";
+
+/// What version 2 lacks.
+const UPGRADE_TO_3: &str = "
+ALTER TABLE maps ADD COLUMN graphs TEXT;
+ALTER TABLE maps ADD COLUMN keeps_scans INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE maps ADD COLUMN sensor TEXT NOT NULL DEFAULT 'hdl64';
+ALTER TABLE maps ADD COLUMN intensity_scale REAL NOT NULL DEFAULT 1.0;
+CREATE TABLE clouds (
+    scan INTEGER PRIMARY KEY REFERENCES scans(id) ON DELETE CASCADE,
+    points BLOB NOT NULL
+);
 ";
 
 /// A map as the store records it.
@@ -183,9 +208,9 @@ impl Store {
                     .map_err(store.sql())?;
                 tx.commit().map_err(store.sql())?;
             }
-            (1, _) => {
+            (1 | 2, _) => {
                 store.check_pages()?;
-                store.add_row_checksums()?;
+                store.upgrade(version)?;
             }
             (SCHEMA_VERSION, _) => store.check_pages()?,
             _ => {
@@ -213,9 +238,22 @@ impl Store {
         Ok(())
     }
 
-    /// Upgrades a version-1 store: every row gets its checksum, in one transaction.
-    fn add_row_checksums(&self) -> Result<(), MapError> {
+    /// Upgrades a store of an older schema `version` to this one, in one transaction: a
+    /// version-1 store's rows get their checksums; maps get their graphs (unrecorded) and
+    /// the table of kept points.
+    fn upgrade(&self, version: i64) -> Result<(), MapError> {
         let tx = self.begin()?;
+        if version == 1 {
+            self.add_row_checksums(&tx)?;
+        }
+        tx.execute_batch(UPGRADE_TO_3).map_err(self.sql())?;
+        tx.pragma_update(None, "user_version", SCHEMA_VERSION)
+            .map_err(self.sql())?;
+        tx.commit().map_err(self.sql())
+    }
+
+    /// Gives every scan row its checksum (schema version 1 to 2).
+    fn add_row_checksums(&self, tx: &Transaction<'_>) -> Result<(), MapError> {
         tx.execute_batch("ALTER TABLE scans ADD COLUMN crc INTEGER NOT NULL DEFAULT 0")
             .map_err(self.sql())?;
         {
@@ -234,9 +272,7 @@ impl Store {
                 update.execute(params![crc, id]).map_err(self.sql())?;
             }
         }
-        tx.pragma_update(None, "user_version", SCHEMA_VERSION)
-            .map_err(self.sql())?;
-        tx.commit().map_err(self.sql())
+        Ok(())
     }
 
     /// Wraps an SQLite error with the store's path.
@@ -262,23 +298,40 @@ impl Store {
     pub fn maps(&self) -> Result<Vec<MapRow>, MapError> {
         let mut stmt = self
             .conn
-            .prepare("SELECT id, name, descriptor, dim, factory, search, version FROM maps")
+            .prepare(
+                "SELECT id, name, descriptor, dim, factory, search, version, graphs, keeps_scans, \
+                 sensor, intensity_scale FROM maps",
+            )
             .map_err(self.sql())?;
         let rows = stmt
             .query_map([], |r| {
                 Ok((
-                    r.get::<_, i64>(0)?,
-                    r.get::<_, String>(1)?,
-                    r.get::<_, String>(2)?,
-                    r.get::<_, i64>(3)?,
-                    r.get::<_, String>(4)?,
-                    r.get::<_, String>(5)?,
-                    r.get::<_, i64>(6)?,
+                    (
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, String>(2)?,
+                        r.get::<_, i64>(3)?,
+                    ),
+                    (r.get::<_, String>(4)?, r.get::<_, String>(5)?),
+                    (
+                        r.get::<_, i64>(6)?,
+                        r.get::<_, Option<String>>(7)?,
+                        r.get::<_, bool>(8)?,
+                    ),
+                    (r.get::<_, String>(9)?, r.get::<_, f64>(10)?),
                 ))
             })
             .map_err(self.sql())?;
         rows.map(|row| {
-            let (id, name, descriptor, dim, factory, search, version) = row.map_err(self.sql())?;
+            let (
+                (id, name, descriptor, dim),
+                (factory, search),
+                (version, graphs, keeps_scans),
+                (sensor, intensity_scale),
+            ) = row.map_err(self.sql())?;
+            let sensor = sensor
+                .parse()
+                .map_err(|e| self.unusable(format!("map '{name}': {e}")))?;
             let index = IndexSpec::new(&factory, &search)
                 .map_err(|reason| self.unusable(format!("map '{name}': {reason}")))?;
             let dim = usize::try_from(dim)
@@ -289,6 +342,12 @@ impl Store {
                     descriptor,
                     dim,
                     index,
+                    graphs,
+                    keeps_scans,
+                    source: ScanSource {
+                        sensor,
+                        intensity_scale,
+                    },
                 },
                 name,
                 version,
@@ -300,13 +359,18 @@ impl Store {
     pub fn insert_map(&self, name: &str, spec: &MapSpec) -> Result<MapRow, MapError> {
         self.conn
             .execute(
-                "INSERT INTO maps (name, descriptor, dim, factory, search) VALUES (?1, ?2, ?3, ?4, ?5)",
+                "INSERT INTO maps (name, descriptor, dim, factory, search, graphs, keeps_scans, \
+                 sensor, intensity_scale) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
                 params![
                     name,
                     spec.descriptor,
                     spec.dim as i64,
                     spec.index.factory(),
-                    spec.index.search()
+                    spec.index.search(),
+                    spec.graphs,
+                    spec.keeps_scans,
+                    spec.source.sensor.name(),
+                    spec.source.intensity_scale,
                 ],
             )
             .map_err(self.sql())?;
@@ -479,9 +543,12 @@ impl Store {
             place,
             key,
             descriptor,
+            cloud: None,
         })
     }
 
+    /// Inserts a scan, with its points when the map keeps them (the caller has checked
+    /// that the scan brings them).
     pub fn insert(&self, map: &MapRow, scan: &Scan) -> Result<i64, MapError> {
         let row = RawRow::of(scan);
         self.conn
@@ -502,7 +569,73 @@ impl Store {
                 ])
             })
             .map_err(self.sql())?;
-        Ok(self.conn.last_insert_rowid())
+        let id = self.conn.last_insert_rowid();
+        if let (true, Some(cloud)) = (map.spec.keeps_scans, &scan.cloud) {
+            self.conn
+                .prepare_cached("INSERT INTO clouds (scan, points) VALUES (?1, ?2)")
+                .and_then(|mut s| s.execute(params![id, points_blob(cloud)]))
+                .map_err(self.sql())?;
+        }
+        Ok(id)
+    }
+
+    /// The kept points of the scan with this id.
+    pub fn cloud(&self, map: &MapRow, id: i64) -> Result<PointCloud, MapError> {
+        let blob: Option<Vec<u8>> = self
+            .conn
+            .prepare_cached(
+                "SELECT points FROM clouds JOIN scans ON scans.id = clouds.scan \
+                 WHERE clouds.scan = ?1 AND scans.map = ?2",
+            )
+            .and_then(|mut s| s.query_row(params![id, map.id], |r| r.get(0)).optional())
+            .map_err(self.sql())?;
+        let bad = |what: &str| {
+            self.unusable(format!(
+                "map '{}', scan row {id}: {what}: restore the store from a backup",
+                map.name
+            ))
+        };
+        let blob = blob.ok_or_else(|| bad("its kept points are missing"))?;
+        let bytes = zstd::stream::decode_all(blob.as_slice())
+            .map_err(|e| bad(&format!("its kept points do not decode ({e})")))?;
+        let values = from_blob(&bytes, f32::from_le_bytes)
+            .filter(|v| v.len() % 4 == 0)
+            .ok_or_else(|| bad("its kept points are not x, y, z, intensity float32 values"))?;
+        Ok(PointCloud::new(
+            values
+                .chunks_exact(4)
+                .map(|p| Point {
+                    x: p[0],
+                    y: p[1],
+                    z: p[2],
+                    intensity: p[3],
+                })
+                .collect(),
+        ))
+    }
+
+    /// Replaces the key and the descriptor of the scan with this id (its checksum with
+    /// them).
+    pub fn redescribe(&self, map: &MapRow, id: i64, scan: &Scan) -> Result<(), MapError> {
+        let row = RawRow::of(scan);
+        self.conn
+            .prepare_cached(
+                "UPDATE scans SET key = ?1, descriptor = ?2, crc = ?3 WHERE id = ?4 AND map = ?5",
+            )
+            .and_then(|mut s| s.execute(params![row.key, row.descriptor, row.crc(), id, map.id]))
+            .map_err(self.sql())?;
+        Ok(())
+    }
+
+    /// Records what describes a map now: its graphs and its key length.
+    pub fn set_description(&self, map: &MapRow) -> Result<(), MapError> {
+        self.conn
+            .execute(
+                "UPDATE maps SET graphs = ?1, dim = ?2 WHERE id = ?3",
+                params![map.spec.graphs, map.spec.dim as i64, map.id],
+            )
+            .map_err(self.sql())?;
+        Ok(())
     }
 
     /// Deletes the scans with these frame ids; returns the ids of those that existed.
@@ -521,6 +654,23 @@ impl Store {
         }
         Ok(ids)
     }
+}
+
+/// A cloud as the store keeps it: x, y, z, intensity as little-endian f32, zstd with its
+/// content checksum.
+fn points_blob(cloud: &PointCloud) -> Vec<u8> {
+    let raw: Vec<u8> = cloud
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    let mut compressor =
+        zstd::bulk::Compressor::new(1).expect("zstd level 1 is a valid compression level");
+    compressor
+        .set_parameter(zstd::zstd_safe::CParameter::ChecksumFlag(true))
+        .and_then(|()| compressor.compress(&raw))
+        .expect("zstd compresses into a growing buffer")
 }
 
 /// The little-endian bytes of f32 or f64 values (`f32::to_le_bytes`).

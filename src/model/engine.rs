@@ -8,6 +8,7 @@ use thiserror::Error;
 use super::manifest::{GraphSpec, Manifest, ManifestError};
 use super::runtime::{Graph, Provider, RuntimeError, SessionConfig};
 use crate::lidar::projection::{Projection, RangeImage};
+use crate::lidar::source::ScanSource;
 
 /// Why the engine could not load or run.
 #[derive(Debug, Error)]
@@ -161,14 +162,16 @@ impl Engine {
         &self.projection
     }
 
-    /// Reads scans whose intensities have full scale `scale` (255 for the 8-bit intensities
-    /// of Ouster or Boreas scans) instead of the manifest's: the images keep the [0, 1]
-    /// intensity channel the graphs were trained on. Geometry is unchanged.
-    pub fn set_intensity_scale(&mut self, scale: f64) -> Result<(), EngineError> {
+    /// Reads scans of `source` instead of the manifest's: intensities of its full scale (255
+    /// for the 8-bit intensities of Ouster or Boreas scans) keep the [0, 1] channel the
+    /// graphs were trained on, and another sensor's beams fill the image's rows
+    /// ([`ScanSource::projection`]).
+    pub fn set_source(&mut self, source: &ScanSource) -> Result<(), EngineError> {
+        let scale = source.intensity_scale;
         if !(scale > 0.0 && scale.is_finite()) {
             return Err(EngineError::IntensityScale(scale));
         }
-        self.projection.intensity_scale = scale;
+        self.projection = source.projection(&self.manifest.projection());
         Ok(())
     }
 

@@ -1,10 +1,12 @@
 //! Building a map from a KITTI-layout sequence: every `stride`-th scan, described, with
-//! its pose and time, under the frame id `SEQ/FRAME` (so a second build adds nothing).
+//! its pose and time, under the frame id `SEQ/FRAME` (so a second build adds nothing);
+//! and describing a map that keeps its scans again, with other graphs.
 //!
 //! Scans go in chunks of [`CHUNK`]: decoded in parallel (rayon), then described with
 //! [`Describe::describe_batch`], so that a learned descriptor runs its graphs on batches.
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -12,8 +14,10 @@ use serde::Serialize;
 
 use super::PlaceError;
 use crate::descriptor::{self, Describe, DescriptorOptions};
+use crate::lidar::cloud::PointCloud;
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Limits;
+use crate::lidar::source::{ScanSource, Stated, fit};
 use crate::map::{IndexSpec, MapSpec, Maps, Place};
 use crate::progress::{Progress, Report};
 
@@ -28,6 +32,11 @@ pub struct BuildOptions {
     pub index: IndexSpec,
     /// Bounds on each scan.
     pub limits: Limits,
+    /// Whether a new map keeps each scan's points, so that [`redescribe_dir`] can
+    /// describe it again with other graphs.
+    pub keep_scans: bool,
+    /// The sensor and intensity scale of the sequence's scans, which the map records.
+    pub source: ScanSource,
 }
 
 /// What a build did.
@@ -71,6 +80,9 @@ pub fn build_from_kitti(
         descriptor: describer.name().to_owned(),
         dim: describer.key_dim(),
         index: options.index.clone(),
+        graphs: describer.graphs().map(str::to_owned),
+        keeps_scans: options.keep_scans,
+        source: options.source,
     };
     maps.ensure_map(&options.name, &spec)?;
     let frames: Vec<_> = sequence
@@ -87,8 +99,17 @@ pub fn build_from_kitti(
     for chunk in frames.chunks(CHUNK) {
         let clouds = chunk
             .par_iter()
-            .map(|frame| sequence.read(frame, options.limits))
-            .collect::<Result<Vec<_>, _>>()?;
+            .map(|frame| {
+                let mut cloud = sequence.read(frame, options.limits)?;
+                fit(&options.source, &Stated::default(), &mut cloud).map_err(|cause| {
+                    PlaceError::Source {
+                        scan: frame.path.display().to_string(),
+                        cause,
+                    }
+                })?;
+                Ok(cloud)
+            })
+            .collect::<Result<Vec<_>, PlaceError>>()?;
         let descriptors =
             describer
                 .describe_batch(&clouds)
@@ -101,7 +122,7 @@ pub fn build_from_kitti(
                     ),
                     cause,
                 })?;
-        for (frame, descriptor) in chunk.iter().zip(descriptors) {
+        for ((frame, descriptor), cloud) in chunk.iter().zip(descriptors).zip(clouds) {
             let place = Place {
                 frame_id: format!("{seq}/{:06}", frame.index),
                 sequence: seq.to_owned(),
@@ -109,7 +130,8 @@ pub fn build_from_kitti(
                 timestamp: frame.timestamp,
                 pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
             };
-            scans.push(super::map_scan(place, descriptor, &*describer));
+            let cloud = options.keep_scans.then(|| Arc::new(cloud));
+            scans.push(super::map_scan(place, descriptor, &*describer, cloud));
         }
         progress(Progress::Advance(chunk.len()));
     }
@@ -135,8 +157,8 @@ pub fn build_from_kitti(
 }
 
 /// [`build_from_kitti`] into the map directory `out` (created if missing) with the
-/// descriptor of this name (its graphs, for "itdnet", from `models`); closes the
-/// directory, snapshotting it.
+/// descriptor of this name (its graphs, for "itdnet", from `models`, reading scans of
+/// `options.source`); closes the directory, snapshotting it.
 pub fn build_dir(
     out: &Path,
     dataset: &Path,
@@ -146,7 +168,11 @@ pub fn build_dir(
     options: &BuildOptions,
     progress: Report,
 ) -> Result<BuildReport, PlaceError> {
-    let mut describer = descriptor::by_name(descriptor, models)?;
+    let models = DescriptorOptions {
+        source: options.source,
+        ..models.clone()
+    };
+    let mut describer = descriptor::by_name(descriptor, &models)?;
     let mut maps = Maps::create_or_open(out)?;
     let report = build_from_kitti(
         &mut maps,
@@ -158,4 +184,71 @@ pub fn build_dir(
     )?;
     maps.close()?;
     Ok(report)
+}
+
+/// What a re-description did.
+#[derive(Clone, Debug, Serialize)]
+pub struct RedescribeReport {
+    /// The map.
+    pub map: String,
+    /// The sha256 of the graph that described it before, if it recorded one.
+    pub graphs_before: Option<String>,
+    /// The one that describes it now.
+    pub graphs: Option<String>,
+    /// Scans described.
+    pub described: usize,
+    /// Wall time of the whole re-description, seconds.
+    pub seconds: f64,
+}
+
+/// Describes every scan of map `name` in the directory `dir` again with the map's
+/// descriptor and the graphs of `models`, from the points the map keeps (read as the
+/// map's source); one transaction (see [`Maps::redescribe`]). Reports one step per scan
+/// described.
+pub fn redescribe_dir(
+    dir: &Path,
+    name: &str,
+    models: &DescriptorOptions,
+    progress: Report,
+) -> Result<RedescribeReport, PlaceError> {
+    let started = Instant::now();
+    let mut maps = Maps::open(dir)?;
+    let spec = maps.spec(name)?.clone();
+    let models = DescriptorOptions {
+        source: spec.source,
+        ..models.clone()
+    };
+    let mut describer = descriptor::by_name(&spec.descriptor, &models)?;
+    let graphs = describer.graphs().map(str::to_owned);
+    progress(Progress::Begin {
+        name: "",
+        total: maps.len(name)?,
+    });
+    let mut done = 0;
+    let described =
+        maps.redescribe(name, graphs.as_deref(), CHUNK, |clouds: &[PointCloud]| {
+            let descriptors =
+                describer
+                    .describe_batch(clouds)
+                    .map_err(|cause| PlaceError::Describe {
+                        scan: format!("map '{name}', kept scans {done} to {}", done + clouds.len()),
+                        cause,
+                    })?;
+            done += clouds.len();
+            progress(Progress::Advance(clouds.len()));
+            Ok::<_, PlaceError>(
+                descriptors
+                    .into_iter()
+                    .map(|d| super::key_and_descriptor(d, &*describer))
+                    .collect(),
+            )
+        })?;
+    maps.close()?;
+    Ok(RedescribeReport {
+        map: name.to_owned(),
+        graphs_before: spec.graphs,
+        graphs,
+        described,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }

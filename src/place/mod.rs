@@ -6,22 +6,40 @@
 pub mod build;
 pub mod query;
 
+use std::sync::Arc;
+
 use thiserror::Error;
 
 use crate::descriptor::{DescribeError, Rank};
+use crate::lidar::cloud::PointCloud;
 use crate::lidar::kitti::KittiError;
 use crate::lidar::points::PointsError;
-use crate::map::{MapError, Place, Scan};
+use crate::lidar::source::Misfit;
+use crate::map::{Description, MapError, Place, Scan};
 
 /// A described scan as a map stores it: the index's key, and the whole descriptor where
-/// the key is not all of it (a query re-ranks with it).
-pub fn map_scan(place: Place, descriptor: Vec<f32>, rank: &dyn Rank) -> Scan {
-    let key = rank.key(&descriptor);
+/// the key is not all of it (a query re-ranks with it); with its points for a map that
+/// keeps its scans.
+pub fn map_scan(
+    place: Place,
+    descriptor: Vec<f32>,
+    rank: &dyn Rank,
+    cloud: Option<Arc<PointCloud>>,
+) -> Scan {
+    let (key, descriptor) = key_and_descriptor(descriptor, rank);
     Scan {
         place,
-        descriptor: (key != descriptor).then_some(descriptor),
         key,
+        descriptor,
+        cloud,
     }
+}
+
+/// The key of a descriptor, and the descriptor itself where the key is not all of it.
+pub fn key_and_descriptor(descriptor: Vec<f32>, rank: &dyn Rank) -> Description {
+    let key = rank.key(&descriptor);
+    let whole = (key != descriptor).then_some(descriptor);
+    (key, whole)
 }
 
 /// Why a map could not be built or queried.
@@ -41,6 +59,15 @@ pub enum PlaceError {
         /// The cause.
         #[source]
         cause: DescribeError,
+    },
+    /// A scan does not fit the map's sensor or intensity scale.
+    #[error("{scan}: {cause}")]
+    Source {
+        /// The scan.
+        scan: String,
+        /// Why.
+        #[source]
+        cause: Misfit,
     },
     /// The descriptor is unknown.
     #[error(transparent)]

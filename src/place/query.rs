@@ -17,6 +17,7 @@ use serde::Serialize;
 use super::PlaceError;
 use crate::descriptor::{self, Describe, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
+use crate::lidar::source::{Fitted, Stated, fit};
 use crate::map::{Maps, Place};
 
 /// One place found.
@@ -62,14 +63,15 @@ pub fn query(
     k: usize,
     threshold: Option<f32>,
 ) -> Result<Answer, PlaceError> {
-    let built = &maps.spec(map)?.descriptor;
-    if built != describer.name() {
+    let spec = maps.spec(map)?;
+    if spec.descriptor != describer.name() {
         return Err(PlaceError::DescriptorMismatch {
             map: map.to_owned(),
-            built: built.clone(),
+            built: spec.descriptor.clone(),
             given: describer.name().to_owned(),
         });
     }
+    spec.check_graphs(map, describer.graphs())?;
     let descriptor = describer
         .describe(cloud)
         .map_err(|cause| PlaceError::Describe {
@@ -138,17 +140,30 @@ pub fn answer(
     })
 }
 
+/// An answer, with how the query's scan was read: its sensor and intensity scale, and
+/// whether its intensities were rescaled to the map's.
+#[derive(Clone, Debug, Serialize)]
+pub struct Answered {
+    /// The answer.
+    #[serde(flatten)]
+    pub answer: Answer,
+    /// How the scan was read.
+    pub scan: Fitted,
+}
+
 /// [`query`] from files: opens the map directory, picks the map (`name`, or the only
-/// one), reads the scan (PCD by extension, else KITTI `.bin`) and describes it with the
-/// map's descriptor (its graphs, for "itdnet", from `models`).
+/// one), reads the scan (by its magic bytes and extension), fits it to the map's sensor
+/// and intensity scale from what `stated` says of it, and describes it with the map's
+/// descriptor (its graphs, for "itdnet", from `models`).
 pub fn query_dir(
     dir: &Path,
     name: Option<&str>,
     scan: &Path,
+    stated: &Stated,
     k: usize,
     threshold: Option<f32>,
     models: &DescriptorOptions,
-) -> Result<Answer, PlaceError> {
+) -> Result<Answered, PlaceError> {
     let mut maps = Maps::open(dir)?;
     let map = match (name, maps.names().as_slice()) {
         (Some(name), _) => name.to_owned(),
@@ -160,8 +175,8 @@ pub fn query_dir(
             });
         }
     };
-    let mut describer = descriptor::by_name(&maps.spec(&map)?.descriptor, models)?;
-    let cloud = points::read(scan, Format::from_path(scan), Limits::default())?;
+    let spec = maps.spec(&map)?.clone();
+    let mut cloud = points::read(scan, Format::from_path(scan), Limits::default())?;
     if cloud.dropped > 0 {
         tracing::warn!(
             scan = %scan.display(),
@@ -169,5 +184,18 @@ pub fn query_dir(
             "points with a NaN or infinite value left out"
         );
     }
-    query(&mut maps, &map, describer.as_mut(), &cloud, k, threshold)
+    let fitted = fit(&spec.source, stated, &mut cloud).map_err(|cause| PlaceError::Source {
+        scan: scan.display().to_string(),
+        cause,
+    })?;
+    let models = DescriptorOptions {
+        source: spec.source,
+        ..models.clone()
+    };
+    let mut describer = descriptor::by_name(&spec.descriptor, &models)?;
+    let answer = query(&mut maps, &map, describer.as_mut(), &cloud, k, threshold)?;
+    Ok(Answered {
+        answer,
+        scan: fitted,
+    })
 }

@@ -205,7 +205,9 @@ impl From<MapError> for ApiError {
         }
         match &e {
             MapError::NoSuchMap { name, .. } => Self::not_found(format!("no map '{name}'")),
-            MapError::SpecMismatch { .. } => Self::conflict(e.to_string()),
+            MapError::SpecMismatch { .. }
+            | MapError::OtherGraphs { .. }
+            | MapError::NoKeptScans { .. } => Self::conflict(e.to_string()),
             MapError::BadSpec { .. } => Self::unprocessable(e.to_string()),
             MapError::BadVector { .. } => Self::unprocessable(e.to_string()).with_field("body"),
             MapError::Conflict { .. } => Self::conflict(e.to_string()).with_field("frame_id"),

@@ -21,7 +21,7 @@ use tokio::sync::oneshot;
 use super::error::ApiError;
 use super::metrics::{Metrics, Stage};
 use crate::fsutil::IoError;
-use crate::map::{AddReport, MapError, Maps, Scan};
+use crate::map::{AddReport, MapError, MapSpec, Maps, Scan};
 
 /// Uploads committed in one transaction, at most.
 const GROUP: usize = 64;
@@ -105,6 +105,15 @@ impl MapService {
             Ok(result) => result.map_err(ApiError::from),
             Err(_) => Err(ApiError::internal("the map writer dropped an upload")),
         }
+    }
+
+    /// Every map's spec, by name.
+    pub fn specs(&self) -> Vec<(String, MapSpec)> {
+        let maps = lock(&self.maps);
+        maps.names()
+            .into_iter()
+            .filter_map(|name| Some((name.to_owned(), maps.spec(name).ok()?.clone())))
+            .collect()
     }
 
     /// Scans per map, for `/metrics` (a map whose index is unavailable counts 0).

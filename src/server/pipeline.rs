@@ -17,8 +17,9 @@ use crate::descriptor::fused::Fusion;
 use crate::descriptor::scancontext::ScanContext;
 use crate::descriptor::{Describe, DescribeError, Kind, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud, PointsError};
-use crate::lidar::projection::RangeImage;
-use crate::map::{AddReport, Place};
+use crate::lidar::projection::{Projection, RangeImage};
+use crate::lidar::source::{Fitted, Stated, fit};
+use crate::map::{AddReport, MapSpec, Place};
 use crate::place::PlaceError;
 use crate::place::query::Answer;
 
@@ -55,6 +56,26 @@ pub struct RawScan {
     pub format: Format,
     /// The request field they came in, for errors ("body", "scans[3]").
     pub field: String,
+}
+
+/// The map a request's scans go to, and what the request says of them.
+#[derive(Clone, Debug)]
+pub struct Target {
+    /// The map's id.
+    pub map: String,
+    /// Its descriptor.
+    pub kind: Kind,
+    /// Its spec: the sensor and intensity scale its scans must fit, whether it keeps them.
+    pub spec: MapSpec,
+    /// What the request says of its scans' sensor and intensity scale.
+    pub stated: Stated,
+}
+
+impl Target {
+    /// The projection that makes the map's scans into the images of `graphs`.
+    fn projection(&self, graphs: &dyn Graphs) -> Projection {
+        self.spec.source.projection(graphs.projection())
+    }
 }
 
 /// A decoder's refusal as the client's error: too many points is 413, bytes that are
@@ -117,54 +138,54 @@ pub fn no_graphs() -> ApiError {
 
 /// How a descriptor ranks with the served graphs (the registry's [`Kind::ranking`]).
 pub fn ranking(core: &Core, kind: Kind) -> Result<Box<dyn Rank + Send + Sync>, ApiError> {
-    kind.ranking(core.engine.as_deref().map(|g| g.manifest()))
-        .map_err(|e| match e {
-            DescribeError::ModelsRequired { .. } => no_graphs(),
-            other => ApiError::unprocessable(other.to_string()).with_field("descriptor"),
-        })
+    kind.ranking(core.manifest()).map_err(|e| match e {
+        DescribeError::ModelsRequired { .. } => no_graphs(),
+        other => ApiError::unprocessable(other.to_string()).with_field("descriptor"),
+    })
 }
 
-/// A decoded scan on its way: Scan Context's matrix and the graphs' image, where needed.
+/// A decoded scan on its way: how it fit the map's source, Scan Context's matrix and the
+/// graphs' image, where needed, and the cloud itself for a map that keeps its scans.
 #[derive(Clone)]
 struct Prepared {
     field: String,
+    fitted: Fitted,
     matrix: Option<Vec<f32>>,
     image: Option<RangeImage>,
+    cloud: Option<Arc<PointCloud>>,
 }
 
-/// What describing scans gave: their descriptors in order, the time of each stage, and
-/// the records left out for a NaN or infinite value (over all the scans).
+/// What describing map scans gave: their descriptors in order, the records left out for a
+/// NaN or infinite value (over all the scans), and the clouds, when asked for.
 pub struct Described {
     /// One per scan, in order.
     pub descriptors: Vec<Vec<f32>>,
-    /// Per stage.
-    pub timings: Timings,
     /// Records dropped at decoding (`PointCloud::dropped`), summed.
     pub dropped_points: usize,
+    /// One per scan with `keep_clouds`, else none.
+    pub clouds: Vec<Arc<PointCloud>>,
 }
 
-/// The descriptors of scans, in order, as `kind` makes them.
-///
-/// With `restore` the LDR restores what the descriptor sees: a learned descriptor's
-/// image, or, for Scan Context, the cloud (projected, restored and unprojected). The
-/// Scan Context part of the fused descriptor sees the scan as it came, as in
-/// `itdnet eval`. The graphs take the images in chunks of the inference thread's batch
-/// size, so that a large upload does not fill its queue alone.
+/// The descriptors of scans for a map, in order, as `kind` makes them: as the scans came,
+/// unrestored (a map's scans are the clean reference). The graphs take the images in
+/// chunks of the inference thread's batch size, so that a large upload does not fill
+/// their queue alone. With `keep_clouds` the decoded clouds come back too.
 pub async fn describe(
     state: &AppState,
     core: &Core,
-    kind: Kind,
-    restore: bool,
+    target: &Target,
     scans: Vec<RawScan>,
+    keep_clouds: bool,
 ) -> Result<Described, ApiError> {
-    let graphs = graphs_for(core, kind, restore)?;
-    let (prepared, timings, dropped_points) =
-        prepare(state, graphs.clone(), kind, restore, scans).await?;
-    let (descriptors, timings) = finish(state, graphs, kind, restore, prepared, timings).await?;
+    let graphs = graphs_for(core, target.kind, false)?;
+    let (mut prepared, timings, dropped_points) =
+        prepare(state, graphs.clone(), target, false, scans, keep_clouds).await?;
+    let clouds = prepared.iter_mut().filter_map(|p| p.cloud.take()).collect();
+    let (descriptors, _) = finish(state, graphs, target, false, prepared, timings).await?;
     Ok(Described {
         descriptors,
-        timings,
         dropped_points,
+        clouds,
     })
 }
 
@@ -177,35 +198,45 @@ fn graphs_for(core: &Core, kind: Kind, restore: bool) -> Result<Option<Arc<dyn G
     }
 }
 
-/// Decodes the scans and makes what describing them takes: Scan Context's matrix of the
-/// cloud as it came (unless the cloud is to be restored first), the graphs' image.
+/// Decodes the scans, fits each to the map's sensor and intensity scale, and makes what
+/// describing them takes: Scan Context's matrix of the cloud as it came (unless the cloud
+/// is to be restored first), the graphs' image.
 async fn prepare(
     state: &AppState,
     graphs: Option<Arc<dyn Graphs>>,
-    kind: Kind,
+    target: &Target,
     restore: bool,
     scans: Vec<RawScan>,
+    keep_clouds: bool,
 ) -> Result<(Vec<Prepared>, Timings, usize), ApiError> {
+    let kind = target.kind;
     let restores_cloud = restore && !kind.is_learned();
     let (metrics, max_points) = (state.metrics.clone(), state.limits.max_points);
+    let (source, stated) = (target.spec.source, target.stated);
+    let projection = graphs.as_deref().map(|g| target.projection(g));
     blocking(move || {
         let mut timings = Timings::default();
         let mut dropped = 0;
         let prepared = scans
             .iter()
             .map(|raw| {
-                let cloud = decode(raw, max_points, &mut timings, &metrics)?;
+                let mut cloud = decode(raw, max_points, &mut timings, &metrics)?;
                 dropped += cloud.dropped;
+                let fitted = fit(&source, &stated, &mut cloud).map_err(|e| {
+                    ApiError::unprocessable(format!("{}: {e}", raw.field)).with_field(e.field())
+                })?;
                 let matrix = (kind.has_scan_context() && !restores_cloud)
                     .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
                     .transpose()?;
-                let image = graphs.as_ref().map(|g| {
-                    timings.time(&metrics, Stage::Project, || g.projection().project(&cloud))
+                let image = projection.as_ref().map(|projection| {
+                    timings.time(&metrics, Stage::Project, || projection.project(&cloud))
                 });
                 Ok(Prepared {
                     field: raw.field.clone(),
+                    fitted,
                     matrix,
                     image,
+                    cloud: keep_clouds.then(|| Arc::new(cloud)),
                 })
             })
             .collect::<Result<Vec<_>, ApiError>>()?;
@@ -219,11 +250,12 @@ async fn prepare(
 async fn finish(
     state: &AppState,
     graphs: Option<Arc<dyn Graphs>>,
-    kind: Kind,
+    target: &Target,
     restore: bool,
     mut prepared: Vec<Prepared>,
     mut timings: Timings,
 ) -> Result<(Vec<Vec<f32>>, Timings), ApiError> {
+    let kind = target.kind;
     let (mut learned, mut restored) = (Vec::new(), Vec::new());
     if let Some(graphs) = &graphs {
         let work = match kind.is_learned() {
@@ -250,9 +282,10 @@ async fn finish(
     }
     if let (true, false, Some(graphs)) = (restore, kind.is_learned(), graphs) {
         let metrics = state.metrics.clone();
+        let projection = target.projection(&*graphs);
         (prepared, timings) = blocking(move || {
             for (p, image) in prepared.iter_mut().zip(&restored) {
-                let cloud = graphs.projection().unproject(image);
+                let cloud = projection.unproject(image);
                 p.matrix = Some(scan_context_matrix(
                     &cloud,
                     &p.field,
@@ -312,31 +345,38 @@ pub struct Queried {
     pub dropped_points: usize,
     /// Whether the answer is that of the restored scan.
     pub restored: bool,
+    /// How the scan was read: its sensor and intensity scale, and whether its
+    /// intensities were rescaled to the map's.
+    pub scan: Fitted,
 }
 
-/// The `k` nearest places to a scan in map `map` (whose descriptor is `kind`), and
-/// whether the nearest is a match: [`crate::place::query::answer`] on the scan described
-/// here, restored as `restoration` says, ranked and decided by the registry's ranking.
+/// The `k` nearest places to a scan in the target map, and whether the nearest is a
+/// match: [`crate::place::query::answer`] on the scan described here, restored as
+/// `restoration` says, ranked and decided by the registry's ranking.
 pub async fn query(
     state: &AppState,
     core: &Core,
-    map: String,
-    kind: Kind,
+    target: &Target,
     restoration: Restoration,
     raw: RawScan,
     k: usize,
 ) -> Result<Queried, ApiError> {
+    let kind = target.kind;
     let rank: Arc<dyn Rank + Send + Sync> = ranking(core, kind)?.into();
     let restore = restoration == Restoration::Always;
     let graphs = graphs_for(core, kind, restoration != Restoration::Never)?;
     let (prepared, timings, dropped_points) =
-        prepare(state, graphs.clone(), kind, restore, vec![raw]).await?;
+        prepare(state, graphs.clone(), target, restore, vec![raw], false).await?;
+    let scan = prepared
+        .first()
+        .map(|p| p.fitted)
+        .ok_or_else(|| ApiError::internal("the query scan was not prepared"))?;
     let retry = (restoration == Restoration::WhenNoMatch).then(|| prepared.clone());
     let search = |restore: bool, prepared: Vec<Prepared>, timings: Timings| {
-        let (graphs, rank, map) = (graphs.clone(), rank.clone(), map.clone());
+        let (graphs, rank, map) = (graphs.clone(), rank.clone(), target.map.clone());
         async move {
             let (mut descriptors, timings) =
-                finish(state, graphs, kind, restore, prepared, timings).await?;
+                finish(state, graphs, target, restore, prepared, timings).await?;
             let descriptor = descriptors
                 .pop()
                 .ok_or_else(|| ApiError::internal("the query scan was not described"))?;
@@ -367,6 +407,7 @@ pub async fn query(
         timings,
         dropped_points,
         restored,
+        scan,
     })
 }
 
@@ -376,23 +417,23 @@ pub async fn query(
 pub async fn add(
     state: &AppState,
     core: &Core,
-    map: &str,
-    kind: Kind,
+    target: &Target,
     places: Vec<Place>,
     raws: Vec<RawScan>,
 ) -> Result<(AddReport, usize), ApiError> {
-    let rank = ranking(core, kind)?;
+    let rank = ranking(core, target.kind)?;
     let Described {
         descriptors,
         dropped_points,
-        ..
-    } = describe(state, core, kind, false, raws).await?;
+        clouds,
+    } = describe(state, core, target, raws, target.spec.keeps_scans).await?;
+    let mut clouds = clouds.into_iter();
     let scans = places
         .into_iter()
         .zip(descriptors)
-        .map(|(place, descriptor)| crate::place::map_scan(place, descriptor, &*rank))
+        .map(|(place, descriptor)| crate::place::map_scan(place, descriptor, &*rank, clouds.next()))
         .collect();
-    let added = core.maps.add(map, scans).await;
+    let added = core.maps.add(&target.map, scans).await;
     match &added {
         Ok(_) => state.set_storage_full(false),
         Err(e) if e.code() == "insufficient_storage" => state.set_storage_full(true),

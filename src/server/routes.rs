@@ -11,12 +11,14 @@ use serde::{Deserialize, Serialize};
 use super::error::ApiError;
 use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write, valid_id};
 use super::metrics::{Gauges, ServedGraphs};
-use super::pipeline::{self, Queried, RawScan, Restoration};
+use super::pipeline::{self, Queried, RawScan, Restoration, Target};
 use super::recent::{self, RecentQuery};
 use super::request::{self, BodyKind};
 use super::state::{AppState, Core};
 use crate::descriptor::Kind;
+use crate::lidar::Sensor;
 use crate::lidar::points::Format;
+use crate::lidar::source::{Fitted, ScanSource, Stated};
 use crate::map::{IndexSpec, MapError, MapSpec, Maps, Place};
 use crate::place::query::Answer;
 
@@ -32,7 +34,8 @@ pub async fn healthz() -> Json<serde_json::Value> {
 }
 
 /// `GET /readyz`: maps and graphs are loaded (503 while loading or shutting down); a
-/// full disk makes it "degraded".
+/// full disk makes it "degraded". Maps described by other graphs than the served ones
+/// (refused for search) are listed under `maps_of_other_graphs`.
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
     if state.is_draining() {
         return Err(ApiError::unavailable(
@@ -44,14 +47,28 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
         .engine
         .as_ref()
         .map_or("none".to_owned(), |e| e.manifest().preset.clone());
-    let maps = {
+    let specs = {
         let state = state.clone();
-        pipeline::blocking(move || Ok(state.core()?.maps.sizes().len())).await?
+        pipeline::blocking(move || Ok(state.core()?.maps.specs())).await?
     };
+    let of_other_graphs: Vec<serde_json::Value> = specs
+        .iter()
+        .filter(|(id, spec)| {
+            let served = Kind::from_name(&spec.descriptor)
+                .ok()
+                .and_then(|kind| kind.graphs_sha256(core.manifest()));
+            spec.check_graphs(id, served).is_err()
+        })
+        .map(|(id, spec)| serde_json::json!({"id": id, "graphs": spec.graphs}))
+        .collect();
     // Queries still work on a full disk: degraded, not unready.
     let mut answer = serde_json::json!({
-        "status": "ready", "maps": maps, "models": models, "open_reads": core.keys.open_reads(),
+        "status": "ready", "maps": specs.len(), "models": models,
+        "open_reads": core.keys.open_reads(),
     });
+    if !of_other_graphs.is_empty() {
+        answer["maps_of_other_graphs"] = of_other_graphs.into();
+    }
     if let Some(engine) = &core.engine {
         answer["graphs"] = serde_json::json!(ServedGraphs::of(engine.manifest()));
     }
@@ -121,6 +138,14 @@ pub struct MapInfo {
     /// The faiss index searched now, with its search parameters: `auto`'s choice.
     index_in_use: String,
     scans: usize,
+    /// The sha256 of the graph that described the map's scans (null: none, or a map
+    /// made before maps recorded it).
+    graphs: Option<String>,
+    /// Whether the map keeps its scans' points (`itdnet map redescribe` needs them).
+    keep_scans: bool,
+    /// The sensor of its scans, and the full scale of their intensities.
+    #[serde(flatten)]
+    source: ScanSource,
 }
 
 fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
@@ -133,6 +158,9 @@ fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
         index: spec.index.factory().to_owned(),
         index_in_use: in_use.to_string(),
         scans: maps.len(id)?,
+        graphs: spec.graphs.clone(),
+        keep_scans: spec.keeps_scans,
+        source: spec.source,
     })
 }
 
@@ -145,13 +173,37 @@ async fn spec(core: &Core, id: &str) -> Result<MapSpec, ApiError> {
         .map_err(ApiError::from)
 }
 
-/// The descriptor a map was made with, if the server serves it.
-fn map_kind(spec: &MapSpec) -> Result<Kind, ApiError> {
-    Kind::from_name(&spec.descriptor).map_err(|_| {
+/// Map `id` as the target of scans of which the request says `stated`, if the server
+/// serves its descriptor with the graphs that described the map (409 when other graphs
+/// did).
+async fn target(core: &Core, id: &str, stated: Stated) -> Result<Target, ApiError> {
+    let spec = spec(core, id).await?;
+    let kind = Kind::from_name(&spec.descriptor).map_err(|_| {
         ApiError::unprocessable(format!(
             "the map's descriptor '{}' is not served here",
             spec.descriptor
         ))
+    })?;
+    spec.check_graphs(id, kind.graphs_sha256(core.manifest()))?;
+    Ok(Target {
+        map: id.to_owned(),
+        kind,
+        spec,
+        stated,
+    })
+}
+
+/// What a request's `sensor` and `intensity_scale` say of its scans.
+fn stated(sensor: Option<&str>, intensity_scale: Option<f64>) -> Result<Stated, ApiError> {
+    let sensor = sensor
+        .map(|name| {
+            name.parse::<Sensor>()
+                .map_err(|e| ApiError::unprocessable(e.to_string()).with_field("sensor"))
+        })
+        .transpose()?;
+    Ok(Stated {
+        sensor,
+        intensity_scale,
     })
 }
 
@@ -318,6 +370,10 @@ struct NewMap {
     descriptor: Kind,
     #[serde(default)]
     index: Option<String>,
+    #[serde(default)]
+    keep_scans: bool,
+    sensor: Option<String>,
+    intensity_scale: Option<f64>,
 }
 
 fn itdnet() -> Kind {
@@ -373,12 +429,22 @@ pub async fn create_map(
     }
     let dim = new
         .descriptor
-        .key_dim(core.engine.as_deref().map(|g| g.manifest()))
+        .key_dim(core.manifest())
         .map_err(|_| pipeline::no_graphs())?;
     let spec = MapSpec {
         descriptor: new.descriptor.name().to_owned(),
         dim,
         index: index_spec(new.index.as_deref())?,
+        graphs: new
+            .descriptor
+            .graphs_sha256(core.manifest())
+            .map(str::to_owned),
+        keeps_scans: new.keep_scans,
+        source: ScanSource::stated(
+            &stated(new.sensor.as_deref(), new.intensity_scale)?,
+            &ScanSource::default(),
+        )
+        .map_err(|e| ApiError::unprocessable(e.to_string()).with_field(e.field()))?,
     };
     let id = new.id;
     let location = format!("/v1/maps/{id}");
@@ -437,6 +503,10 @@ pub struct QueryParams {
     restore: Restore,
     /// The descriptor the client expects the map to hold.
     descriptor: Option<Kind>,
+    /// The scan's sensor, when not the map's.
+    sensor: Option<String>,
+    /// The full scale of the scan's intensities, when not the map's.
+    intensity_scale: Option<f64>,
 }
 
 /// The answer to a query: the library's answer, and how the service reached it.
@@ -445,6 +515,9 @@ pub struct QueryAnswer {
     #[serde(flatten)]
     answer: Answer,
     restored: bool,
+    /// How the scan was read: its sensor and intensity scale, and whether its
+    /// intensities were rescaled to the map's.
+    scan: Fitted,
     timings_ms: std::collections::BTreeMap<&'static str, f64>,
     /// Points of the scan left out for a NaN or infinite value (missing returns of an
     /// organized cloud); absent when none was.
@@ -484,7 +557,13 @@ pub async fn query(
         format,
         field: "body".into(),
     };
-    let kind = map_kind(&spec(&core, &id).await?)?;
+    let target = target(
+        &core,
+        &id,
+        stated(params.sensor.as_deref(), params.intensity_scale)?,
+    )
+    .await?;
+    let kind = target.kind;
     if let Some(asked) = params.descriptor.filter(|a| *a != kind) {
         return Err(ApiError::unprocessable(format!(
             "map '{id}' holds {} descriptors; it cannot be searched with {}",
@@ -499,13 +578,15 @@ pub async fn query(
         timings,
         dropped_points,
         restored,
-    } = pipeline::query(&state, &core, id, kind, restoration, raw, k).await?;
+        scan,
+    } = pipeline::query(&state, &core, &target, restoration, raw, k).await?;
     let nearest = answer.places.first().map(|p| p.distance);
     state.metrics.answer(&answer.map, answer.is_match, nearest);
     state.recent.push(&answer, timings.0.values().sum());
     Ok(Json(QueryAnswer {
         answer,
         restored,
+        scan,
         timings_ms: timings.0,
         dropped_points,
     }))
@@ -608,12 +689,18 @@ struct ScanParams {
     timestamp: Option<f64>,
     sequence: Option<String>,
     frame: Option<u32>,
+    sensor: Option<String>,
+    intensity_scale: Option<f64>,
 }
 
-/// The batch form's query string: its metadata is in its manifest part, none here.
+/// The batch form's query string: its scans' metadata is in its manifest part; what the
+/// scans are, for all of them, here.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct BatchParams {}
+struct BatchParams {
+    sensor: Option<String>,
+    intensity_scale: Option<f64>,
+}
 
 /// The single-scan form's metadata.
 fn single_meta(params: ScanParams) -> Result<ScanMeta, ApiError> {
@@ -666,27 +753,31 @@ pub async fn upload(
         &headers,
         &[SCAN_KINDS.as_slice(), &[BodyKind::Multipart]].concat(),
     )?;
-    let descriptor = map_kind(&spec(&core, &id).await?)?;
-    let (places, raws) = match kind {
+    let (places, raws, stated) = match kind {
         BodyKind::Multipart => {
-            let BatchParams {} = extract::parse(raw.as_deref())?;
-            batch(request, state.limits.max_batch_scans).await?
+            let BatchParams {
+                sensor,
+                intensity_scale,
+            } = extract::parse(raw.as_deref())?;
+            let stated = stated(sensor.as_deref(), intensity_scale)?;
+            let (places, raws) = batch(request, state.limits.max_batch_scans).await?;
+            (places, raws, stated)
         }
         _ => {
-            let place = place(single_meta(extract::parse(raw.as_deref())?)?, "")?;
+            let params: ScanParams = extract::parse(raw.as_deref())?;
+            let stated = stated(params.sensor.as_deref(), params.intensity_scale)?;
+            let place = place(single_meta(params)?, "")?;
             let bytes = request::bytes(request).await?;
-            (
-                vec![place],
-                vec![RawScan {
-                    bytes,
-                    format: scan_format(kind),
-                    field: "body".into(),
-                }],
-            )
+            let raw = RawScan {
+                bytes,
+                format: scan_format(kind),
+                field: "body".into(),
+            };
+            (vec![place], vec![raw], stated)
         }
     };
-    let (report, dropped_points) =
-        pipeline::add(&state, &core, &id, descriptor, places, raws).await?;
+    let target = target(&core, &id, stated).await?;
+    let (report, dropped_points) = pipeline::add(&state, &core, &target, places, raws).await?;
     Ok(Json(AddReport {
         added: report.added,
         unchanged: report.present,

@@ -6,11 +6,12 @@ use std::path::PathBuf;
 
 use super::ServeError;
 use super::maps::MapService;
-use super::pipeline::{self, RawScan};
+use super::pipeline::{self, RawScan, Target};
 use super::state::{AppState, Core};
 use crate::descriptor::Kind;
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Format;
+use crate::lidar::source::Stated;
 use crate::map::{MapSpec, Place};
 
 /// Scans described and committed together.
@@ -39,7 +40,7 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
     };
     // The fused descriptor where the graphs carry its threshold: it answers best
     // (docs/results.md, held-out world).
-    let manifest = core.engine.as_deref().map(|g| g.manifest());
+    let manifest = core.manifest();
     let descriptor = match manifest {
         Some(m) if m.fusion_threshold.is_some() => Kind::Fused,
         Some(_) => Kind::Itdnet,
@@ -48,8 +49,11 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
     let dim = descriptor
         .key_dim(manifest)
         .map_err(|e| fail(e.to_string()))?;
-    let spec = MapSpec::exact(descriptor.name(), dim);
-    let (descriptor, held) = ensure(&core.maps, &seed.map, spec).await?;
+    let spec = MapSpec {
+        graphs: descriptor.graphs_sha256(manifest).map(str::to_owned),
+        ..MapSpec::exact(descriptor.name(), dim)
+    };
+    let (target, held) = ensure(&core.maps, &seed.map, spec).await?;
     if held >= sequence.frames.len() {
         return Ok(());
     }
@@ -74,33 +78,48 @@ pub(super) async fn seed(core: &Core, seed: &Seed, state: &AppState) -> Result<(
                 pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
             });
         }
-        pipeline::add(state, core, &seed.map, descriptor, places, raws)
+        pipeline::add(state, core, &target, places, raws)
             .await
             .map_err(|e| fail(e.to_string()))?;
     }
     Ok(())
 }
 
-/// Creates the map with `spec` if missing; a map already there keeps its own descriptor (a
-/// data folder made by earlier graphs or an older release is not rebuilt behind its
-/// owner's back). Returns the map's descriptor and the scans it holds.
-async fn ensure(maps: &MapService, name: &str, spec: MapSpec) -> Result<(Kind, usize), ServeError> {
-    let name = name.to_owned();
-    let (held_by, count) = maps
+/// Creates the map with `spec` if missing; a map already there keeps its own descriptor and
+/// graphs (a data folder made by earlier graphs or an older release is not rebuilt behind
+/// its owner's back: a map of other graphs is refused for search and listed by
+/// `/readyz`). Returns the map as the target of the twin's scans, and the scans it holds.
+async fn ensure(
+    maps: &MapService,
+    name: &str,
+    spec: MapSpec,
+) -> Result<(Target, usize), ServeError> {
+    let map = name.to_owned();
+    let (held, count) = maps
         .with(move |maps| {
-            let existing = maps.spec(&name).ok().map(|s| s.descriptor.clone());
-            if existing.is_none() {
-                maps.ensure_map(&name, &spec)?;
-            }
-            Ok::<_, crate::map::MapError>((existing.unwrap_or(spec.descriptor), maps.len(&name)?))
+            let held = match maps.spec(&map) {
+                Ok(held) => held.clone(),
+                Err(_) => {
+                    maps.ensure_map(&map, &spec)?;
+                    spec
+                }
+            };
+            Ok::<_, crate::map::MapError>((held, maps.len(&map)?))
         })
         .await
         .map_err(|e| ServeError::Seed(e.to_string()))?
         .map_err(ServeError::from)?;
-    let descriptor = Kind::from_name(&held_by).map_err(|_| {
+    let kind = Kind::from_name(&held.descriptor).map_err(|_| {
         ServeError::Seed(format!(
-            "the map's descriptor '{held_by}' is not served here"
+            "the map's descriptor '{}' is not served here",
+            held.descriptor
         ))
     })?;
-    Ok((descriptor, count))
+    let target = Target {
+        map: name.to_owned(),
+        kind,
+        spec: held,
+        stated: Stated::default(),
+    };
+    Ok((target, count))
 }

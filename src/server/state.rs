@@ -13,6 +13,7 @@ use super::limits::{BodyBudget, Gate, Limits};
 use super::maps::MapService;
 use super::metrics::Metrics;
 use super::recent::RecentQueries;
+use crate::model::manifest::Manifest;
 
 /// What loading makes: the server answers maps and queries only with it.
 pub struct Core {
@@ -22,6 +23,13 @@ pub struct Core {
     pub keys: Keys,
     /// The ITDNet graphs' thread; `None` on a server started without graphs.
     pub engine: Option<Arc<dyn Graphs>>,
+}
+
+impl Core {
+    /// The served graphs' manifest, if the server has graphs.
+    pub fn manifest(&self) -> Option<&Manifest> {
+        self.engine.as_deref().map(|g| g.manifest())
+    }
 }
 
 /// The shared state; cheap to clone.

@@ -88,6 +88,7 @@ pub fn numbered_scan(i: usize, key: Vec<f32>, descriptor: Option<Vec<f32>>) -> i
         },
         key,
         descriptor,
+        cloud: None,
     }
 }
 

@@ -209,6 +209,28 @@ def test_server_errors_carry_their_code_and_field(twin, server):
     assert (missing.value.status, missing.value.code) == (404, "not_found")
 
 
+def test_eight_bit_scans_fit_an_os1_map_and_are_refused_by_an_hdl64_map_unless_rescaled(twin, server):
+    url, key = server
+    client = Client(url, key)
+    read = [(s, np.fromfile(s.points, np.float32).reshape(-1, 4)) for s in read_sequence(twin)[:3]]
+    scans = [Scan(s.frame_id, s.pose, points) for s, points in read]
+    eight_bit = [Scan(s.frame_id, s.pose, s.points * np.array([1, 1, 1, 255], np.float32)) for s in scans]
+    info = client.create_map("ouster", sensor="os1-64", keep_scans=True)
+    assert (info["sensor"], info["intensity_scale"], info["keep_scans"]) == ("os1-64", 255.0, True)
+    assert client.upload_batch("ouster", eight_bit)["added"] == 3
+    answer = client.query("ouster", eight_bit[1].points, k=1)
+    assert answer["places"][0]["frame_id"] == scans[1].frame_id and answer["match"], answer
+    assert answer["scan"] == {"sensor": "os1-64", "intensity_scale": 255.0, "rescaled": False}
+
+    client.create_map("reflectance")
+    client.upload_batch("reflectance", scans)
+    with pytest.raises(ItdnetError) as refused:
+        client.query("reflectance", eight_bit[1].points)
+    assert (refused.value.status, refused.value.field) == (422, "intensity_scale")
+    answer = client.query("reflectance", eight_bit[1].points, k=1, intensity_scale=255)
+    assert answer["scan"]["rescaled"] and answer["places"][0]["frame_id"] == scans[1].frame_id, answer
+
+
 def test_a_bag_without_a_poses_topic_is_refused_naming_what_it_has(twin, tmp_path):
     pytest.importorskip("rosbags")
     from rosbags.rosbag2 import Writer

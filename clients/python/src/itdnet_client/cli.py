@@ -6,7 +6,7 @@
     itdnet-client maps
 
 The server and key also come from ITDNET_URL and ITDNET_KEY. A push creates its map when it
-is missing (`--descriptor`, `--index`) and resumes where an earlier push stopped.
+is missing (`--descriptor`, `--index`, `--keep-scans`, `--sensor`) and resumes where an earlier push stopped.
 """
 
 import argparse
@@ -22,6 +22,27 @@ from .client import Client, ItdnetError
 from .kitti import SequenceError, read_sequence
 from .push import ensure_map, push
 
+MAP_OPTIONS = ("descriptor", "index", "keep_scans", "sensor", "intensity_scale")
+
+
+def add_map_options(c: argparse.ArgumentParser) -> None:
+    """The options of a new map (`MAP_OPTIONS`)."""
+    c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
+    c.add_argument("--index", help="faiss index of a new map (auto by default: chosen by its size)")
+    c.add_argument(
+        "--keep-scans",
+        action="store_true",
+        help="a new map keeps each scan's points, so that `itdnet map redescribe` can describe it again",
+    )
+    add_source_options(c, "a new map's", "hdl64's")
+
+
+def add_source_options(c: argparse.ArgumentParser, whose: str, default: str) -> None:
+    sensors = ["hdl64", "os1-64", "vls128"]
+    c.add_argument("--sensor", choices=sensors, help=f"{whose} sensor ({default} by default)")
+    scale = f"the full scale of {whose} intensities (by default the sensor's)"
+    c.add_argument("--intensity-scale", type=float, help=scale)
+
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="itdnet-client", description=__doc__.split("\n\n")[0])
@@ -35,8 +56,7 @@ def parser() -> argparse.ArgumentParser:
     c = commands.add_parser("push", help="upload a KITTI sequence folder or a ROS 2 bag into a map")
     c.add_argument("map")
     c.add_argument("source", type=Path, help="SEQ folder (velodyne/, poses.txt, calib.txt) or a bag")
-    c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
-    c.add_argument("--index", help="faiss index of a new map (auto by default: chosen by its size)")
+    add_map_options(c)
     c.add_argument("--batch", type=int, default=16, help="scans per upload")
     c.add_argument("--state", type=Path, help="acknowledged frame ids (default: .itdnet-push-MAP.txt)")
     c.add_argument("--points-topic", help="bag: the PointCloud2 topic (default: the only one)")
@@ -50,12 +70,12 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("scans", nargs="+", type=Path)
     c.add_argument("--k", type=int, default=5)
     c.add_argument("--restore", default="auto", choices=["auto", "always", "never"])
+    add_source_options(c, "the scans'", "the map's")
 
     commands.add_parser("maps", help="list the maps")
     c = commands.add_parser("create-map", help="create an empty map")
     c.add_argument("map")
-    c.add_argument("--descriptor", default="itdnet", choices=["itdnet", "scancontext", "itdnet-sc"])
-    c.add_argument("--index")
+    add_map_options(c)
     c = commands.add_parser("delete-map", help="delete a map and all its scans")
     c.add_argument("map")
     return p
@@ -75,17 +95,19 @@ def run(args: argparse.Namespace) -> object:
     if args.command == "maps":
         return client.maps()
     if args.command == "create-map":
-        return client.create_map(args.map, args.descriptor, args.index)
+        return client.create_map(args.map, **{k: getattr(args, k) for k in MAP_OPTIONS})
     if args.command == "delete-map":
         client.delete_map(args.map)
         return {"deleted": args.map}
     if args.command == "query":
-        return [{"scan": str(s)} | client.query(args.map, s, args.k, args.restore) for s in args.scans]
+        stated = {"sensor": args.sensor, "intensity_scale": args.intensity_scale}
+        answers = (client.query(args.map, s, args.k, args.restore, **stated) for s in args.scans)
+        return [{"file": str(s)} | answer for s, answer in zip(args.scans, answers, strict=True)]
     if args.source.is_dir() and (args.source / "velodyne").is_dir():
         scans = read_sequence(args.source)
     else:
         scans = Bag(args.source, args.points_topic, args.poses_topic, mounting(args.lidar_in_body))
-    created = ensure_map(client, args.map, args.descriptor, args.index)
+    created = ensure_map(client, args.map, {k: getattr(args, k) for k in MAP_OPTIONS})
     state = args.state or Path(f".itdnet-push-{args.map}.txt")
     report = push(client, args.map, scans, len(scans), state, args.batch, fresh=created)
     return {"map": args.map, "created": created} | vars(report)

@@ -113,6 +113,12 @@ def multipart(parts: Sequence[tuple[str, str, bytes]]) -> tuple[bytes, str]:
     return out.getvalue(), f"multipart/form-data; boundary={boundary}"
 
 
+def source(sensor: str | None, intensity_scale: float | None) -> dict:
+    """The request fields that say what scans are (empty: what the map holds)."""
+    stated = {"sensor": sensor} if sensor else {}
+    return stated | ({"intensity_scale": intensity_scale} if intensity_scale is not None else {})
+
+
 class Client:
     """The service at `url` (http://host:port), with a key from `itdnet keys create`."""
 
@@ -153,30 +159,57 @@ class Client:
     def map(self, map_id: str) -> dict:
         return self._json("GET", f"/v1/maps/{quote(map_id)}")
 
-    def create_map(self, map_id: str, descriptor: str = "itdnet", index: str | None = None) -> dict:
+    def create_map(
+        self,
+        map_id: str,
+        descriptor: str = "itdnet",
+        index: str | None = None,
+        keep_scans: bool = False,
+        sensor: str | None = None,
+        intensity_scale: float | None = None,
+    ) -> dict:
+        """A new map (`MapInfo`) of scans from `sensor` (hdl64 by default) whose intensities
+        have full scale `intensity_scale` (by default the sensor's); `keep_scans` keeps each
+        scan's points, so that the map can be described again when new graphs ship
+        (`itdnet map redescribe`)."""
         spec = {"id": map_id, "descriptor": descriptor} | ({"index": index} if index else {})
+        spec |= ({"keep_scans": True} if keep_scans else {}) | source(sensor, intensity_scale)
         return self._json("POST", "/v1/maps", json.dumps(spec).encode(), "application/json")
 
     def delete_map(self, map_id: str) -> None:
         self._request("DELETE", f"/v1/maps/{quote(map_id)}")
 
-    def upload(self, map_id: str, scan: Scan) -> dict:
-        """One scan; the answer says whether it was added or was already there (`AddReport`)."""
+    def upload(
+        self, map_id: str, scan: Scan, sensor: str | None = None, intensity_scale: float | None = None
+    ) -> dict:
+        """One scan; the answer says whether it was added or was already there (`AddReport`).
+        `sensor` and `intensity_scale` say what the scan is where it is not what the map holds."""
         body = Body.of(scan.points)
         meta = scan.meta(body.format)
         params = {"frame_id": meta["frame_id"], "pose": ",".join(repr(v) for v in meta["pose"])}
         params |= {k: meta[k] for k in ("timestamp", "sequence", "frame") if k in meta}
+        params |= source(sensor, intensity_scale)
         path = f"/v1/maps/{quote(map_id)}/scans?{urlencode(params)}"
         return self._scans("POST", path, body.data, body.content_type)
 
-    def upload_batch(self, map_id: str, scans: Sequence[Scan]) -> dict:
-        """Many scans in one request, stored all or none."""
+    def upload_batch(
+        self,
+        map_id: str,
+        scans: Sequence[Scan],
+        sensor: str | None = None,
+        intensity_scale: float | None = None,
+    ) -> dict:
+        """Many scans in one request, stored all or none (`sensor`, `intensity_scale`: as
+        `upload`'s, for all of them)."""
         bodies = [Body.of(s.points) for s in scans]
         manifest = json.dumps([s.meta(b.format) for s, b in zip(scans, bodies, strict=True)]).encode()
         parts = [("manifest", "application/json", manifest)]
         parts += [(f"scan{n}", b.content_type, b.data) for n, b in enumerate(bodies)]
         data, content_type = multipart(parts)
-        return self._scans("POST", f"/v1/maps/{quote(map_id)}/scans", data, content_type)
+        path = f"/v1/maps/{quote(map_id)}/scans"
+        if stated := source(sensor, intensity_scale):
+            path += f"?{urlencode(stated)}"
+        return self._scans("POST", path, data, content_type)
 
     def query(
         self,
@@ -185,10 +218,15 @@ class Client:
         k: int = 5,
         restore: str = "auto",
         descriptor: str | None = None,
+        sensor: str | None = None,
+        intensity_scale: float | None = None,
     ) -> dict:
-        """The map's `k` nearest places to one scan, nearest first, and the match decision."""
+        """The map's `k` nearest places to one scan, nearest first, and the match decision.
+        `sensor` and `intensity_scale` say what the scan is where it is not what the map holds
+        (another scale is rescaled, and the answer's `scan` says so)."""
         body = Body.of(scan)
         params = {"k": k, "restore": restore} | ({"descriptor": descriptor} if descriptor else {})
+        params |= source(sensor, intensity_scale)
         path = f"/v1/maps/{quote(map_id)}/query?{urlencode(params)}"
         return self._scans("POST", path, body.data, body.content_type)
 

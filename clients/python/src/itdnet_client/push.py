@@ -25,15 +25,16 @@ class PushReport:
     dropped_points: int = 0
 
 
-def ensure_map(client: Client, map_id: str, descriptor: str, index: str | None) -> bool:
-    """Creates the map unless it exists; whether it was created."""
+def ensure_map(client: Client, map_id: str, options: dict) -> bool:
+    """Creates the map with `options` (`Client.create_map`'s) unless it exists; whether it
+    was created."""
     try:
         client.map(map_id)
         return False
     except ItdnetError as e:
         if e.status != 404:
             raise
-    client.create_map(map_id, descriptor, index)
+    client.create_map(map_id, **options)
     return True
 
 

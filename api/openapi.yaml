@@ -273,6 +273,9 @@ paths:
             schema: {type: string, format: binary}
           application/x-npy:
             schema: {type: string, format: binary}
+          application/x-ros2-pointcloud2:
+            schema: {type: string, format: binary}
+            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; intensity, reflectivity or i)."
           multipart/form-data:
             schema:
               type: object
@@ -388,6 +391,9 @@ paths:
             schema: {type: string, format: binary}
           application/x-npy:
             schema: {type: string, format: binary}
+          application/x-ros2-pointcloud2:
+            schema: {type: string, format: binary}
+            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; intensity, reflectivity or i)."
       responses:
         "200":
           description: The places, nearest first.
@@ -519,7 +525,7 @@ components:
         timestamp: {type: number}
         sequence: {type: string}
         frame: {type: integer, minimum: 0}
-        format: {type: string, enum: [kitti, pcd, ply, npy], default: kitti}
+        format: {type: string, enum: [kitti, pcd, ply, npy, pointcloud2], default: kitti, description: "the scan part's format (pointcloud2: a CDR-serialized sensor_msgs/msg/PointCloud2)"}
     AddReport:
       type: object
       required: [added, unchanged]

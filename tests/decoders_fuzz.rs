@@ -1,11 +1,28 @@
 //! The decoders never panic: arbitrary bytes, and corruptions of valid files, give a
 //! cloud or a typed error.
 
+mod common;
+
+use std::sync::LazyLock;
+
 use itdnet::lidar::points::{Format, Limits, decode, encode_kitti};
 use itdnet::lidar::points::{Point, PointCloud};
 use proptest::prelude::*;
 
-const FORMATS: [Format; 3] = [Format::KittiBin, Format::BoreasBin, Format::Pcd];
+const FORMATS: [Format; 6] = [
+    Format::KittiBin,
+    Format::BoreasBin,
+    Format::Pcd,
+    Format::Ply,
+    Format::Npy,
+    Format::PointCloud2,
+];
+
+/// A valid PointCloud2 of 3 rows of 4 points, as rosbags serializes it.
+static POINTCLOUD2: LazyLock<Vec<u8>> = LazyLock::new(|| {
+    let values: Vec<f32> = (0..48).map(|v| v as f32 * 0.5).collect();
+    common::pointcloud2_by_rosbags(&values, 3)
+});
 
 fn small_limits() -> Limits {
     Limits { max_points: 10_000 }
@@ -51,6 +68,20 @@ proptest! {
         }
         bytes.truncate(cut.min(bytes.len()));
         let _ = decode(&bytes, Format::Pcd, small_limits());
+    }
+
+    #[test]
+    fn mutated_pointcloud2_never_panics(
+        cut in 0usize..400,
+        byte in any::<u8>(),
+        at in 0usize..400,
+    ) {
+        let mut bytes = POINTCLOUD2.clone();
+        if at < bytes.len() {
+            bytes[at] = byte;
+        }
+        bytes.truncate(cut.min(bytes.len()));
+        let _ = decode(&bytes, Format::PointCloud2, small_limits());
     }
 
     #[test]

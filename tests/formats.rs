@@ -1,8 +1,8 @@
 //! Scan formats as well-known libraries write them: NumPy's `.npy` (float64, numpy's
 //! default, and float32; extra columns), plyfile's PLY (binary either way, ASCII, with a
-//! mesh's faces after the vertices) and pypcd4's PCD (ascii, binary, binary_compressed),
-//! read by the library as the KITTI scan they came from, and another format's file given
-//! as raw records refused, naming it.
+//! mesh's faces after the vertices), pypcd4's PCD (ascii, binary, binary_compressed) and
+//! rosbags' PointCloud2 (CDR, as a ROS 2 bag stores it), read by the library as the KITTI
+//! scan they came from, and another format's file given as raw records refused, naming it.
 
 mod common;
 
@@ -139,4 +139,20 @@ fn a_numpy_array_that_is_not_n_by_4_is_refused_saying_its_shape() {
     itdnet::npy::write(&path, &[4, 3], &[0.5; 12]).unwrap();
     let err = points::read(&path, Format::Npy, Limits::default()).unwrap_err();
     assert!(err.to_string().contains("3 columns"), "{err}");
+}
+
+#[test]
+fn rosbags_writes_a_pointcloud2_that_reads_as_the_scan_it_holds_and_not_as_raw_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let kitti = first_real_scan();
+    let values: Vec<f32> = kitti
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect();
+    let path = dir.path().join("scan.cdr");
+    std::fs::write(&path, common::pointcloud2_by_rosbags(&values, 1)).unwrap();
+    assert_eq!(read_by_name(&path), kitti);
+    let err = points::read(&path, Format::KittiBin, Limits::default()).unwrap_err();
+    assert!(err.to_string().contains("PointCloud2"), "{err}");
 }

@@ -279,6 +279,21 @@ async fn maps_crud_uploads_and_scancontext_queries() {
         .post("/v1/maps/town/query?k=1", "application/x-ply", ply)
         .await;
     assert_eq!(r.json()["places"][0]["frame_id"], "f5", "{}", r.json());
+    // And a ROS 2 PointCloud2 of it as rosbags serializes one: 4 rows of 20-byte points.
+    let values: Vec<f32> = common::service::cloud(2)
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect();
+    let cdr = common::pointcloud2_by_rosbags(&values, 4);
+    let r = app
+        .post(
+            "/v1/maps/town/query?k=1",
+            "application/x-ros2-pointcloud2",
+            cdr,
+        )
+        .await;
+    assert_eq!(r.json()["places"][0]["frame_id"], "f2", "{}", r.json());
 
     let r = app.call("DELETE", "/v1/maps/town", JSON, Vec::new()).await;
     assert_eq!((r.status, r.body.len()), (204, 0));

@@ -80,7 +80,7 @@ pub struct RedescribeArgs {
 
 #[derive(clap::Args)]
 pub struct QueryArgs {
-    /// The scan: KITTI .bin, .pcd, .ply or .npy.
+    /// The scan: KITTI .bin, .pcd, .ply, .npy or .cdr (a serialized ROS 2 PointCloud2).
     scan: PathBuf,
     /// The map directory.
     #[arg(long)]

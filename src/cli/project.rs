@@ -10,7 +10,8 @@ use itdnet::{figure, npy};
 
 #[derive(clap::Args)]
 pub struct ProjectArgs {
-    /// The scan: KITTI .bin, Boreas .bin (with --format boreas) or .pcd.
+    /// The scan: KITTI .bin, Boreas .bin (with --format boreas), .pcd, .ply, .npy or .cdr (a
+    /// serialized ROS 2 PointCloud2).
     scan: PathBuf,
     /// Output file; .png writes a picture (range above intensity), .npy the tensor.
     #[arg(long)]
@@ -18,7 +19,8 @@ pub struct ProjectArgs {
     /// Sensor preset: hdl64, os1-64 or vls128 (docs/projection.md).
     #[arg(long, default_value = itdnet::lidar::Sensor::Hdl64.name())]
     sensor: String,
-    /// Scan format; by default guessed from the extension (.pcd, else KITTI .bin).
+    /// Scan format; by default guessed from the extension (.pcd, .ply, .npy, .cdr, else KITTI
+    /// .bin).
     #[arg(long)]
     format: Option<FormatArg>,
     /// Largest number of points accepted in one scan.
@@ -33,6 +35,7 @@ pub enum FormatArg {
     Pcd,
     Ply,
     Npy,
+    Pointcloud2,
 }
 
 pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
@@ -43,6 +46,7 @@ pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
         Some(FormatArg::Pcd) => Format::Pcd,
         Some(FormatArg::Ply) => Format::Ply,
         Some(FormatArg::Npy) => Format::Npy,
+        Some(FormatArg::Pointcloud2) => Format::PointCloud2,
         None => Format::from_path(&args.scan),
     };
     let limits = Limits {

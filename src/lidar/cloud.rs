@@ -121,6 +121,12 @@ pub enum PointsError {
         /// What is wrong.
         reason: String,
     },
+    /// A ROS 2 PointCloud2 message that cannot be read.
+    #[error("PointCloud2: {reason}")]
+    PointCloud2 {
+        /// What is wrong, and where.
+        reason: String,
+    },
     /// A NumPy `.npy` scan that is not an N x 4 float array.
     #[error(".npy: {reason}")]
     Npy {
@@ -151,6 +157,78 @@ pub enum PointsError {
         #[source]
         cause: Box<PointsError>,
     },
+}
+
+/// A binary scalar of a point field, as PLY and PointCloud2 declare them: its size in
+/// bytes and how to read it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    /// The type of a PLY property type name.
+    pub fn of_ply_name(name: &str) -> Option<Scalar> {
+        Some(match name {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    /// The type of a `sensor_msgs/PointField` datatype constant (INT8 = 1 to FLOAT64 = 8).
+    pub fn of_point_field(datatype: u8) -> Option<Scalar> {
+        use Scalar::*;
+        [I8, U8, I16, U16, I32, U32, F32, F64]
+            .get(usize::from(datatype).checked_sub(1)?)
+            .copied()
+    }
+
+    pub fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::F64 => 8,
+        }
+    }
+
+    /// The value at the start of `b` (at least `size` bytes).
+    pub fn read(self, b: &[u8], big_endian: bool) -> f64 {
+        macro_rules! num {
+            ($t:ty, $n:expr) => {{
+                let bytes: [u8; $n] = b[..$n].try_into().expect("sized by the caller");
+                if big_endian {
+                    <$t>::from_be_bytes(bytes) as f64
+                } else {
+                    <$t>::from_le_bytes(bytes) as f64
+                }
+            }};
+        }
+        match self {
+            Scalar::I8 => b[0] as i8 as f64,
+            Scalar::U8 => b[0] as f64,
+            Scalar::I16 => num!(i16, 2),
+            Scalar::U16 => num!(u16, 2),
+            Scalar::I32 => num!(i32, 4),
+            Scalar::U32 => num!(u32, 4),
+            Scalar::F32 => num!(f32, 4),
+            Scalar::F64 => num!(f64, 8),
+        }
+    }
 }
 
 /// The lines of a text header at the start of `bytes`, as PCD and PLY begin: each line's

@@ -5,6 +5,7 @@ pub mod cloud;
 pub mod kitti;
 pub mod pcd;
 pub mod ply;
+pub mod pointcloud2;
 pub mod points;
 pub mod pose;
 pub mod projection;

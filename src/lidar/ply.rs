@@ -8,7 +8,7 @@
 //! elements it declares is refused.
 
 use super::cloud::{
-    Limits, Point, PointCloud, PointsError, check_count, header_lines, without_non_finite,
+    Limits, Point, PointCloud, PointsError, Scalar, check_count, header_lines, without_non_finite,
 };
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -16,68 +16,6 @@ enum Encoding {
     Ascii,
     Little,
     Big,
-}
-
-/// A PLY scalar type: its size in bytes and how to read it.
-#[derive(Clone, Copy, Debug)]
-enum Scalar {
-    I8,
-    U8,
-    I16,
-    U16,
-    I32,
-    U32,
-    F32,
-    F64,
-}
-
-impl Scalar {
-    fn parse(name: &str) -> Option<Scalar> {
-        Some(match name {
-            "char" | "int8" => Scalar::I8,
-            "uchar" | "uint8" => Scalar::U8,
-            "short" | "int16" => Scalar::I16,
-            "ushort" | "uint16" => Scalar::U16,
-            "int" | "int32" => Scalar::I32,
-            "uint" | "uint32" => Scalar::U32,
-            "float" | "float32" => Scalar::F32,
-            "double" | "float64" => Scalar::F64,
-            _ => return None,
-        })
-    }
-
-    fn size(self) -> usize {
-        match self {
-            Scalar::I8 | Scalar::U8 => 1,
-            Scalar::I16 | Scalar::U16 => 2,
-            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
-            Scalar::F64 => 8,
-        }
-    }
-
-    /// The value at the start of `b` (at least `size` bytes).
-    fn read(self, b: &[u8], encoding: Encoding) -> f64 {
-        macro_rules! num {
-            ($t:ty, $n:expr) => {{
-                let bytes: [u8; $n] = b[..$n].try_into().expect("sized by the caller");
-                if encoding == Encoding::Big {
-                    <$t>::from_be_bytes(bytes) as f64
-                } else {
-                    <$t>::from_le_bytes(bytes) as f64
-                }
-            }};
-        }
-        match self {
-            Scalar::I8 => b[0] as i8 as f64,
-            Scalar::U8 => b[0] as f64,
-            Scalar::I16 => num!(i16, 2),
-            Scalar::U16 => num!(u16, 2),
-            Scalar::I32 => num!(i32, 4),
-            Scalar::U32 => num!(u32, 4),
-            Scalar::F32 => num!(f32, 4),
-            Scalar::F64 => num!(f64, 8),
-        }
-    }
 }
 
 #[derive(Debug)]
@@ -167,7 +105,7 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PointsError> {
                     .last_mut()
                     .ok_or_else(|| header_error(line_no, "a property before any element"))?;
                 let scalar = |name: &str| {
-                    Scalar::parse(name).ok_or_else(|| {
+                    Scalar::of_ply_name(name).ok_or_else(|| {
                         header_error(line_no, format!("'{name}' is not a PLY scalar type"))
                     })
                 };
@@ -270,7 +208,7 @@ fn skip_binary(
                 Property::Scalar(_, kind) => at + kind.size(),
                 Property::List(_, length, item) => {
                     let bytes = body.get(at..at + length.size()).ok_or_else(short)?;
-                    let n = length.read(bytes, encoding);
+                    let n = length.read(bytes, encoding == Encoding::Big);
                     if !(0.0..=1e9).contains(&n) {
                         return Err(data_error(format!(
                             "element '{}': a list of {n} items",
@@ -362,7 +300,7 @@ pub fn decode_ply(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
                 .map(|r| {
                     let mut offset = 0;
                     for (value, kind) in values.iter_mut().zip(&kinds) {
-                        *value = kind.read(&r[offset..], header.encoding);
+                        *value = kind.read(&r[offset..], header.encoding == Encoding::Big);
                         offset += kind.size();
                     }
                     point(&values, &slots)

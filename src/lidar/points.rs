@@ -27,16 +27,21 @@ pub enum Format {
     /// A NumPy `.npy` array of N x 4 (or more) float32 or float64 columns: x, y, z,
     /// intensity, then any others (dropped).
     Npy,
+    /// A ROS 2 `sensor_msgs/msg/PointCloud2` message in CDR, as a bag stores it
+    /// ([`super::pointcloud2`]).
+    PointCloud2,
 }
 
 impl Format {
-    /// The format a file name implies: `.pcd` is PCD, `.ply` PLY, `.npy` NumPy, anything else KITTI
-    /// `.bin` (Boreas `.bin` files cannot be told apart by name and must be asked for).
+    /// The format a file name implies: `.pcd` is PCD, `.ply` PLY, `.npy` NumPy, `.cdr` a
+    /// serialized PointCloud2, anything else KITTI `.bin` (Boreas `.bin` files cannot be told
+    /// apart by name and must be asked for).
     pub fn from_path(path: &Path) -> Format {
         match path.extension().and_then(|e| e.to_str()) {
             Some(ext) if ext.eq_ignore_ascii_case("pcd") => Format::Pcd,
             Some(ext) if ext.eq_ignore_ascii_case("ply") => Format::Ply,
             Some(ext) if ext.eq_ignore_ascii_case("npy") => Format::Npy,
+            Some(ext) if ext.eq_ignore_ascii_case("cdr") => Format::PointCloud2,
             _ => Format::KittiBin,
         }
     }
@@ -56,9 +61,9 @@ pub fn decode_boreas(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsE
 /// Formats whose files begin with a signature, and what the signature is. Raw float
 /// records have none, and each signature read as the first coordinate (a little-endian
 /// f32) is absurd: `# .P` is 1.2e10 m, `VERS` 9e11 m, `ply\n` 1e-32 m, the NumPy magic
-/// 2e8 m, gzip's (with no flag or a file name) 8e-40 or 4e-34 m, zstd's -1.5e37 m. So no
-/// real scan is refused by them.
-const SIGNATURES: [(&[u8], &str); 8] = [
+/// 2e8 m, gzip's (with no flag or a file name) 8e-40 or 4e-34 m, zstd's -1.5e37 m, a
+/// little-endian CDR message's 3.6e-43 m. So no real scan is refused by them.
+const SIGNATURES: [(&[u8], &str); 9] = [
     (b"# .PCD", "PCD"),
     (b"VERSION ", "PCD"),
     (b"ply\nformat ", "PLY"),
@@ -67,6 +72,10 @@ const SIGNATURES: [(&[u8], &str); 8] = [
     (b"\x1f\x8b\x08\x00", "gzip"),
     (b"\x1f\x8b\x08\x08", "gzip"),
     (b"\x28\xb5\x2f\xfd", "zstd"),
+    (
+        b"\x00\x01\x00\x00",
+        "a CDR-serialized ROS 2 message (PointCloud2)",
+    ),
 ];
 
 /// The format whose signature `bytes` begin with, if any.
@@ -86,6 +95,7 @@ impl Format {
             Format::Pcd => "PCD",
             Format::Ply => "PLY",
             Format::Npy => "a NumPy .npy array",
+            Format::PointCloud2 => "a ROS 2 PointCloud2 message (CDR)",
         }
     }
 }
@@ -107,6 +117,7 @@ pub fn decode(bytes: &[u8], format: Format, limits: Limits) -> Result<PointCloud
         Format::Pcd => super::pcd::decode_pcd(bytes, limits),
         Format::Ply => super::ply::decode_ply(bytes, limits),
         Format::Npy => decode_npy(bytes, limits),
+        Format::PointCloud2 => super::pointcloud2::decode_pointcloud2(bytes, limits),
     }
 }
 

@@ -593,11 +593,12 @@ pub async fn query(
 }
 
 /// The scan bodies a query or an upload takes.
-const SCAN_KINDS: [BodyKind; 4] = [
+const SCAN_KINDS: [BodyKind; 5] = [
     BodyKind::Scan(Format::KittiBin),
     BodyKind::Scan(Format::Pcd),
     BodyKind::Scan(Format::Ply),
     BodyKind::Scan(Format::Npy),
+    BodyKind::Scan(Format::PointCloud2),
 ];
 
 /// The scan format of a body kind (a multipart batch names its parts' own).
@@ -632,6 +633,7 @@ enum ScanFormat {
     Pcd,
     Ply,
     Npy,
+    Pointcloud2,
 }
 
 /// A place from a client's metadata; `field` prefixes the names in errors.
@@ -819,6 +821,7 @@ async fn batch(request: Request, max_scans: usize) -> Result<(Vec<Place>, Vec<Ra
             ScanFormat::Pcd => Format::Pcd,
             ScanFormat::Ply => Format::Ply,
             ScanFormat::Npy => Format::Npy,
+            ScanFormat::Pointcloud2 => Format::PointCloud2,
         };
         places.push(place(meta, &format!("manifest[{i}]."))?);
         raws.push(RawScan {

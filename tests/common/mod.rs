@@ -108,3 +108,41 @@ pub fn with_fusion_threshold(models: &std::path::Path, threshold: f64) -> tempfi
     std::fs::write(&path, manifest.to_string()).unwrap();
     copy
 }
+
+/// `values` (rows of x, y, z, intensity) as rosbags serializes a `sensor_msgs/msg/PointCloud2`
+/// of them, in CDR as a ROS 2 bag stores it: 20-byte points of x, y, z float32, a ring
+/// uint16 and the intensity float32 at byte 16, in `rows` rows.
+pub fn pointcloud2_by_rosbags(values: &[f32], rows: usize) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let (input, output) = (dir.path().join("points.f32"), dir.path().join("cloud.cdr"));
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(&input, bytes).unwrap();
+    let script = "import sys, numpy as np\n\
+        from rosbags.typesys import Stores, get_typestore\n\
+        t = get_typestore(Stores.ROS2_HUMBLE)\n\
+        a = np.fromfile(sys.argv[1], dtype='<f4').reshape(-1, 4)\n\
+        rows = int(sys.argv[3])\n\
+        r = np.zeros((len(a), 20), dtype=np.uint8)\n\
+        r[:, 0:12] = a[:, :3].view(np.uint8).reshape(-1, 12)\n\
+        r[:, 12:14] = (np.arange(len(a)) % 64).astype('<u2').view(np.uint8).reshape(-1, 2)\n\
+        r[:, 16:20] = a[:, 3:4].view(np.uint8).reshape(-1, 4)\n\
+        f = t.types['sensor_msgs/msg/PointField']\n\
+        fields = [f('x', 0, 7, 1), f('y', 4, 7, 1), f('z', 8, 7, 1), f('ring', 12, 4, 1), f('intensity', 16, 7, 1)]\n\
+        header = t.types['std_msgs/msg/Header'](stamp=t.types['builtin_interfaces/msg/Time'](sec=1, nanosec=2), frame_id='velodyne')\n\
+        width = len(a) // rows\n\
+        m = t.types['sensor_msgs/msg/PointCloud2'](header=header, height=rows, width=width, fields=fields, is_bigendian=False, point_step=20, row_step=20 * width, data=r.ravel(), is_dense=False)\n\
+        open(sys.argv[2], 'wb').write(t.serialize_cdr(m, m.__msgtype__))";
+    let status = std::process::Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .arg(&input)
+        .arg(&output)
+        .arg(rows.to_string())
+        .status()
+        .expect("run .venv/bin/python (make venv, make client for rosbags)");
+    assert!(
+        status.success(),
+        "rosbags could not serialize the PointCloud2"
+    );
+    std::fs::read(output).unwrap()
+}

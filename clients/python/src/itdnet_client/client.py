@@ -33,6 +33,7 @@ FORMATS = {
     ".pcd": ("pcd", "application/x-pcd"),
     ".ply": ("ply", "application/x-ply"),
     ".npy": ("npy", "application/x-npy"),
+    ".cdr": ("pointcloud2", "application/x-ros2-pointcloud2"),  # a serialized PointCloud2 message
 }
 RETRIED = (503, 507)
 
@@ -56,7 +57,7 @@ class Body:
 
     @classmethod
     def of(cls, scan: "np.ndarray | str | Path | Body") -> "Body":
-        """An (N, 4) array (x y z intensity, as .npy) or a file by its suffix (.bin, .pcd, .ply, .npy)."""
+        """An (N, 4) array (x y z intensity, as .npy) or a file by its suffix (`FORMATS`)."""
         if isinstance(scan, Body):
             return scan
         if isinstance(scan, np.ndarray):

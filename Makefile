@@ -5,7 +5,7 @@ SHELL := /bin/bash
 VENV := .venv
 PYTHON := $(VENV)/bin/python
 # chromium: web/tests drive the operator page and the API reference in it, headless.
-SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config chromium
+SYSTEM_PACKAGES := cmake g++ make libopenblas-dev liblapack-dev pkg-config chromium curl
 # make image only: the container engine and the base image's bootstrap (scripts/image.sh).
 IMAGE_PACKAGES := podman runc debootstrap
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
@@ -22,7 +22,7 @@ QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
 FOG_SCAN := $(TWIN)/fog-07-000100.bin
 ITDNET := ./target/release/itdnet
 
-.PHONY: run test lint system venv client build image image-check fixtures bench clean
+.PHONY: run test lint system venv client contract-tools build image image-check fixtures bench clean
 
 # Idempotent: the twin and the map are made on the first start only; a second start
 # loads the map's snapshot. Ctrl-C (or SIGTERM) drains and stops the server.
@@ -51,8 +51,9 @@ $(TWIN)/sequences/07/poses.txt: | build
 $(FOG_SCAN): $(TWIN)/sequences/07/poses.txt
 	$(ITDNET) weather $(TWIN)/sequences/07/velodyne/000100.bin --out $(FOG_SCAN) --kind fog --severity moderate
 
-test: lint client
+test: lint client contract-tools
 	cargo test
+	scripts/contract.sh target/debug/itdnet
 	cd training && ../$(PYTHON) -m pytest -q
 	cd clients/python && ../../$(PYTHON) -m pytest -q
 	$(PYTHON) -m pytest -q deploy web
@@ -91,6 +92,14 @@ client: venv $(VENV)/.client-installed
 
 $(VENV)/.client-installed: $(CLIENT_SOURCES)
 	$(PYTHON) -m pip install -q --disable-pip-version-check ./clients/python[bag] rosbags==0.11.9
+	touch $@
+
+# schemathesis at the version the contract was last checked with (scripts/contract.sh).
+SCHEMATHESIS := 4.32.5
+contract-tools: venv $(VENV)/.schemathesis-$(SCHEMATHESIS)
+
+$(VENV)/.schemathesis-$(SCHEMATHESIS):
+	$(PYTHON) -m pip install -q --disable-pip-version-check schemathesis==$(SCHEMATHESIS)
 	touch $@
 
 build: system venv

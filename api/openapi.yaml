@@ -96,7 +96,7 @@ paths:
           description: OpenAPI 3.1.
           content:
             application/yaml:
-              schema: {type: string}
+              schema: {type: object, description: "the OpenAPI 3.1 document"}
   /ui:
     get:
       operationId: operatorPage
@@ -133,10 +133,8 @@ paths:
         "200":
           description: The file.
           content:
-            text/javascript:
-              schema: {type: string}
-            text/css:
-              schema: {type: string}
+            text/javascript: {}
+            text/css: {}
         "404": {$ref: "#/components/responses/Error"}
   /v1/maps:
     get:
@@ -221,7 +219,7 @@ paths:
       tags: [scans]
       summary: The map's scans' places, in the order they were added, a page at a time.
       parameters:
-        - {name: after, in: query, schema: {type: integer}, description: "The previous page's `next` (absent: from the first scan)."}
+        - {name: after, in: query, schema: {type: integer, minimum: -9223372036854775808, maximum: 9223372036854775807}, description: "The previous page's `next` (absent: from the first scan)."}
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 10000, default: 1000}}
       responses:
         "200":
@@ -236,29 +234,25 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     post:
-      operationId: addScans
+      operationId: addScan
       tags: [scans]
-      summary: Add scans with poses; idempotent by the client's frame id.
+      summary: Add one scan with its pose; idempotent by the client's frame id.
       description: |
-        One scan: the body is the scan's bytes, with the frame id, pose and time as query
-        parameters. Many scans (a mapping run): `multipart/form-data` with one part
-        `manifest` (JSON: a list of `ScanMeta`, one per scan part, in order) followed by one
-        part per scan. Re-sending a frame id with the same scan is accepted and changes
-        nothing; the same frame id with other contents is a 409, and so is a map described
-        by other graphs than the server's (see `queryMap`). The response comes only
-        after every scan is durable (it survives a crash of the server); a batch is
-        all or nothing. Scans of an `itdnet` map are described by the LPR alone (map scans
-        are the clean reference), those of an `itdnet-sc` map by the LPR and Scan Context;
-        Scan Context maps need no graphs. The batch form takes
-        only `sensor` and `intensity_scale` (for all its scans); an unknown query parameter
-        is a 400 in either form. A scan must fit the map's sensor and intensity scale (see
-        `queryMap`); one that does not is a 422, and a batch with one is refused whole.
+        The body is the scan's bytes, with its frame id, pose and time as query parameters
+        (many scans go to `addScanBatch`). Re-sending a frame id with the same scan is
+        accepted and changes nothing; the same frame id with other contents is a 409, and
+        so is a map described by other graphs than the server's (see `queryMap`). The
+        response comes only after the scan is durable (it survives a crash of the server).
+        Scans of an `itdnet` map are described by the LPR alone (map scans are the clean
+        reference), those of an `itdnet-sc` map by the LPR and Scan Context; Scan Context
+        maps need no graphs. A scan must fit the map's sensor and intensity scale (see
+        `queryMap`). An unknown query parameter is a 400.
       parameters:
-        - {name: frame_id, in: query, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "Single-scan form (required there): the client's id for the scan."}
-        - {name: pose, in: query, schema: {type: string, examples: ["1,0,0,0,0,1,0,0,0,0,1,0"]}, description: "Single-scan form (required there): 12 or 16 comma-separated numbers, row-major 3x4 or 4x4 LiDAR-to-world (a 4x4's last row is 0 0 0 1)."}
-        - {name: timestamp, in: query, schema: {type: number}, description: "Single-scan form: seconds."}
-        - {name: sequence, in: query, schema: {type: string}}
-        - {name: frame, in: query, schema: {type: integer, minimum: 0}}
+        - {name: frame_id, in: query, required: true, schema: {type: string, minLength: 1, maxLength: 200, examples: ["07/000000"]}, description: "The client's id for the scan."}
+        - {name: pose, in: query, required: true, schema: {type: string, pattern: "^[-+]?([0-9]{1,15}(\\.[0-9]{0,15})?|\\.[0-9]{1,15})([eE][-+]?[0-9]{1,2})?(,[-+]?([0-9]{1,15}(\\.[0-9]{0,15})?|\\.[0-9]{1,15})([eE][-+]?[0-9]{1,2})?){11}(,0,0,0,1)?$", examples: ["1,0,0,0,0,1,0,0,0,0,1,0"]}, description: "12 or 16 comma-separated numbers, row-major 3x4 or 4x4 LiDAR-to-world (a 4x4's last row is 0 0 0 1)."}
+        - {name: timestamp, in: query, schema: {type: number}, description: "Seconds."}
+        - {name: sequence, in: query, schema: {type: string, maxLength: 200}}
+        - {name: frame, in: query, schema: {type: integer, minimum: 0, maximum: 4294967295}}
         - $ref: "#/components/parameters/Sensor"
         - $ref: "#/components/parameters/IntensityScale"
         - $ref: "#/components/parameters/ContentEncoding"
@@ -276,12 +270,52 @@ paths:
           application/x-ros2-pointcloud2:
             schema: {type: string, format: binary}
             description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; intensity, reflectivity or i)."
+      responses:
+        "200":
+          description: The scan is stored (or was already).
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/AddReport"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "408": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+        "504": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
+  /v1/maps/{id}/batches:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      operationId: addScanBatch
+      tags: [scans]
+      summary: Add many scans with their poses (a mapping run), stored all or none.
+      description: |
+        `multipart/form-data` with one part `manifest` (JSON: a list of `ScanMeta`, one per
+        scan part, in order) followed by one part per scan. Each scan is judged as
+        `addScan` judges one; a batch with a refused scan changes nothing, and the response
+        comes only after every scan is durable. `sensor` and `intensity_scale` say what all
+        its scans are; an unknown query parameter is a 400.
+      parameters:
+        - $ref: "#/components/parameters/Sensor"
+        - $ref: "#/components/parameters/IntensityScale"
+        - $ref: "#/components/parameters/ContentEncoding"
+      requestBody:
+        required: true
+        content:
           multipart/form-data:
             schema:
               type: object
+              required: [manifest]
               properties:
                 manifest:
                   type: array
+                  minItems: 1
                   items: {$ref: "#/components/schemas/ScanMeta"}
       responses:
         "200":
@@ -492,7 +526,7 @@ components:
       properties:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
         descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
-        index: {type: string, description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
+        index: {type: string, pattern: "^(auto|Flat|IDMap2,Flat|HNSW([4-9]|[1-9][0-9]|1[01][0-9]|12[0-8])|IVF([1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-6]),Flat)$", description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
         keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.5 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
         sensor: {type: string, enum: [hdl64, os1-64, vls128], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
         intensity_scale: {type: number, exclusiveMinimum: 0, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
@@ -516,16 +550,20 @@ components:
       properties:
         frame_id: {type: string, minLength: 1, maxLength: 200, examples: ["07/000005"]}
         pose:
-          type: array
-          items: {type: number}
-          minItems: 12
-          maxItems: 16
-          description: Row-major 3x4 or 4x4 LiDAR-to-world (12 or 16 numbers).
+          description: Row-major 3x4 or 4x4 LiDAR-to-world (12 numbers, or 16 whose last row is 0 0 0 1).
           examples: [[1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0]]
+          oneOf:
+            - {type: array, items: {type: number}, minItems: 12, maxItems: 12}
+            - type: array
+              minItems: 16
+              maxItems: 16
+              prefixItems: [{type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {type: number}, {const: 0}, {const: 0}, {const: 0}, {const: 1}]
+              items: false
         timestamp: {type: number}
-        sequence: {type: string}
-        frame: {type: integer, minimum: 0}
+        sequence: {type: string, maxLength: 200}
+        frame: {type: integer, minimum: 0, maximum: 4294967295}
         format: {type: string, enum: [kitti, pcd, ply, npy, pointcloud2], default: kitti, description: "the scan part's format (pointcloud2: a CDR-serialized sensor_msgs/msg/PointCloud2)"}
+      additionalProperties: false
     AddReport:
       type: object
       required: [added, unchanged]

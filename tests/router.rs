@@ -190,7 +190,7 @@ async fn maps_crud_uploads_and_scancontext_queries() {
     ]);
     for added in [3, 0] {
         let (content_type, body) = multipart(&manifest, &[scan(5), scan(6), scan(7)]);
-        let r = app.post("/v1/maps/town/scans", &content_type, body).await;
+        let r = app.post("/v1/maps/town/batches", &content_type, body).await;
         assert_eq!(r.json(), json!({"added": added, "unchanged": 3 - added}));
     }
     assert_eq!(app.map_scans("town").await, 8);
@@ -457,34 +457,39 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
         &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
         &[],
     );
-    app.post("/v1/maps/m/scans", &ct, body)
+    app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(400, Some("manifest"));
     let (ct, body) = multipart(&json!([{"frame_id": "a", "pose": [1, 2]}]), &[scan(3)]);
-    app.post("/v1/maps/m/scans", &ct, body)
+    app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(422, Some("manifest[0].pose"));
     let (ct, body) = multipart(
         &json!([{"frame_id": "a", "pose": [], "colour": 1}]),
         &[scan(3)],
     );
-    app.post("/v1/maps/m/scans", &ct, body)
+    app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(422, Some("manifest[0].colour"));
     let (ct, body) = multipart(
         &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
         &[vec![1; 7]],
     );
-    app.post("/v1/maps/m/scans", &ct, body)
+    app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(400, Some("scans[0]"));
     app.post(
-        "/v1/maps/m/scans",
+        "/v1/maps/m/batches",
         "multipart/form-data; boundary=zz",
         b"garbage".to_vec(),
     )
     .await
     .assert_error(400, None);
+    // A batch sent where one scan goes is told where batches go.
+    let refused = app.post("/v1/maps/m/scans", &ct, Vec::new()).await;
+    refused.assert_error(415, Some("content-type"));
+    let message = refused.json()["message"].clone();
+    assert!(message.as_str().unwrap().contains("/batches"), "{message}");
 
     let bad_maps: [(&str, u16, Option<&str>); 8] = [
         ("{not json", 400, Some("body")),

@@ -53,7 +53,7 @@ fn upload_three_real_scans(server: &Server, key: &str, map: &str) -> Vec<Vec<u8>
     ]);
     let (ct, body) = multipart(&manifest, &scans);
     let r = server.call(
-        Request::new("POST", &format!("/v1/maps/{map}/scans"))
+        Request::new("POST", &format!("/v1/maps/{map}/batches"))
             .key(key)
             .body(&ct, body),
     );
@@ -374,7 +374,7 @@ fn hold_a_slot(
     std::thread::spawn(move || {
         service::send(
             addr,
-            &Request::new("POST", "/v1/maps/m/scans")
+            &Request::new("POST", "/v1/maps/m/batches")
                 .key(&key)
                 .body(&content_type, body),
         )
@@ -1136,7 +1136,7 @@ fn an_os1_map_answers_eight_bit_scans_and_an_hdl64_map_refuses_them_unless_told_
         .collect();
     let (ct, body) = multipart(&json!(manifest), &scans);
     let r = server.call(
-        Request::new("POST", "/v1/maps/ouster/scans")
+        Request::new("POST", "/v1/maps/ouster/batches")
             .key(&key)
             .body(&ct, body),
     );

@@ -4,7 +4,7 @@
 //! real server. Properties: no 5xx, every status is one the spec declares for the
 //! operation, every error is the JSON error shape, every JSON success matches its
 //! schema. proptest drives the generator's choices, so a failure shrinks to a simple
-//! request. (schemathesis would do the same from PyPI; this needs no Python.)
+//! request. schemathesis checks the same contract from outside (scripts/contract.sh).
 
 mod common;
 
@@ -79,6 +79,20 @@ fn value(spec: &Value, schema: &Value, c: &mut Choices, depth: usize) -> Value {
         ][c.below(6)]
         .clone();
     }
+    if let Some(branches) = schema["oneOf"].as_array() {
+        return value(spec, &branches[c.below(branches.len())], c, depth);
+    }
+    if let Some(constant) = schema.get("const") {
+        return constant.clone();
+    }
+    if let Some(items) = schema["prefixItems"].as_array() {
+        return json!(
+            items
+                .iter()
+                .map(|item| value(spec, item, c, depth + 1))
+                .collect::<Vec<_>>()
+        );
+    }
     if let Some(options) = schema["enum"].as_array() {
         return match c.flaw(6) {
             true => json!("bogus"),
@@ -92,13 +106,22 @@ fn value(spec: &Value, schema: &Value, c: &mut Choices, depth: usize) -> Value {
     }
     match schema["type"].as_str().unwrap_or("") {
         "integer" => {
-            let min = schema["minimum"].as_i64().unwrap_or(-5);
-            let max = schema["maximum"].as_i64().unwrap_or(min + 10);
-            match c.below(4) {
-                0 if c.flawed => json!(min - 1 - c.below(3) as i64),
-                1 if c.flawed => json!(max + 1),
-                _ => json!(min + c.below((max - min + 1) as usize) as i64),
-            }
+            // In i128, so that the bounds of an i64 or u64 range do not overflow.
+            let bound = |key: &str| {
+                let v = &schema[key];
+                v.as_i64().map(i128::from).or(v.as_u64().map(i128::from))
+            };
+            let min = bound("minimum").unwrap_or(-5);
+            let max = bound("maximum").unwrap_or(min + 10);
+            let v = match c.below(4) {
+                0 if c.flawed => min - 1 - c.below(3) as i128,
+                1 if c.flawed => max + 1,
+                _ => min + (c.u64() as i128) % (max - min + 1),
+            };
+            i64::try_from(v)
+                .map(Value::from)
+                .or_else(|_| u64::try_from(v).map(Value::from))
+                .unwrap_or_else(|_| json!(v as f64))
         }
         "number" => {
             let values = [0.0, 1.5, -3.25, 1e300, 42.0];
@@ -369,7 +392,7 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
         };
         let op = &ops[c.below(ops.len())];
         ensure_maps();
-        if op.method == "POST" && op.path.ends_with("/scans") {
+        if op.method == "POST" && (op.path.ends_with("/scans") || op.path.ends_with("/batches")) {
             // The contract's example frame id, free again, so that an upload under it can
             // succeed (the frame-id operations below upload it; a second upload is a 409).
             for id in MAPS {

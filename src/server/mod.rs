@@ -160,6 +160,11 @@ pub fn app(state: AppState) -> Router {
             limits.max_upload_bytes,
         ))
         .merge(heavy(
+            "/v1/maps/{id}/batches",
+            post(routes::upload_batch),
+            limits.max_upload_bytes,
+        ))
+        .merge(heavy(
             "/v1/maps/{id}/query",
             post(routes::query),
             limits.max_body_bytes,
@@ -173,8 +178,9 @@ pub fn app(state: AppState) -> Router {
 /// The middleware of the heavy routes: a declared body over the route's limit is refused
 /// before anything is read; then the body is read whole, within the body budget and at
 /// the floor rate ([`slow_body`], 408 past it), before the request asks the gate for a
-/// slot, so a slow sender never holds one; a gzip or zstd body is inflated in the slot
-/// ([`encoding`], to at most the same limit); then the handler; all within the request's
+/// slot, so a slow sender never holds one; then the handler, which inflates a gzip or zstd
+/// body in the slot once the request's key is checked ([`request::bytes`], to at most the
+/// same limit: an unknown caller cannot make the server inflate); all within the request's
 /// deadline (504 past it). A timed-out upload may still commit: it is idempotent by frame
 /// id, so the client's retry is safe. An error answer may leave the body unread in the
 /// socket, so it closes the connection rather than read a stranger's bytes as the next
@@ -216,16 +222,12 @@ async fn guard(
         )
         .await?;
         let _slot = state.gate.enter().await?;
-        let bytes = match encoding {
-            Encoding::Identity => bytes,
-            _ => {
-                parts.headers.remove(header::CONTENT_ENCODING);
-                pipeline::blocking(move || encoding.decode(bytes, max_body)).await?
-            }
-        };
         parts
             .headers
             .insert(header::CONTENT_LENGTH, bytes.len().into());
+        parts
+            .extensions
+            .insert(request::Inflate { limit: max_body });
         Ok::<_, ApiError>(
             next.run(Request::from_parts(parts, Body::from(bytes)))
                 .await,

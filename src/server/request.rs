@@ -2,13 +2,14 @@
 //! into typed values, every refusal in the service's error shape with the field it is
 //! about. axum's own extractors answer in plain text; these do not.
 
-use axum::body::Bytes;
+use axum::body::{Body, Bytes};
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{HeaderMap, StatusCode, header};
 use serde::de::DeserializeOwned;
 
 use super::encoding::Encoding;
 use super::error::ApiError;
+use super::pipeline::blocking;
 use crate::lidar::points::Format;
 
 /// What a body is, by its Content-Type.
@@ -67,18 +68,37 @@ fn rejection(status: StatusCode, text: String, field: &str) -> ApiError {
     .with_field(field)
 }
 
-/// The whole body, within the route's body limit (413 past it). The scan routes' guard
-/// has inflated an encoded body already; any other route takes its body unencoded (415).
+/// Marks a request whose body may come gzip- or zstd-encoded (the scan routes' guard sets
+/// it), and the size it may inflate to.
+#[derive(Clone, Copy, Debug)]
+pub struct Inflate {
+    /// Bytes the body may inflate to (413 past them).
+    pub limit: usize,
+}
+
+/// The whole body, within the route's body limit (413 past it), inflated when it is
+/// encoded on a route that takes encoded bodies ([`Inflate`]); any other route takes its
+/// body unencoded (415).
 pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
-    if Encoding::of(request.headers())? != Encoding::Identity {
-        return Err(ApiError::unsupported_media_type(
-            "this endpoint takes its body without a Content-Encoding (the scan routes read gzip and zstd)",
-        )
-        .with_field("content-encoding"));
-    }
-    Bytes::from_request(request, &())
+    let encoding = Encoding::of(request.headers())?;
+    let inflate = request.extensions().get::<Inflate>().copied();
+    let limit = match (encoding, inflate) {
+        (Encoding::Identity, _) => None,
+        (_, Some(Inflate { limit })) => Some(limit),
+        (_, None) => {
+            return Err(ApiError::unsupported_media_type(
+                "this endpoint takes its body without a Content-Encoding (the scan routes read gzip and zstd)",
+            )
+            .with_field("content-encoding"));
+        }
+    };
+    let body = Bytes::from_request(request, &())
         .await
-        .map_err(|r| rejection(r.status(), r.body_text(), "body"))
+        .map_err(|r| rejection(r.status(), r.body_text(), "body"))?;
+    match limit {
+        None => Ok(body),
+        Some(limit) => blocking(move || encoding.decode(body, limit)).await,
+    }
 }
 
 /// The body as JSON of `T`: 400 for text that is not JSON, 422 for JSON of the wrong
@@ -112,6 +132,18 @@ pub struct Part {
 /// Every part of a multipart body, in order, at most `max_parts` (413 past it) and
 /// within the route's body limit.
 pub async fn multipart(request: Request, max_parts: usize) -> Result<Vec<Part>, ApiError> {
+    let request = match Encoding::of(request.headers())? {
+        Encoding::Identity => request,
+        _ => {
+            let (mut parts, body) = request.into_parts();
+            let inflated = bytes(Request::from_parts(parts.clone(), body)).await?;
+            parts.headers.remove(header::CONTENT_ENCODING);
+            parts
+                .headers
+                .insert(header::CONTENT_LENGTH, inflated.len().into());
+            Request::from_parts(parts, Body::from(inflated))
+        }
+    };
     let mut form = Multipart::from_request(request, &())
         .await
         .map_err(|r| rejection(r.status(), r.body_text(), "body"))?;

@@ -682,7 +682,7 @@ fn place(meta: ScanMeta, field: &str) -> Result<Place, ApiError> {
     })
 }
 
-/// The single-scan form's query string: the scan's metadata.
+/// A single scan's query string: its metadata.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ScanParams {
@@ -695,8 +695,8 @@ struct ScanParams {
     intensity_scale: Option<f64>,
 }
 
-/// The batch form's query string: its scans' metadata is in its manifest part; what the
-/// scans are, for all of them, here.
+/// A batch's query string: its scans' metadata is in its manifest part; what the scans
+/// are, for all of them, here.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct BatchParams {
@@ -704,15 +704,15 @@ struct BatchParams {
     intensity_scale: Option<f64>,
 }
 
-/// The single-scan form's metadata.
+/// A single scan's metadata.
 fn single_meta(params: ScanParams) -> Result<ScanMeta, ApiError> {
     let frame_id = params.frame_id.ok_or_else(|| {
-        ApiError::unprocessable("the single-scan form needs frame_id").with_field("frame_id")
+        ApiError::unprocessable("an upload of one scan needs frame_id").with_field("frame_id")
     })?;
     let pose = params
         .pose
         .ok_or_else(|| {
-            ApiError::unprocessable("the single-scan form needs pose (12 or 16 numbers)")
+            ApiError::unprocessable("an upload of one scan needs pose (12 or 16 numbers)")
                 .with_field("pose")
         })?
         .split(',')
@@ -741,7 +741,7 @@ pub struct AddReport {
     dropped_points: usize,
 }
 
-/// `POST /v1/maps/{id}/scans`: one scan (body + query parameters) or a multipart batch.
+/// `POST /v1/maps/{id}/scans`: one scan, its metadata in the query string.
 pub async fn upload(
     State(state): State<AppState>,
     auth: Authorized<Write>,
@@ -750,36 +750,57 @@ pub async fn upload(
     headers: HeaderMap,
     request: Request,
 ) -> Result<Json<AddReport>, ApiError> {
-    let core = auth.core;
-    let kind = request::body_kind(
-        &headers,
-        &[SCAN_KINDS.as_slice(), &[BodyKind::Multipart]].concat(),
-    )?;
-    let (places, raws, stated) = match kind {
-        BodyKind::Multipart => {
-            let BatchParams {
-                sensor,
-                intensity_scale,
-            } = extract::parse(raw.as_deref())?;
-            let stated = stated(sensor.as_deref(), intensity_scale)?;
-            let (places, raws) = batch(request, state.limits.max_batch_scans).await?;
-            (places, raws, stated)
+    let kind =
+        request::body_kind(&headers, &SCAN_KINDS).map_err(|refused| {
+            match request::body_kind(&headers, &[BodyKind::Multipart]) {
+            Ok(_) => ApiError::unsupported_media_type(format!(
+                "a multipart batch goes to POST /v1/maps/{id}/batches; this endpoint takes one scan"
+            ))
+            .with_field("content-type"),
+            Err(_) => refused,
         }
-        _ => {
-            let params: ScanParams = extract::parse(raw.as_deref())?;
-            let stated = stated(params.sensor.as_deref(), params.intensity_scale)?;
-            let place = place(single_meta(params)?, "")?;
-            let bytes = request::bytes(request).await?;
-            let raw = RawScan {
-                bytes,
-                format: scan_format(kind),
-                field: "body".into(),
-            };
-            (vec![place], vec![raw], stated)
-        }
+        })?;
+    let params: ScanParams = extract::parse(raw.as_deref())?;
+    let stated = stated(params.sensor.as_deref(), params.intensity_scale)?;
+    let place = place(single_meta(params)?, "")?;
+    let raw = RawScan {
+        bytes: request::bytes(request).await?,
+        format: scan_format(kind),
+        field: "body".into(),
     };
-    let target = target(&core, &id, stated).await?;
-    let (report, dropped_points) = pipeline::add(&state, &core, &target, places, raws).await?;
+    add(&state, &auth.core, &id, stated, vec![place], vec![raw]).await
+}
+
+/// `POST /v1/maps/{id}/batches`: many scans in one multipart body, stored all or none.
+pub async fn upload_batch(
+    State(state): State<AppState>,
+    auth: Authorized<Write>,
+    MapId(id): MapId,
+    RawQuery(raw): RawQuery,
+    headers: HeaderMap,
+    request: Request,
+) -> Result<Json<AddReport>, ApiError> {
+    request::body_kind(&headers, &[BodyKind::Multipart])?;
+    let BatchParams {
+        sensor,
+        intensity_scale,
+    } = extract::parse(raw.as_deref())?;
+    let stated = stated(sensor.as_deref(), intensity_scale)?;
+    let (places, raws) = batch(request, state.limits.max_batch_scans).await?;
+    add(&state, &auth.core, &id, stated, places, raws).await
+}
+
+/// Adds scans of which the request says `stated` to map `id`.
+async fn add(
+    state: &AppState,
+    core: &Core,
+    id: &str,
+    stated: Stated,
+    places: Vec<Place>,
+    raws: Vec<RawScan>,
+) -> Result<Json<AddReport>, ApiError> {
+    let target = target(core, id, stated).await?;
+    let (report, dropped_points) = pipeline::add(state, core, &target, places, raws).await?;
     Ok(Json(AddReport {
         added: report.added,
         unchanged: report.present,

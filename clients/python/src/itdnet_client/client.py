@@ -207,7 +207,7 @@ class Client:
         parts = [("manifest", "application/json", manifest)]
         parts += [(f"scan{n}", b.content_type, b.data) for n, b in enumerate(bodies)]
         data, content_type = multipart(parts)
-        path = f"/v1/maps/{quote(map_id)}/scans"
+        path = f"/v1/maps/{quote(map_id)}/batches"
         if stated := source(sensor, intensity_scale):
             path += f"?{urlencode(stated)}"
         return self._scans("POST", path, data, content_type)

@@ -86,12 +86,14 @@ $(VENV)/.installed: training/requirements.txt
 	touch $@
 
 # The Python client (clients/python), installed as a user would, with its bag reader's
-# rosbags at the version its tests ran with; again whenever its sources change.
+# rosbags and its odometry's KISS-ICP at the versions its tests ran with; again whenever its
+# sources change.
 CLIENT_SOURCES := $(shell find clients/python/src -name '*.py') clients/python/pyproject.toml
 client: venv $(VENV)/.client-installed
 
 $(VENV)/.client-installed: $(CLIENT_SOURCES)
-	$(PYTHON) -m pip install -q --disable-pip-version-check ./clients/python[bag] rosbags==0.11.9
+	$(PYTHON) -m pip install -q --disable-pip-version-check ./clients/python[bag,odometry] \
+		rosbags==0.11.9 kiss-icp==1.3.0
 	touch $@
 
 # schemathesis at the version the contract was last checked with (scripts/contract.sh).

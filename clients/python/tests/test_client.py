@@ -33,30 +33,28 @@ def itdnet() -> Path:
     pytest.fail("no itdnet binary: cargo build (or set ITDNET_BIN)")
 
 
-@pytest.fixture(scope="module")
-def twin(tmp_path_factory) -> Path:
-    """Ten scans of the twin of KITTI 07, 60 frames apart: ten places."""
-    out = tmp_path_factory.mktemp("twin")
+def simulate(out: Path, frames: str, stride: int) -> Path:
+    """The twin of KITTI 07's `frames`, every `stride`-th: its sequence folder."""
     subprocess.run(
-        [
-            itdnet(),
-            "simulate",
-            "--world",
-            "kitti",
-            "--seq",
-            "07",
-            "--frames",
-            "0..600",
-            "--stride",
-            "60",
-            "--out",
-            out,
-        ],
+        [itdnet(), "simulate", "--world", "kitti", "--seq", "07", "--frames", frames]
+        + ["--stride", str(stride), "--out", out],
         check=True,
         capture_output=True,
         cwd=ROOT,  # the real KITTI poses are found from there, ../shared/data/kitti
     )
     return out / "sequences" / "07"
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory) -> Path:
+    """Ten scans of the twin of KITTI 07, 60 frames apart: ten places."""
+    return simulate(tmp_path_factory.mktemp("twin"), "0..600", 60)
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> Path:
+    """Twenty scans of the twin of KITTI 07, 0.2 s (about a metre) apart: a drive to follow."""
+    return simulate(tmp_path_factory.mktemp("drive"), "100..140", 2)
 
 
 @pytest.fixture(scope="module")
@@ -102,9 +100,9 @@ def quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
     return float(x), float(y), float(z), float(w)
 
 
-def write_bag(path: Path, scans: list[Scan]) -> None:
+def write_bag(path: Path, scans: list[Scan], odometry: bool = True) -> None:
     """The scans as an Ouster-like PointCloud2 topic (48-byte points, intensity at byte 16,
-    other fields between) and a nav_msgs/Odometry topic at the same stamps."""
+    other fields between) and, with `odometry`, a nav_msgs/Odometry topic at the same stamps."""
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -122,7 +120,7 @@ def write_bag(path: Path, scans: list[Scan]) -> None:
     ]
     with Writer(path, version=9) as writer:
         clouds = writer.add_connection("/ouster/points", "sensor_msgs/msg/PointCloud2", typestore=store)
-        odometry = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        poses = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store) if odometry else None
         for n, scan in enumerate(scans):
             kitti = np.fromfile(scan.points, dtype=np.float32).reshape(-1, 4)
             records = np.zeros((len(kitti), 48), dtype=np.uint8)
@@ -159,7 +157,8 @@ def write_bag(path: Path, scans: list[Scan]) -> None:
             )
             ns = n * 100_000_000
             writer.write(clouds, ns, store.serialize_cdr(cloud, cloud.__msgtype__))
-            writer.write(odometry, ns, store.serialize_cdr(message, message.__msgtype__))
+            if poses is not None:
+                writer.write(poses, ns, store.serialize_cdr(message, message.__msgtype__))
 
 
 def push(url: str, key: str, *args: str, cwd: Path) -> dict:
@@ -186,6 +185,28 @@ def test_a_pushed_ros2_bag_builds_a_map_that_answers_its_own_scans_at_top_1(twin
         np.testing.assert_allclose(
             np.reshape(answer["places"][0]["pose"], (4, 4)), scan.pose, atol=1e-3
         )  # KITTI's Tr is not quite a rotation
+
+
+def test_a_bag_without_poses_is_posed_by_kiss_icp_and_builds_a_map_that_answers_its_scans(
+    drive, server, tmp_path
+):
+    url, key = server
+    scans = read_sequence(drive)
+    bag = tmp_path / "unposed"
+    write_bag(bag, scans, odometry=False)
+    # KISS-ICP's poses, in the first scan's frame, against the twin's own.
+    truth = [np.linalg.inv(scans[0].pose) @ s.pose for s in scans]
+    estimated = [s.pose for s in Bag(bag)]
+    path = sum(np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(truth, truth[1:], strict=False))
+    error = max(np.linalg.norm(e[:3, 3] - t[:3, 3]) for e, t in zip(estimated, truth, strict=True))
+    assert path > 15 and error < 0.5, (path, error)
+
+    report = push(url, key, "unposed", str(bag), "--descriptor", "scancontext", cwd=tmp_path)
+    assert (report["created"], report["added"]) == (True, len(scans))
+    client = Client(url, key)
+    for n, scan in enumerate(scans):
+        answer = client.query("unposed", scan.points, k=1)
+        assert answer["places"][0]["frame_id"] == f"unposed/{n * 100_000_000}", answer
 
 
 def test_a_second_push_skips_what_the_first_stored_and_without_its_state_changes_nothing(
@@ -231,16 +252,18 @@ def test_eight_bit_scans_fit_an_os1_map_and_are_refused_by_an_hdl64_map_unless_r
     assert answer["scan"]["rescaled"] and answer["places"][0]["frame_id"] == scans[1].frame_id, answer
 
 
-def test_a_bag_without_a_poses_topic_is_refused_naming_what_it_has(twin, tmp_path):
+def test_a_bag_with_two_poses_topics_is_refused_naming_them(tmp_path):
     pytest.importorskip("rosbags")
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)
-    with Writer(tmp_path / "no-poses", version=9) as writer:
+    with Writer(tmp_path / "two-poses", version=9) as writer:
         writer.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=store)
-    with pytest.raises(BagError, match="0 poses topics"):
-        Bag(tmp_path / "no-poses")
+        writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        writer.add_connection("/gnss", "geometry_msgs/msg/PoseStamped", typestore=store)
+    with pytest.raises(BagError, match=r"2 poses topics \(\['/gnss', '/odom'\]\)"):
+        Bag(tmp_path / "two-poses")
 
 
 def cloud(records: np.ndarray, fields, big: bool, row_padding: int = 0) -> SimpleNamespace:

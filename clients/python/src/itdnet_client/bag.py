@@ -1,7 +1,9 @@
 """A ROS 2 bag (sqlite3 or MCAP, read by `rosbags`) as map scans: each `sensor_msgs/PointCloud2`
 of the points topic, posed by the nearest message in time of the poses topic
 (`nav_msgs/Odometry` or `geometry_msgs/PoseStamped`, its pose taken as the LiDAR's in the
-world; `lidar_in_body` gives the LiDAR's mounting when the poses are the vehicle's).
+world; `lidar_in_body` gives the LiDAR's mounting when the poses are the vehicle's). A bag
+without a poses topic is posed by KISS-ICP (`kiss-icp` from PyPI), which estimates the
+LiDAR's poses from the clouds themselves, the first cloud's frame being the world.
 
 PointCloud2 is read from its own layout: its field list says where x, y, z and the
 intensity are in each point (any of the eight datatypes, either byte order, padding
@@ -85,23 +87,52 @@ def _stamp(message, fallback: int) -> int:
 @dataclass
 class Topics:
     points: str
-    poses: str
+    poses: str | None  # None: the bag has none, KISS-ICP estimates the poses
 
 
 def topics(connections, points: str | None, poses: str | None) -> Topics:
-    """The points and poses topics: the ones named, or the bag's only one of each type."""
+    """The points and poses topics: the ones named, or the bag's only one of each type (no
+    poses topic at all is None)."""
 
-    def pick(named: str | None, types: tuple[str, ...], what: str) -> str:
+    def pick(named: str | None, types: tuple[str, ...], what: str, optional: bool) -> str | None:
         found = sorted({c.topic for c in connections if c.msgtype in types})
         if named is not None:
             if named not in found:
                 raise BagError(f"no {what} topic '{named}' in the bag (its {what} topics: {found or 'none'})")
             return named
+        if optional and not found:
+            return None
         if len(found) != 1:
             raise BagError(f"the bag has {len(found)} {what} topics ({found}): name one with --{what}-topic")
         return found[0]
 
-    return Topics(pick(points, (POINTS,), "points"), pick(poses, POSES, "poses"))
+    return Topics(pick(points, (POINTS,), "points", False), pick(poses, POSES, "poses", True))
+
+
+class Odometry:
+    """KISS-ICP over a drive's clouds, in order: each cloud's LiDAR pose in the first one's
+    frame. Deskewing is off (the clouds' per-point times are not read); ranges 2 to 100 m."""
+
+    def __init__(self) -> None:
+        try:
+            from kiss_icp.config import load_config
+            from kiss_icp.kiss_icp import KissICP
+        except ImportError:
+            raise BagError(
+                "the bag has no poses topic, and estimating poses needs KISS-ICP: "
+                "pip install 'itdnet-client[odometry]'"
+            ) from None
+        config = load_config(None)
+        config.data.deskew = False
+        config.data.min_range, config.data.max_range = 2.0, 100.0
+        self.kiss = KissICP(config)
+
+    def pose_of(self, points: np.ndarray) -> np.ndarray:
+        """The pose of the next cloud, (N, 3+) points in the LiDAR's frame."""
+        xyz = points[:, :3].astype(np.float64)
+        xyz = xyz[np.isfinite(xyz).all(axis=1)]
+        self.kiss.register_frame(xyz, np.zeros(len(xyz)))
+        return self.kiss.last_pose.copy()
 
 
 def _reader():
@@ -115,7 +146,8 @@ def _reader():
 class Bag:
     """The bag's clouds with their poses, read one at a time (a drive's clouds do not fit in
     memory); frame ids `BAG/NANOSECONDS` of each cloud's stamp. The poses are read when the
-    bag is opened; a cloud with no pose within `max_gap_s` is an error naming it."""
+    bag is opened; a cloud with no pose within `max_gap_s` is an error naming it. Without a
+    poses topic, KISS-ICP estimates them as the clouds are read (`Odometry`)."""
 
     def __init__(
         self,
@@ -131,6 +163,9 @@ class Bag:
         with _reader()([self.path]) as reader:
             self.topics = topics(reader.connections, points_topic, poses_topic)
             self.count = sum(c.msgcount for c in reader.connections if c.topic == self.topics.points)
+            if self.topics.poses is None:
+                Odometry()  # refuses now, not after the first upload, when KISS-ICP is missing
+                return
             wanted = [c for c in reader.connections if c.topic == self.topics.poses]
             for connection, time, raw in reader.messages(connections=wanted):
                 message = reader.deserialize(raw, connection.msgtype)
@@ -156,15 +191,17 @@ class Bag:
         return self.poses[nearest] @ self.mount
 
     def __iter__(self) -> Iterator[Scan]:
+        odometry = Odometry() if self.topics.poses is None else None
         with _reader()([self.path]) as reader:
             wanted = [c for c in reader.connections if c.topic == self.topics.points]
             for connection, time, raw in reader.messages(connections=wanted):
                 message = reader.deserialize(raw, connection.msgtype)
                 stamp = _stamp(message, time)
+                points = points_of(message)
                 yield Scan(
                     frame_id=f"{self.path.stem}/{stamp}",
-                    pose=self.pose_at(stamp),
-                    points=points_of(message),
+                    pose=self.pose_at(stamp) if odometry is None else odometry.pose_of(points),
+                    points=points,
                     timestamp=stamp / 1e9,
                     sequence=self.path.stem,
                 )

@@ -5,25 +5,6 @@ mod common;
 
 use std::process::Command;
 
-use std::path::Path;
-
-/// `root/sequences/00` with the two real scans of sequence 00 and its real poses.
-fn tiny_kitti(root: &Path) {
-    let from = common::shared().join("data/kitti/sequences/00");
-    let to = root.join("sequences/00");
-    std::fs::create_dir_all(to.join("velodyne")).unwrap();
-    for file in ["poses.txt", "calib.txt", "times.txt"] {
-        std::fs::copy(from.join(file), to.join(file)).unwrap();
-    }
-    for scan in ["000000.bin", "000005.bin"] {
-        std::fs::copy(
-            from.join("velodyne").join(scan),
-            to.join("velodyne").join(scan),
-        )
-        .unwrap();
-    }
-}
-
 fn run(command: &mut Command) -> String {
     let output = command.output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -34,7 +15,7 @@ fn run(command: &mut Command) -> String {
 #[test]
 fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
     let dir = tempfile::tempdir().unwrap();
-    tiny_kitti(dir.path());
+    common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
     let build = || {
         let out = run(common::itdnet()
@@ -87,7 +68,7 @@ fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
 #[test]
 fn query_with_a_threshold_below_the_distance_is_not_a_match() {
     let dir = tempfile::tempdir().unwrap();
-    tiny_kitti(dir.path());
+    common::tiny_kitti(dir.path());
     std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
     let maps = dir.path().join("maps");
     run(common::itdnet()

@@ -2,7 +2,8 @@
 //! default, and float32; extra columns), plyfile's PLY (binary either way, ASCII, with a
 //! mesh's faces after the vertices), pypcd4's PCD (ascii, binary, binary_compressed) and
 //! rosbags' PointCloud2 (CDR, as a ROS 2 bag stores it), read by the library as the KITTI
-//! scan they came from, and another format's file given as raw records refused, naming it.
+//! scan they came from, answered so by the CLI and the service, and another format's file
+//! given as raw records refused, naming it.
 
 mod common;
 
@@ -155,4 +156,125 @@ fn rosbags_writes_a_pointcloud2_that_reads_as_the_scan_it_holds_and_not_as_raw_r
     assert_eq!(read_by_name(&path), kitti);
     let err = points::read(&path, Format::KittiBin, Limits::default()).unwrap_err();
     assert!(err.to_string().contains("PointCloud2"), "{err}");
+}
+
+#[test]
+fn files_the_libraries_wrote_are_answered_by_the_cli_and_the_service_and_refused_as_raw_records() {
+    use common::service::{Request, Server, create_key};
+    let dir = tempfile::tempdir().unwrap();
+    let kitti = first_real_scan();
+    let values: Vec<f32> = kitti
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect();
+    let cdr = dir.path().join("scan.cdr");
+    std::fs::write(&cdr, common::pointcloud2_by_rosbags(&values, 1)).unwrap();
+    let pcd = "from pypcd4 import PointCloud, Encoding\n\
+        PointCloud.from_xyzi_points(a).save(sys.argv[2], encoding=Encoding.BINARY_COMPRESSED)";
+    let ply = "from plyfile import PlyData, PlyElement\n\
+        v = np.empty(len(a), dtype=[('x', '<f4'), ('y', '<f4'), ('z', '<f4'), ('intensity', '<f4')])\n\
+        v['x'], v['y'], v['z'], v['intensity'] = a[:, 0], a[:, 1], a[:, 2], a[:, 3]\n\
+        PlyData([PlyElement.describe(v, 'vertex')]).write(sys.argv[2])";
+    // (file, content type, the format a raw-records refusal names)
+    let files = [
+        (
+            written_by(dir.path(), "scan.pcd", pcd, &[]),
+            "application/x-pcd",
+            "PCD",
+        ),
+        (
+            written_by(dir.path(), "scan.ply", ply, &[]),
+            "application/x-ply",
+            "PLY",
+        ),
+        (
+            numpy_scan(dir.path(), "float64", 4),
+            "application/x-npy",
+            "NumPy",
+        ),
+        (cdr, "application/x-ros2-pointcloud2", "PointCloud2"),
+    ];
+
+    // The CLI: a map of the tiny KITTI folder, queried with each file.
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    let built = common::itdnet()
+        .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&maps)
+        .output()
+        .unwrap();
+    assert!(
+        built.status.success(),
+        "{}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    for (file, _, _) in &files {
+        let out = common::itdnet()
+            .arg("query")
+            .arg("--map")
+            .arg(&maps)
+            .arg(file)
+            .args(["--k", "1"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(
+            (
+                answer["places"][0]["frame_id"].clone(),
+                answer["match"].clone()
+            ),
+            (serde_json::json!("00/000000"), serde_json::json!(true)),
+            "{}: {answer}",
+            file.display()
+        );
+    }
+
+    // The service: a map holding the KITTI scan, queried with each file by its content type,
+    // and each file sent as raw records refused, naming what it is.
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "formats", "write");
+    let create = Request::new("POST", "/v1/maps").key(&key).body(
+        "application/json",
+        r#"{"id":"m","descriptor":"scancontext"}"#,
+    );
+    assert_eq!(server.call(create).status, 201);
+    let (_, _, bin) = common::real_scans().remove(0);
+    let upload = Request::new(
+        "POST",
+        "/v1/maps/m/scans?frame_id=k0&pose=1,0,0,0,0,1,0,0,0,0,1,0",
+    )
+    .key(&key)
+    .body("application/octet-stream", std::fs::read(bin).unwrap());
+    assert_eq!(server.call(upload).status, 200);
+    for (file, content_type, named) in &files {
+        let bytes = std::fs::read(file).unwrap();
+        let query = |content_type: &str| {
+            server.call(
+                Request::new("POST", "/v1/maps/m/query?k=1")
+                    .key(&key)
+                    .body(content_type, bytes.clone()),
+            )
+        };
+        let answer = query(content_type).json();
+        assert_eq!(
+            answer["places"][0]["frame_id"], "k0",
+            "{content_type}: {answer}"
+        );
+        let refused = query("application/octet-stream");
+        assert_eq!(refused.status, 400, "{}", refused.text());
+        assert!(
+            refused.text().contains(named),
+            "{named}: {}",
+            refused.text()
+        );
+    }
 }

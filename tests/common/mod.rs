@@ -146,3 +146,21 @@ pub fn pointcloud2_by_rosbags(values: &[f32], rows: usize) -> Vec<u8> {
     );
     std::fs::read(output).unwrap()
 }
+
+/// `root/sequences/00` with the two real scans of sequence 00 (frames 0 and 5) and its real
+/// poses: the smallest KITTI-layout dataset.
+pub fn tiny_kitti(root: &std::path::Path) {
+    let from = shared().join("data/kitti/sequences/00");
+    let to = root.join("sequences/00");
+    std::fs::create_dir_all(to.join("velodyne")).unwrap();
+    for file in ["poses.txt", "calib.txt", "times.txt"] {
+        std::fs::copy(from.join(file), to.join(file)).unwrap();
+    }
+    for scan in ["000000.bin", "000005.bin"] {
+        std::fs::copy(
+            from.join("velodyne").join(scan),
+            to.join("velodyne").join(scan),
+        )
+        .unwrap();
+    }
+}

@@ -50,10 +50,18 @@ print(f"recorded in {path}")
 EOF
     exit 0
 fi
-python3 - "$out" "$load" benches/budget.json <<'EOF'
+python3 - "$out" "$load" benches/budget.json "$models" <<'EOF'
 import json, sys
 measured, load, recorded = json.load(open(sys.argv[1])), float(sys.argv[2]), json.load(open(sys.argv[3]))
+manifest = json.load(open(f"{sys.argv[4]}/manifest.json"))
+shipped = {name: g["sha256"] for name, g in manifest["graphs"].items() if g}
 failures = []
+# The medians guard these graphs only: another export's are no baseline for them.
+if recorded["graphs"] != shipped:
+    failures.append(
+        f"the medians were recorded for other graphs ({recorded['graphs']}, measured {shipped}): "
+        "record them for these with benches/budget.sh MODELS --record"
+    )
 print(f"recorded on {recorded['machine']} at load average {recorded['load_average']}")
 print(f"\n| stage | recorded CPU ms | measured CPU ms | ratio |\n|---|---|---|---|")
 for stage, was in recorded["stages"].items():

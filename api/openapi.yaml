@@ -527,7 +527,7 @@ components:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
         descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
         index: {type: string, pattern: "^(auto|Flat|IDMap2,Flat|HNSW([4-9]|[1-9][0-9]|1[01][0-9]|12[0-8])|IVF([1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-6]),Flat)$", description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
-        keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.5 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
+        keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.8 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
         sensor: {type: string, enum: [hdl64, os1-64, vls128], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
         intensity_scale: {type: number, exclusiveMinimum: 0, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
     MapInfo:

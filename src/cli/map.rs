@@ -58,7 +58,7 @@ pub struct BuildArgs {
     /// What the sequence's scans are (recorded by a new map).
     #[command(flatten)]
     source: SourceArgs,
-    /// A new map keeps each scan's points (zstd, about 1.5 MB a KITTI scan), so that
+    /// A new map keeps each scan's points (zstd, about 1.8 MB a KITTI scan), so that
     /// `itdnet map redescribe` can describe it again with other graphs.
     #[arg(long)]
     keep_scans: bool,

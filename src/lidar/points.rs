@@ -58,32 +58,35 @@ pub fn decode_boreas(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsE
     decode_f32_records(bytes, 6, limits)
 }
 
-/// Formats whose files begin with a signature, and what the signature is. Raw float
-/// records have none, and each signature read as the first coordinate (a little-endian
+/// The signatures files begin with: the bytes, what they are called, and the format they
+/// open (none: a compressed stream sent without its Content-Encoding). Raw float records
+/// have none, and each signature read as the first coordinate (a little-endian
 /// f32) is absurd: `# .P` is 1.2e10 m, `VERS` 9e11 m, `ply\n` 1e-32 m, the NumPy magic
 /// 2e8 m, gzip's (with no flag or a file name) 8e-40 or 4e-34 m, zstd's -1.5e37 m, a
 /// little-endian CDR message's 3.6e-43 m. So no real scan is refused by them.
-const SIGNATURES: [(&[u8], &str); 9] = [
-    (b"# .PCD", "PCD"),
-    (b"VERSION ", "PCD"),
-    (b"ply\nformat ", "PLY"),
-    (b"ply\r\nformat ", "PLY"),
-    (b"\x93NUMPY", "a NumPy .npy array"),
-    (b"\x1f\x8b\x08\x00", "gzip"),
-    (b"\x1f\x8b\x08\x08", "gzip"),
-    (b"\x28\xb5\x2f\xfd", "zstd"),
+const SIGNATURES: [(&[u8], &str, Option<Format>); 9] = [
+    (b"# .PCD", "PCD", Some(Format::Pcd)),
+    (b"VERSION ", "PCD", Some(Format::Pcd)),
+    (b"ply\nformat ", "PLY", Some(Format::Ply)),
+    (b"ply\r\nformat ", "PLY", Some(Format::Ply)),
+    (b"\x93NUMPY", "a NumPy .npy array", Some(Format::Npy)),
+    (b"\x1f\x8b\x08\x00", "gzip", None),
+    (b"\x1f\x8b\x08\x08", "gzip", None),
+    (b"\x28\xb5\x2f\xfd", "zstd", None),
     (
         b"\x00\x01\x00\x00",
         "a CDR-serialized ROS 2 message (PointCloud2)",
+        Some(Format::PointCloud2),
     ),
 ];
 
-/// The format whose signature `bytes` begin with, if any.
-fn detect(bytes: &[u8]) -> Option<&'static str> {
+/// What the signature `bytes` begin with names, unless it is `format`'s own.
+fn detect_other(bytes: &[u8], format: Format) -> Option<&'static str> {
     SIGNATURES
         .iter()
-        .find(|(magic, _)| bytes.starts_with(magic))
-        .map(|(_, name)| *name)
+        .find(|(magic, _, _)| bytes.starts_with(magic))
+        .filter(|(_, _, of)| *of != Some(format))
+        .map(|(_, name, _)| *name)
 }
 
 impl Format {
@@ -100,12 +103,11 @@ impl Format {
     }
 }
 
-/// Decodes `bytes` in the given format. Raw records that begin with another format's
-/// signature are refused, naming it (`PointsError::Mislabelled`).
+/// Decodes `bytes` in the given format. Bytes that begin with another format's signature
+/// (a PLY sent as PCD, a PCD or a gzip stream sent as raw records) are refused, naming
+/// what they are (`PointsError::Mislabelled`).
 pub fn decode(bytes: &[u8], format: Format, limits: Limits) -> Result<PointCloud, PointsError> {
-    if matches!(format, Format::KittiBin | Format::BoreasBin)
-        && let Some(detected) = detect(bytes)
-    {
+    if let Some(detected) = detect_other(bytes, format) {
         return Err(PointsError::Mislabelled {
             declared: format.name(),
             detected,
@@ -240,6 +242,21 @@ mod tests {
                 );
                 assert!(err.to_string().contains(detected), "{err}");
             }
+        }
+        // A file of one signed format declared as another is named too.
+        let ply = format!("{:<64}", "ply\nformat binary_little_endian 1.0\n").into_bytes();
+        for format in [Format::Pcd, Format::Npy, Format::PointCloud2] {
+            let err = decode(&ply, format, Limits::default()).unwrap_err();
+            assert!(
+                matches!(
+                    err,
+                    PointsError::Mislabelled {
+                        detected: "PLY",
+                        ..
+                    }
+                ),
+                "{format:?}: {err}"
+            );
         }
         // Real records pass, whatever their first value.
         let bytes = kitti_bytes(&[1.25e-3, 2.0, -1.7, 0.3]);

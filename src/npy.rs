@@ -35,6 +35,12 @@ pub struct Array {
 
 /// Writes `data` with `shape` as a `.npy` file.
 pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
+    std::fs::write(path, encode(shape, data)).map_err(IoError::at(path))?;
+    Ok(())
+}
+
+/// `data` with `shape` as the bytes of a `.npy` file (little-endian float32, C order).
+pub fn encode(shape: &[usize], data: &[f32]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let tuple = if dims.len() == 1 {
         format!("{},", dims[0])
@@ -53,8 +59,7 @@ pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError>
     for v in data {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    std::fs::write(path, out).map_err(IoError::at(path))?;
-    Ok(())
+    out
 }
 
 /// Reads a float32 or float64 (`<f4`, `<f8`), C-order `.npy` file; values as f32.

@@ -202,6 +202,19 @@ fn encode(s: &str) -> String {
     form_urlencoded::byte_serialize(s.as_bytes()).collect()
 }
 
+/// A cloud's values, x y z intensity a point.
+fn xyzi(cloud: &itdnet::lidar::points::PointCloud) -> Vec<f32> {
+    cloud
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect()
+}
+
+/// One scan of the test places as rosbags serializes a PointCloud2 (one Python run).
+static POINTCLOUD2: std::sync::LazyLock<Vec<u8>> =
+    std::sync::LazyLock::new(|| common::pointcloud2_by_rosbags(&xyzi(&service::cloud(7)), 1));
+
 /// A body of `content_type` for `schema`.
 fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (String, Vec<u8>) {
     let scan = |c: &mut Choices| match c.below(4) {
@@ -244,9 +257,37 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
             }
             (content_type.into(), pcd.into_bytes())
         }
+        // A valid request's scan is in the format its content type names.
+        "application/x-npy" if !c.flawed => {
+            let values = xyzi(&service::cloud(c.below(50) as u64));
+            let npy = itdnet::npy::encode(&[values.len() / 4, 4], &values);
+            (content_type.into(), npy)
+        }
+        "application/x-ply" if !c.flawed => {
+            let cloud = service::cloud(c.below(50) as u64);
+            let mut ply = format!(
+                "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\n\
+                 property float y\nproperty float z\nproperty float intensity\nend_header\n",
+                cloud.points.len()
+            )
+            .into_bytes();
+            ply.extend(xyzi(&cloud).iter().flat_map(|v| v.to_le_bytes()));
+            (content_type.into(), ply)
+        }
+        "application/x-ros2-pointcloud2" if !c.flawed => (content_type.into(), POINTCLOUD2.clone()),
         "multipart/form-data" => {
-            let manifest = value(spec, &schema["properties"]["manifest"], c, 0);
-            let n = c.below(4);
+            let mut manifest = value(spec, &schema["properties"]["manifest"], c, 0);
+            // A valid batch has a part per manifest entry, each in the format its entry
+            // names (the parts are KITTI records); a flawed one any number of any.
+            let n = match (&mut manifest, c.flawed) {
+                (Value::Array(entries), false) => {
+                    for entry in entries.iter_mut().filter_map(Value::as_object_mut) {
+                        entry.insert("format".into(), json!("kitti"));
+                    }
+                    entries.len()
+                }
+                _ => c.below(4),
+            };
             let scans: Vec<Vec<u8>> = (0..n).map(|_| scan(c)).collect();
             multipart(&manifest, &scans)
         }

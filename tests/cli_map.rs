@@ -3,27 +3,20 @@
 
 mod common;
 
-use std::process::Command;
-
-fn run(command: &mut Command) -> String {
-    let output = command.output().unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(output.status.success(), "{stderr}");
-    String::from_utf8(output.stdout).unwrap()
-}
-
 #[test]
 fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
     let build = || {
-        let out = run(common::itdnet()
-            .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
-            .arg("--dataset")
-            .arg(dir.path())
-            .arg("--out")
-            .arg(&maps));
+        let out = common::run_ok(
+            common::itdnet()
+                .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
+                .arg("--dataset")
+                .arg(dir.path())
+                .arg("--out")
+                .arg(&maps),
+        );
         serde_json::from_str::<serde_json::Value>(&out).unwrap()
     };
     let first = build();
@@ -42,12 +35,14 @@ fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
         let scan = dir
             .path()
             .join(format!("sequences/00/velodyne/{frame:06}.bin"));
-        let out = run(common::itdnet()
-            .arg("query")
-            .arg("--map")
-            .arg(&maps)
-            .arg(&scan)
-            .args(["--k", "2"]));
+        let out = common::run_ok(
+            common::itdnet()
+                .arg("query")
+                .arg("--map")
+                .arg(&maps)
+                .arg(&scan)
+                .args(["--k", "2"]),
+        );
         let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
         assert_eq!(answer["map"], "00");
         assert_eq!(answer["descriptor"], "scancontext");
@@ -71,19 +66,23 @@ fn query_with_a_threshold_below_the_distance_is_not_a_match() {
     common::tiny_kitti(dir.path());
     std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
     let maps = dir.path().join("maps");
-    run(common::itdnet()
-        .args(["map", "build", "--seq", "00", "--name", "only-0"])
-        .arg("--dataset")
-        .arg(dir.path())
-        .arg("--out")
-        .arg(&maps));
+    common::run_ok(
+        common::itdnet()
+            .args(["map", "build", "--seq", "00", "--name", "only-0"])
+            .arg("--dataset")
+            .arg(dir.path())
+            .arg("--out")
+            .arg(&maps),
+    );
     let other = common::shared().join("data/kitti/sequences/00/velodyne/000005.bin");
-    let out = run(common::itdnet()
-        .arg("query")
-        .arg("--map")
-        .arg(&maps)
-        .arg(&other)
-        .args(["--threshold", "0.0001"]));
+    let out = common::run_ok(
+        common::itdnet()
+            .arg("query")
+            .arg("--map")
+            .arg(&maps)
+            .arg(&other)
+            .args(["--threshold", "0.0001"]),
+    );
     let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(answer["match"], false);
     assert_eq!(answer["places"][0]["frame_id"], "00/000000");

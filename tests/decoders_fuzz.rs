@@ -20,8 +20,18 @@ const FORMATS: [Format; 6] = [
 
 /// A valid PointCloud2 of 3 rows of 4 points, as rosbags serializes it.
 static POINTCLOUD2: LazyLock<Vec<u8>> = LazyLock::new(|| {
-    let values: Vec<f32> = (0..48).map(|v| v as f32 * 0.5).collect();
-    common::pointcloud2_by_rosbags(&values, 3)
+    let points = (0..12)
+        .map(|i| {
+            let v = i as f32 * 2.0;
+            Point {
+                x: v,
+                y: v + 0.5,
+                z: v + 1.0,
+                intensity: v + 1.5,
+            }
+        })
+        .collect();
+    common::pointcloud2_by_rosbags(&PointCloud::new(points), 3)
 });
 
 fn small_limits() -> Limits {

@@ -142,18 +142,18 @@ fn a_numpy_array_that_is_not_n_by_4_is_refused_saying_its_shape() {
     assert!(err.to_string().contains("3 columns"), "{err}");
 }
 
+/// The real scan `00/000000.bin` as rosbags serializes a PointCloud2 of it; its path.
+fn rosbags_scan(dir: &Path) -> PathBuf {
+    let path = dir.join("scan.cdr");
+    std::fs::write(&path, common::pointcloud2_by_rosbags(&first_real_scan(), 1)).unwrap();
+    path
+}
+
 #[test]
 fn rosbags_writes_a_pointcloud2_that_reads_as_the_scan_it_holds_and_not_as_raw_records() {
     let dir = tempfile::tempdir().unwrap();
-    let kitti = first_real_scan();
-    let values: Vec<f32> = kitti
-        .points
-        .iter()
-        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
-        .collect();
-    let path = dir.path().join("scan.cdr");
-    std::fs::write(&path, common::pointcloud2_by_rosbags(&values, 1)).unwrap();
-    assert_eq!(read_by_name(&path), kitti);
+    let path = rosbags_scan(dir.path());
+    assert_eq!(read_by_name(&path), first_real_scan());
     let err = points::read(&path, Format::KittiBin, Limits::default()).unwrap_err();
     assert!(err.to_string().contains("PointCloud2"), "{err}");
 }
@@ -162,14 +162,6 @@ fn rosbags_writes_a_pointcloud2_that_reads_as_the_scan_it_holds_and_not_as_raw_r
 fn files_the_libraries_wrote_are_answered_by_the_cli_and_the_service_and_refused_as_raw_records() {
     use common::service::{Request, Server, create_key};
     let dir = tempfile::tempdir().unwrap();
-    let kitti = first_real_scan();
-    let values: Vec<f32> = kitti
-        .points
-        .iter()
-        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
-        .collect();
-    let cdr = dir.path().join("scan.cdr");
-    std::fs::write(&cdr, common::pointcloud2_by_rosbags(&values, 1)).unwrap();
     let pcd = "from pypcd4 import PointCloud, Encoding\n\
         PointCloud.from_xyzi_points(a).save(sys.argv[2], encoding=Encoding.BINARY_COMPRESSED)";
     let ply = "from plyfile import PlyData, PlyElement\n\
@@ -193,40 +185,34 @@ fn files_the_libraries_wrote_are_answered_by_the_cli_and_the_service_and_refused
             "application/x-npy",
             "NumPy",
         ),
-        (cdr, "application/x-ros2-pointcloud2", "PointCloud2"),
+        (
+            rosbags_scan(dir.path()),
+            "application/x-ros2-pointcloud2",
+            "PointCloud2",
+        ),
     ];
 
     // The CLI: a map of the tiny KITTI folder, queried with each file.
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
-    let built = common::itdnet()
-        .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
-        .arg("--dataset")
-        .arg(dir.path())
-        .arg("--out")
-        .arg(&maps)
-        .output()
-        .unwrap();
-    assert!(
-        built.status.success(),
-        "{}",
-        String::from_utf8_lossy(&built.stderr)
+    common::run_ok(
+        common::itdnet()
+            .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
+            .arg("--dataset")
+            .arg(dir.path())
+            .arg("--out")
+            .arg(&maps),
     );
     for (file, _, _) in &files {
-        let out = common::itdnet()
-            .arg("query")
-            .arg("--map")
-            .arg(&maps)
-            .arg(file)
-            .args(["--k", "1"])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = common::run_ok(
+            common::itdnet()
+                .arg("query")
+                .arg("--map")
+                .arg(&maps)
+                .arg(file)
+                .args(["--k", "1"]),
         );
-        let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
         assert_eq!(
             (
                 answer["places"][0]["frame_id"].clone(),

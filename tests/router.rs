@@ -251,11 +251,7 @@ async fn maps_crud_uploads_and_scancontext_queries() {
     assert_eq!(r.json()["places"][0]["frame_id"], "f3", "{}", r.json());
     // And a NumPy array of it (N x 4 float32).
     let npy = dir.path().join("f4.npy");
-    let values: Vec<f32> = common::service::cloud(4)
-        .points
-        .iter()
-        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
-        .collect();
+    let values = common::xyzi(&common::service::cloud(4));
     itdnet::npy::write(&npy, &[values.len() / 4, 4], &values).unwrap();
     let npy = std::fs::read(&npy).unwrap();
     let r = app
@@ -280,12 +276,7 @@ async fn maps_crud_uploads_and_scancontext_queries() {
         .await;
     assert_eq!(r.json()["places"][0]["frame_id"], "f5", "{}", r.json());
     // And a ROS 2 PointCloud2 of it as rosbags serializes one: 4 rows of 20-byte points.
-    let values: Vec<f32> = common::service::cloud(2)
-        .points
-        .iter()
-        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
-        .collect();
-    let cdr = common::pointcloud2_by_rosbags(&values, 4);
+    let cdr = common::pointcloud2_by_rosbags(&common::service::cloud(2), 4);
     let r = app
         .post(
             "/v1/maps/town/query?k=1",

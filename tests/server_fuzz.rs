@@ -202,18 +202,9 @@ fn encode(s: &str) -> String {
     form_urlencoded::byte_serialize(s.as_bytes()).collect()
 }
 
-/// A cloud's values, x y z intensity a point.
-fn xyzi(cloud: &itdnet::lidar::points::PointCloud) -> Vec<f32> {
-    cloud
-        .points
-        .iter()
-        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
-        .collect()
-}
-
 /// One scan of the test places as rosbags serializes a PointCloud2 (one Python run).
 static POINTCLOUD2: std::sync::LazyLock<Vec<u8>> =
-    std::sync::LazyLock::new(|| common::pointcloud2_by_rosbags(&xyzi(&service::cloud(7)), 1));
+    std::sync::LazyLock::new(|| common::pointcloud2_by_rosbags(&service::cloud(7), 1));
 
 /// A body of `content_type` for `schema`.
 fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (String, Vec<u8>) {
@@ -259,7 +250,7 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
         }
         // A valid request's scan is in the format its content type names.
         "application/x-npy" if !c.flawed => {
-            let values = xyzi(&service::cloud(c.below(50) as u64));
+            let values = common::xyzi(&service::cloud(c.below(50) as u64));
             let npy = itdnet::npy::encode(&[values.len() / 4, 4], &values);
             (content_type.into(), npy)
         }
@@ -271,7 +262,7 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
                 cloud.points.len()
             )
             .into_bytes();
-            ply.extend(xyzi(&cloud).iter().flat_map(|v| v.to_le_bytes()));
+            ply.extend(common::xyzi(&cloud).iter().flat_map(|v| v.to_le_bytes()));
             (content_type.into(), ply)
         }
         "application/x-ros2-pointcloud2" if !c.flawed => (content_type.into(), POINTCLOUD2.clone()),

@@ -72,6 +72,23 @@ pub struct Target {
 }
 
 impl Target {
+    /// Map `map` of `spec` as the target of scans of which a request says `stated`, if its
+    /// descriptor is one the server knows.
+    pub fn new(map: &str, spec: MapSpec, stated: Stated) -> Result<Self, String> {
+        let kind = Kind::from_name(&spec.descriptor).map_err(|_| {
+            format!(
+                "the map's descriptor '{}' is not served here",
+                spec.descriptor
+            )
+        })?;
+        Ok(Self {
+            map: map.to_owned(),
+            kind,
+            spec,
+            stated,
+        })
+    }
+
     /// The projection that makes the map's scans into the images of `graphs`.
     fn projection(&self, graphs: &dyn Graphs) -> Projection {
         self.spec.source.projection(graphs.projection())

@@ -177,20 +177,10 @@ async fn spec(core: &Core, id: &str) -> Result<MapSpec, ApiError> {
 /// serves its descriptor with the graphs that described the map (409 when other graphs
 /// did).
 async fn target(core: &Core, id: &str, stated: Stated) -> Result<Target, ApiError> {
-    let spec = spec(core, id).await?;
-    let kind = Kind::from_name(&spec.descriptor).map_err(|_| {
-        ApiError::unprocessable(format!(
-            "the map's descriptor '{}' is not served here",
-            spec.descriptor
-        ))
-    })?;
-    spec.check_graphs(id, kind.graphs_sha256(core.manifest()))?;
-    Ok(Target {
-        map: id.to_owned(),
-        kind,
-        spec,
-        stated,
-    })
+    let target = Target::new(id, spec(core, id).await?, stated).map_err(ApiError::unprocessable)?;
+    let served = target.kind.graphs_sha256(core.manifest());
+    target.spec.check_graphs(id, served)?;
+    Ok(target)
 }
 
 /// What a request's `sensor` and `intensity_scale` say of its scans.

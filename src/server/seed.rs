@@ -109,17 +109,6 @@ async fn ensure(
         .await
         .map_err(|e| ServeError::Seed(e.to_string()))?
         .map_err(ServeError::from)?;
-    let kind = Kind::from_name(&held.descriptor).map_err(|_| {
-        ServeError::Seed(format!(
-            "the map's descriptor '{}' is not served here",
-            held.descriptor
-        ))
-    })?;
-    let target = Target {
-        map: name.to_owned(),
-        kind,
-        spec: held,
-        stated: Stated::default(),
-    };
+    let target = Target::new(name, held, Stated::default()).map_err(ServeError::Seed)?;
     Ok((target, count))
 }

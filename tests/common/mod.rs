@@ -109,14 +109,30 @@ pub fn with_fusion_threshold(models: &std::path::Path, threshold: f64) -> tempfi
     copy
 }
 
-/// `values` (rows of x, y, z, intensity) as rosbags serializes a `sensor_msgs/msg/PointCloud2`
-/// of them, in CDR as a ROS 2 bag stores it: 20-byte points of x, y, z float32, a ring
-/// uint16 and the intensity float32 at byte 16, in `rows` rows.
-pub fn pointcloud2_by_rosbags(values: &[f32], rows: usize) -> Vec<u8> {
+/// A cloud's values, x y z intensity a point.
+pub fn xyzi(cloud: &itdnet::lidar::points::PointCloud) -> Vec<f32> {
+    cloud
+        .points
+        .iter()
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect()
+}
+
+/// A command's standard output; its standard error when it fails.
+pub fn run_ok(command: &mut std::process::Command) -> String {
+    let output = command.output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    String::from_utf8(output.stdout).unwrap()
+}
+
+/// `cloud` as rosbags serializes a `sensor_msgs/msg/PointCloud2` of it, in CDR as a ROS 2
+/// bag stores it: 20-byte points of x, y, z float32, a ring uint16 and the intensity
+/// float32 at byte 16, in `rows` rows.
+pub fn pointcloud2_by_rosbags(cloud: &itdnet::lidar::points::PointCloud, rows: usize) -> Vec<u8> {
     let dir = tempfile::tempdir().unwrap();
-    let (input, output) = (dir.path().join("points.f32"), dir.path().join("cloud.cdr"));
-    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    std::fs::write(&input, bytes).unwrap();
+    let (input, output) = (dir.path().join("points.bin"), dir.path().join("cloud.cdr"));
+    std::fs::write(&input, itdnet::lidar::points::encode_kitti(cloud)).unwrap();
     let script = "import sys, numpy as np\n\
         from rosbags.typesys import Stores, get_typestore\n\
         t = get_typestore(Stores.ROS2_HUMBLE)\n\

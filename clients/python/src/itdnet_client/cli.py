@@ -37,6 +37,11 @@ def add_map_options(c: argparse.ArgumentParser) -> None:
     add_source_options(c, "a new map's", "hdl64's")
 
 
+def map_options(args: argparse.Namespace) -> dict:
+    """What `add_map_options` read, as `Client.create_map`'s keywords."""
+    return {k: getattr(args, k) for k in MAP_OPTIONS}
+
+
 def add_source_options(c: argparse.ArgumentParser, whose: str, default: str) -> None:
     sensors = ["hdl64", "os1-64", "vls128"]
     c.add_argument("--sensor", choices=sensors, help=f"{whose} sensor ({default} by default)")
@@ -95,7 +100,7 @@ def run(args: argparse.Namespace) -> object:
     if args.command == "maps":
         return client.maps()
     if args.command == "create-map":
-        return client.create_map(args.map, **{k: getattr(args, k) for k in MAP_OPTIONS})
+        return client.create_map(args.map, **map_options(args))
     if args.command == "delete-map":
         client.delete_map(args.map)
         return {"deleted": args.map}
@@ -107,7 +112,7 @@ def run(args: argparse.Namespace) -> object:
         scans = read_sequence(args.source)
     else:
         scans = Bag(args.source, args.points_topic, args.poses_topic, mounting(args.lidar_in_body))
-    created = ensure_map(client, args.map, {k: getattr(args, k) for k in MAP_OPTIONS})
+    created = ensure_map(client, args.map, map_options(args))
     state = args.state or Path(f".itdnet-push-{args.map}.txt")
     report = push(client, args.map, scans, len(scans), state, args.batch, fresh=created)
     return {"map": args.map, "created": created} | vars(report)

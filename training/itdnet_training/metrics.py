@@ -243,3 +243,16 @@ def fss(restored: np.ndarray, clean: np.ndarray) -> float:
     r = np.asarray(restored, dtype=np.float64)
     c = np.asarray(clean, dtype=np.float64)
     return float(np.mean((r * c).sum(1) / (np.linalg.norm(r, axis=1) * np.linalg.norm(c, axis=1))))
+
+
+def to_clean(
+    queries: np.ndarray, clean: np.ndarray, query_grids: np.ndarray | None, clean_grids: np.ndarray | None
+) -> float:
+    """Median over scans of the distance a map ranks by between each query's description and
+    its clean scan's (row i with row i): the grids' at their best shift where there are
+    grids, else the descriptors' Euclidean distance."""
+    if query_grids is not None and clean_grids is not None:
+        q, c = torch.from_numpy(query_grids), torch.from_numpy(clean_grids)
+        s = torch.stack([shift_similarity(q[i : i + 1], c[i : i + 1])[0, 0] for i in range(len(q))])
+        return float(np.median(np.sqrt(np.maximum(2.0 - 2.0 * s.double().numpy(), 0.0))))
+    return float(np.median(np.linalg.norm(np.asarray(queries) - np.asarray(clean), axis=1)))

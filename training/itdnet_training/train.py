@@ -1,4 +1,4 @@
-"""Training ITDNet in three modes, one straight loop (in the manner of nanoGPT).
+"""Training ITDNet in four modes, one straight loop (in the manner of nanoGPT).
 
     python -m itdnet_training.train --clean=DIR --degraded=DIR [--key=value ...]
     torchrun --standalone --nproc_per_node=2 -m itdnet_training.train ...       one machine, DDP
@@ -18,6 +18,12 @@ Modes (epochs count from 0):
 - union: the paper's Algorithm 1: even epochs train the LDR on L_REC + lambda L_LTD with the
   LPR frozen, odd epochs the LPR on restored queries (the frozen LDR's output) against clean
   scans.
+- restore: every epoch trains the LDR (on L_REC + task_weight x L_LTD, or as a removal LDR,
+  `ldr_removal`, on which returns are weather) for the trained LPR of an export, frozen:
+  `graphs_from` reads both networks' weights from its graphs by name, which the shipped `bev`
+  graphs hold for every weight (an export that stored identical weights once is refused,
+  naming them). The LPR, and so every map it described, is unchanged; validation adds the
+  map's distance from each restored scan, and from each scan as it came, to its clean scan.
 
 Every epoch ends with a validation on `val_sequence` (R@1, R@5, R@1%, F1max; SSIM and FSS
 when there is an LDR) written to `out/metrics.csv`, `out/history.json` and `out/curves.png`, and a checkpoint
@@ -41,9 +47,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnx
 import torch
+from onnx import numpy_helper
 from torch import distributed as dist
 from torch import nn
+from torch.nn import functional as F
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
@@ -69,7 +78,7 @@ CHOICES = {
     "preset": PRESETS,
     "lpr_model": LPR_MODELS,
     "ablate": ABLATIONS,
-    "mode": ("direct", "separate", "union"),
+    "mode": ("direct", "separate", "union", "restore"),
     "lpr_loss": ("ms", "triplet"),
     "ltd": ("kl", "l2"),
     "precision": ("auto", "fp32", "bf16"),
@@ -78,7 +87,11 @@ CHOICES = {
 # What a resumed run takes from its checkpoint: the networks' architecture, the images
 # they take, and which module each epoch trains.
 RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
-RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid")
+RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid", "ldr_removal")
+
+# A return farther than this from the clean scan's at its pixel (or where the clean scan has
+# none) is the weather's: what a removal LDR learns to drop.
+WEATHER_M = 1.0
 
 
 class ConfigError(ValueError):
@@ -126,8 +139,10 @@ class TrainConfig:
     bev_phase: bool = False  # the rings' cross-spectrum, keeping their relative phase (False = the preset's)
     bev_grid: int = 0  # features per sector of the grid compared over shifts (0 = the preset's)
     ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
+    graphs_from: str = ""  # an export folder (manifest.json and graphs): its weights start both networks
+    ldr_removal: bool = False  # the LDR drops the returns it takes for weather, keeping the rest as measured
     # optimisation
-    mode: str = "union"  # direct | separate | union
+    mode: str = "union"  # direct | separate | union | restore
     epochs: int = 20
     steps: int = 200  # steps per epoch
     batch: int = 16  # places x 3 views (LPR epochs) or crop pairs (LDR epochs) per step and process
@@ -202,9 +217,11 @@ def epoch_kind(mode: str, epoch: int, ldr_given: bool = False) -> str:
     """Which module an epoch trains: "ldr" or "lpr" (always the LPR when the LDR is given)."""
     if mode == "direct" or (mode == "separate" and ldr_given):
         return "lpr"
+    if mode == "restore":
+        return "ldr"
     if mode in ("separate", "union"):
         return "ldr" if epoch % 2 == 0 else "lpr"
-    raise ConfigError(f"unknown mode '{mode}': known modes are direct, separate, union")
+    raise ConfigError(f"unknown mode '{mode}': known modes are {', '.join(CHOICES['mode'])}")
 
 
 def tensor(arrays: list[np.ndarray], device: str) -> torch.Tensor:
@@ -273,9 +290,17 @@ def nearest_frames(lpr, places: Places, config: TrainConfig, count: int = 10) ->
     return result
 
 
+def weather_returns(degraded: torch.Tensor, clean: torch.Tensor, r_max: float) -> torch.Tensor:
+    """(B, 1, H, W): the degraded images' returns that are not the clean scene's (`WEATHER_M`)."""
+    valid = degraded[:, :1] > 0
+    moved = (degraded[:, :1] - clean[:, :1]).abs() * r_max > WEATHER_M
+    return valid & ((clean[:, :1] <= 0) | moved)
+
+
 def ldr_step(ldr, lpr, splits: list[Split], config: TrainConfig, weight: float, rng) -> torch.Tensor:
     """L_REC (+ weight x L_LTD through the frozen `lpr` in union) of one batch of crops; a
-    `clean_share` of them restore a clean scan, which must come out as it went in."""
+    `clean_share` of them restore a clean scan, which must come out as it went in. A removal
+    LDR learns instead which returns are weather: binary cross-entropy over the returns."""
     rows = config.crop_rows or splits[0].projection.height
     pairs = []
     for _ in range(config.batch):
@@ -284,9 +309,14 @@ def ldr_step(ldr, lpr, splits: list[Split], config: TrainConfig, weight: float, 
         source = split.image(i, rng.random() >= config.clean_share)
         pairs.append(crop_pair(source, split.image(i, False), rows, config.crop_columns, rng))
     degraded, clean = (tensor(list(images), config.device) for images in zip(*pairs, strict=True))
+    if config.ldr_removal:
+        valid = degraded[:, :1] > 0
+        weather = weather_returns(degraded, clean, splits[0].projection.r_max)
+        logits = ldr(degraded, logits=True).float()
+        return F.binary_cross_entropy_with_logits(logits[valid], weather[valid].float())
     restored = ldr(degraded)
     loss = losses.reconstruction_loss(restored, clean)
-    if config.mode == "union":
+    if config.mode in ("union", "restore"):
         loss = loss + weight * losses.task_loss(lpr, restored, clean, config.ltd, config.temperature)
     return loss
 
@@ -318,9 +348,8 @@ def evaluate(ldr, lpr, split: Split, config: TrainConfig) -> dict:
     """Place recognition of the degraded (or restored) scans against the clean ones, the
     paper's protocol; SSIM and FSS of the restorations."""
     clean = [split.image(i, False) for i in range(len(split))]
-    queries = [split.image(i, True) for i in range(len(split))]
-    if ldr is not None:
-        queries = apply(ldr, queries, config.device)
+    degraded = [split.image(i, True) for i in range(len(split))]
+    queries = apply(ldr, degraded, config.device) if ldr is not None else degraded
     database, database_grids = describe(lpr, clean, config.device)
     described, query_grids = describe(lpr, queries, config.device)
     eligible, truth = metrics.protocol(
@@ -333,6 +362,17 @@ def evaluate(ldr, lpr, split: Split, config: TrainConfig) -> dict:
     if ldr is not None:
         result["ssim"] = metrics.ssim(np.stack(queries), np.stack(clean))
         result["fss"] = metrics.fss(described, database)
+        # Whether restoring brings a scan nearer its clean self than it came (the map's distance).
+        as_sent, as_sent_grids = describe(lpr, degraded, config.device)
+        result["to_clean_restored"] = metrics.to_clean(described, database, query_grids, database_grids)
+        result["to_clean_as_sent"] = metrics.to_clean(as_sent, database, as_sent_grids, database_grids)
+        if ldr.config.removal:
+            degraded_t, clean_t, restored_t = (tensor(x, "cpu") for x in (degraded, clean, queries))
+            weather = weather_returns(degraded_t, clean_t, split.projection.r_max)
+            came = degraded_t[:, :1] > 0
+            removed = came & (restored_t[:, :1] <= 0)
+            result["removed_weather"] = float((removed & weather).sum() / weather.sum().clamp(min=1))
+            result["removed_scene"] = float((removed & ~weather).sum() / (came & ~weather).sum().clamp(min=1))
     return result
 
 
@@ -389,6 +429,35 @@ def build_lpr(config: TrainConfig, args: dict) -> nn.Module:
     return model(model_config(**args))
 
 
+def load_graphs(folder: str | Path) -> tuple[dict, dict]:
+    """An export's network configurations ({"ldr": ..., "lpr": ...}, from its manifest) and
+    the weights in its graphs ({"ldr": state, "lpr": state}) under the names the exporter
+    gives them, the networks' own (the LPR's under "lpr."): an export that stores every weight
+    by name, as the shipped graphs do, can be trained further without its checkpoint."""
+    folder = Path(folder)
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        configs, graphs = manifest["config"], manifest["graphs"]
+    except (OSError, ValueError, KeyError) as e:
+        raise ConfigError(f"--graphs_from={folder}: not an export with its networks' config ({e})") from None
+    states = {}
+    for name, prefix in (("ldr", ""), ("lpr", "lpr.")):
+        graph = onnx.load(folder / graphs[name]["file"]).graph
+        states[name] = {
+            i.name.removeprefix(prefix): torch.from_numpy(numpy_helper.to_array(i).copy())
+            for i in graph.initializer
+        }
+    return configs, states
+
+
+def load_weights(module: nn.Module, weights: dict, origin: str) -> None:
+    """`module`'s parameters and buffers from `weights`, which may hold other tensors too."""
+    missing = [k for k in module.state_dict() if k not in weights]
+    if missing:
+        raise ConfigError(f"{origin}: no weights for {', '.join(missing[:5])}")
+    module.load_state_dict({k: weights[k] for k in module.state_dict()})
+
+
 def load_checkpoint(path: str | Path) -> tuple[LDR | None, nn.Module, TrainConfig]:
     """The trained models of a checkpoint (no LDR from a direct run) and its config."""
     checkpoint = torch.load(path, map_location="cpu")
@@ -426,6 +495,9 @@ def run(config: TrainConfig) -> list[dict]:
                     f"with {key}={checkpoint['config'][key]} (resume it without --{key})"
                 )
     given = None
+    graphs = load_graphs(config.graphs_from) if config.graphs_from and not checkpoint else None
+    if config.mode == "restore" and not (graphs or checkpoint):
+        raise ConfigError("--mode=restore fine-tunes the LDR for a trained LPR: give --graphs_from=EXPORT")
     if config.ldr_from:
         if config.mode != "separate":
             raise ConfigError(f"--ldr_from pairs a trained LDR in separate mode, not in {config.mode}")
@@ -464,6 +536,9 @@ def run(config: TrainConfig) -> list[dict]:
             else ablated(config, "ldr", PRESETS[config.preset].ldr)
         )
         lpr_args = dataclasses.asdict(lpr_config_of(config, projection))
+        if graphs:
+            ldr_config, lpr_args = LDRConfig(**graphs[0]["ldr"]), graphs[0]["lpr"]
+        ldr_config = dataclasses.replace(ldr_config, removal=config.ldr_removal)
     uses_ldr = config.mode != "direct"
     # The LDR first: the order of initialisation is the seed's contract (tests rebuild it).
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None
@@ -471,6 +546,11 @@ def run(config: TrainConfig) -> list[dict]:
     ldr_given = given is not None
     if ldr_given and not checkpoint:
         ldr.load_state_dict(given["ldr"])
+    if graphs:
+        load_weights(lpr, graphs[1]["lpr"], f"--graphs_from={config.graphs_from}")
+        # A removal LDR where the graphs hold a restoring one starts anew.
+        if ldr is not None and ldr_config == LDRConfig(**graphs[0]["ldr"]):
+            load_weights(ldr, graphs[1]["ldr"], f"--graphs_from={config.graphs_from}")
     lpr_config = lpr.config
     ldr_optimiser = (
         torch.optim.AdamW(ldr.parameters(), config.lr_ldr, weight_decay=config.weight_decay) if ldr else None
@@ -497,11 +577,15 @@ def run(config: TrainConfig) -> list[dict]:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
 
-    def trial_step(bf16: bool) -> None:  # one LPR step's forward and backward, for timing
+    def trial_step(bf16: bool) -> None:  # one LPR step's forward and backward (LDR's in restore), for timing
+        kind, trial_rng = ("ldr" if config.mode == "restore" else "lpr"), np.random.default_rng(config.seed)
         with torch.autocast(config.device.split(":")[0], dtype=torch.bfloat16, enabled=bf16):
-            loss = lpr_step(lpr, ldr, places, config, np.random.default_rng(config.seed))
+            if kind == "lpr":
+                loss = lpr_step(lpr, ldr, places, config, trial_rng)
+            else:
+                loss = ldr_step(ldr, losses.freeze(lpr), splits, config, config.task_weight, trial_rng)
         loss.backward()
-        lpr.zero_grad(set_to_none=True)
+        trained[kind].zero_grad(set_to_none=True)
 
     chosen, why = precision.choose(config.precision, config.device, trial_step)
     if master:
@@ -519,6 +603,8 @@ def run(config: TrainConfig) -> list[dict]:
             places.remember_neighbours(nearest_frames(lpr, places, config))
             lpr.train()
         weight = losses.task_weight(epoch, config.warmup_epochs, config.warmup_weight, config.task_weight)
+        if config.mode == "restore":
+            weight = config.task_weight  # the LPR is trained already: no warm-up for its targets
         started, total_loss = time.time(), 0.0
         bar = tqdm(range(config.steps), desc=f"epoch {epoch} {kind}", disable=not master, mininterval=5)
         for _ in bar:

@@ -121,3 +121,17 @@ def test_threshold_at_precision_is_the_farthest_distance_where_accepted_matches_
     assert threshold_at_precision(distances, ~correct & False, 0.95) is None
     # Ties are accepted together: a threshold never splits equal distances.
     assert threshold_at_precision(np.array([0.1, 0.1]), np.array([True, False]), 0.95) is None
+
+
+def test_distance_to_clean_is_the_grids_at_their_best_shift_or_else_the_descriptors():
+    from itdnet_training.metrics import to_clean
+
+    rng = np.random.default_rng(0)
+    grids = rng.normal(size=(3, 2, 8)).astype(np.float32)
+    grids /= np.linalg.norm(grids.reshape(3, -1), axis=1)[:, None, None]
+    turned = np.roll(grids, 3, axis=-1)  # the same places, the sensor turned
+    assert to_clean(None, None, turned, grids) == pytest.approx(0.0, abs=1e-3)
+    other = np.roll(grids, 1, axis=0)
+    assert to_clean(None, None, other, grids) > 0.5
+    descriptors = np.eye(3, dtype=np.float32)
+    assert to_clean(descriptors, np.roll(descriptors, 1, axis=0), None, None) == pytest.approx(math.sqrt(2))

@@ -262,3 +262,25 @@ def test_cross_spectrum_tells_apart_rings_turned_against_each_other():
     assert not torch.allclose(cross_spectrum(turned, 8), cross_spectrum(rings, 8), atol=1e-3)
     whole = torch.roll(rings, 11, dims=-1)
     assert torch.allclose(cross_spectrum(whole, 8), cross_spectrum(rings, 8), atol=1e-5)
+
+
+def test_a_removal_ldr_drops_the_returns_it_takes_for_weather_and_keeps_the_rest_as_measured():
+    from itdnet_training.models import PRESETS
+
+    torch.manual_seed(0)
+    ldr = LDR(dataclasses.replace(PRESETS["tiny"].ldr, removal=True)).eval()
+    image = torch.rand(2, 2, 16, 64)
+    image[:, :, :, :8] = -1.0  # empty pixels
+    last = ldr.head[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(-1.0)  # nothing is weather: the scan as it came, bit for bit
+        assert torch.equal(ldr(image), image)
+        last.weight[0, 0] = 1e3  # weather where the first feature is positive
+        logits = ldr(image, logits=True)
+        restored = ldr(image)
+    weather = (logits > 0).expand_as(image)
+    assert 0 < weather.float().mean() < 1
+    assert (restored[weather] == -1.0).all() and torch.equal(restored[~weather], image[~weather])
+    with pytest.raises(ValueError, match="only a removal LDR"):
+        LDR(PRESETS["tiny"].ldr)(image, logits=True)

@@ -36,6 +36,7 @@ from itdnet_training.train import (
 )
 
 TRAINING = Path(__file__).resolve().parents[1]
+SHIPPED = TRAINING.parent / "onnx"
 
 
 def tiny_config(tiny_kitti, out, **changes) -> TrainConfig:
@@ -287,3 +288,54 @@ def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_tho
     assert [r["trained"] for r in history] == ["lpr", "lpr"] and "ssim" not in history[-1]
     resumed = torch.load(tmp_path / "ckpt.pt")
     assert resumed["ldr"] is None and resumed["config"]["preset"] == "tiny" and resumed["steps"]["lpr"] == 2
+
+
+def test_the_shipped_graphs_load_back_into_networks_that_compute_what_they_compute():
+    from itdnet_training.export import INPUT, session
+    from itdnet_training.models import LDRConfig, LPRConfig
+    from itdnet_training.train import load_graphs, load_weights
+
+    configs, weights = load_graphs(SHIPPED)
+    ldr, lpr = LDR(LDRConfig(**configs["ldr"])).eval(), LPR(LPRConfig(**configs["lpr"])).eval()
+    load_weights(ldr, weights["ldr"], "onnx")
+    load_weights(lpr, weights["lpr"], "onnx")
+    image = torch.rand(1, 2, 64, 256, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    with torch.no_grad():
+        restored = ldr(image)
+        descriptor, grid = lpr(image, grid=True)
+    served = session(SHIPPED / "lpr.onnx").run(None, {INPUT: image.numpy()})[0]
+    assert (
+        np.abs(session(SHIPPED / "ldr.onnx").run(None, {INPUT: image.numpy()})[0] - restored.numpy()).max()
+        < 1e-4
+    )
+    assert np.abs(served - torch.cat([descriptor, grid.flatten(1)], 1).numpy()).max() < 1e-4
+    with pytest.raises(ConfigError, match="no weights for head.weight"):
+        load_weights(ldr, {k: v for k, v in weights["ldr"].items() if k != "head.weight"}, "onnx")
+
+
+def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as_it_was(tmp_path, tiny_kitti):
+    from itdnet_training.train import load_graphs
+
+    config = tiny_config(
+        tiny_kitti, tmp_path, mode="restore", rows=64, columns=256, crop_columns=256, epochs=1, steps=1
+    )
+    config = dataclasses.replace(config, preset="bev", ldr_removal=True)
+    with pytest.raises(ConfigError, match="give --graphs_from"):
+        run(config)
+    history = run(dataclasses.replace(config, graphs_from=str(SHIPPED)))
+    assert [r["trained"] for r in history] == ["ldr"]
+    assert {"to_clean_restored", "to_clean_as_sent", "removed_weather", "removed_scene"} <= set(history[0])
+    saved = torch.load(tmp_path / "ckpt.pt")
+    assert saved["model_args"]["ldr"]["removal"] is True
+    _, weights = load_graphs(SHIPPED)
+    assert all(torch.equal(v, weights["lpr"][k]) for k, v in saved["lpr"].items())
+
+
+def test_weather_returns_are_those_the_clean_scene_does_not_hold_within_a_metre():
+    from itdnet_training.train import weather_returns
+
+    # Ranges / 80 m: a return 0.5 m off, one 4 m off, one where the clean scan has none, an empty pixel.
+    degraded = torch.tensor([[10.5, 14.0, 6.0, -80.0]]) / 80.0
+    clean = torch.tensor([[10.0, 10.0, -80.0, 12.0]]) / 80.0
+    as_images = [torch.stack([x, x]).reshape(1, 2, 1, 4) for x in (degraded, clean)]
+    assert weather_returns(*as_images, r_max=80.0).flatten().tolist() == [False, True, True, False]

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ..projection import EMPTY
 from .dft import RealDFT2
 
 LEVELS = 4
@@ -39,6 +40,10 @@ class LDRConfig:
     # Ablation switches (train.py --ablate): False removes the component.
     fmx: bool = True  # the DDM's frequency mixers (without them a DDM mixes in space only)
     sag: bool = True  # the SAG block on the latent
+    # False: the paper's restoration, the input plus a learned correction of every pixel.
+    # True: the head gives one logit per pixel and the returns it takes for weather are
+    # dropped, every other return kept as measured (docs/training.md, "Restoration by removal").
+    removal: bool = False
 
     def __post_init__(self):
         for name in ("blocks", "kernels", "fmx_bands"):
@@ -218,9 +223,26 @@ class LDR(nn.Module):
         )
         self.fuse = nn.ModuleList(nn.Conv2d(2 * c * 2**level, c * 2**level, 1) for level in range(LEVELS - 1))
         self.decoder = nn.ModuleList(_stage(config, level) for level in range(LEVELS - 1))
-        self.head = nn.Conv2d(c, IMAGE_CHANNELS, kernel_size=3, padding=1)
+        self.head = (
+            # Every layer at full resolution before the head is linear (stem, fuse): whether a
+            # return is weather (near, faint, unlike its neighbours) is decided here, on the
+            # features and the image itself, by two non-linear 3 x 3 layers.
+            nn.Sequential(
+                nn.Conv2d(c + IMAGE_CHANNELS, 2 * c, 3, padding=1),
+                nn.GELU(),
+                nn.Conv2d(2 * c, 2 * c, 3, padding=1),
+                nn.GELU(),
+                nn.Conv2d(2 * c, 1, 1),
+            )
+            if config.removal
+            else nn.Conv2d(c, IMAGE_CHANNELS, kernel_size=3, padding=1)
+        )
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, logits: bool = False) -> torch.Tensor:
+        """The restored image; with `logits` (removal only), the (B, 1, H, W) logits that a
+        pixel's return is weather."""
+        if logits and not self.config.removal:
+            raise ValueError("only a removal LDR has weather logits")
         if image.shape[-2] % 8 or image.shape[-1] % 8:
             raise ValueError(
                 f"the LDR halves images three times: {tuple(image.shape[-2:])} is not a multiple of 8"
@@ -237,4 +259,9 @@ class LDR(nn.Module):
         for level in reversed(range(LEVELS - 1)):
             x = self.up[level](x)
             x = self.decoder[level](self.fuse[level](torch.cat([x, skips[level]], dim=1)))
-        return image + self.head(x)
+        if not self.config.removal:
+            return image + self.head(x)
+        weather = self.head(torch.cat([x, image], dim=1))
+        if logits:
+            return weather
+        return torch.where(weather > 0, torch.full_like(image, float(EMPTY)), image)

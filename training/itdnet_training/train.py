@@ -530,15 +530,13 @@ def run(config: TrainConfig) -> list[dict]:
         ldr_config = LDRConfig(**checkpoint["model_args"]["ldr"])
         lpr_args = checkpoint["model_args"]["lpr"]
     else:
-        ldr_config = (
-            LDRConfig(**given["model_args"]["ldr"])
-            if given
-            else ablated(config, "ldr", PRESETS[config.preset].ldr)
-        )
+        ldr_config = ablated(config, "ldr", PRESETS[config.preset].ldr)
         lpr_args = dataclasses.asdict(lpr_config_of(config, projection))
         if graphs:
             ldr_config, lpr_args = LDRConfig(**graphs[0]["ldr"]), graphs[0]["lpr"]
         ldr_config = dataclasses.replace(ldr_config, removal=config.ldr_removal)
+        if given:  # the given LDR, as it was trained
+            ldr_config = LDRConfig(**given["model_args"]["ldr"])
     uses_ldr = config.mode != "direct"
     # The LDR first: the order of initialisation is the seed's contract (tests rebuild it).
     ldr = LDR(ldr_config).to(config.device) if uses_ldr else None

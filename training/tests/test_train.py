@@ -329,6 +329,12 @@ def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as
     assert saved["model_args"]["ldr"]["removal"] is True
     _, weights = load_graphs(SHIPPED)
     assert all(torch.equal(v, weights["lpr"][k]) for k, v in saved["lpr"].items())
+    # A separate run trains a new LPR behind that removal LDR, kept as it was trained.
+    behind = dataclasses.replace(config, mode="separate", ldr_removal=False, out=str(tmp_path / "behind"))
+    history = run(dataclasses.replace(behind, ldr_from=str(tmp_path / "ckpt.pt")))
+    assert [r["trained"] for r in history] == ["lpr"] and "removed_weather" in history[0]
+    kept = torch.load(tmp_path / "behind" / "ckpt.pt")["ldr"]
+    assert all(torch.equal(v, saved["ldr"][k]) for k, v in kept.items())
 
 
 def test_weather_returns_are_those_the_clean_scene_does_not_hold_within_a_metre():

@@ -8,17 +8,7 @@ fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
-    let build = || {
-        let out = common::run_ok(
-            common::itdnet()
-                .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
-                .arg("--dataset")
-                .arg(dir.path())
-                .arg("--out")
-                .arg(&maps),
-        );
-        serde_json::from_str::<serde_json::Value>(&out).unwrap()
-    };
+    let build = || common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
     let first = build();
     assert_eq!(
         (first["added"].as_u64(), first["total"].as_u64()),
@@ -35,15 +25,7 @@ fn map_build_then_query_finds_each_scan_itself_at_distance_zero() {
         let scan = dir
             .path()
             .join(format!("sequences/00/velodyne/{frame:06}.bin"));
-        let out = common::run_ok(
-            common::itdnet()
-                .arg("query")
-                .arg("--map")
-                .arg(&maps)
-                .arg(&scan)
-                .args(["--k", "2"]),
-        );
-        let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let answer = common::query(&maps, &scan, &["--k", "2"]);
         assert_eq!(answer["map"], "00");
         assert_eq!(answer["descriptor"], "scancontext");
         assert_eq!(answer["threshold"].as_f64(), Some(0.13));
@@ -66,24 +48,9 @@ fn query_with_a_threshold_below_the_distance_is_not_a_match() {
     common::tiny_kitti(dir.path());
     std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
     let maps = dir.path().join("maps");
-    common::run_ok(
-        common::itdnet()
-            .args(["map", "build", "--seq", "00", "--name", "only-0"])
-            .arg("--dataset")
-            .arg(dir.path())
-            .arg("--out")
-            .arg(&maps),
-    );
+    common::map_build(dir.path(), &maps, &["--name", "only-0"]);
     let other = common::shared().join("data/kitti/sequences/00/velodyne/000005.bin");
-    let out = common::run_ok(
-        common::itdnet()
-            .arg("query")
-            .arg("--map")
-            .arg(&maps)
-            .arg(&other)
-            .args(["--threshold", "0.0001"]),
-    );
-    let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let answer = common::query(&maps, &other, &["--threshold", "0.0001"]);
     assert_eq!(answer["match"], false);
     assert_eq!(answer["places"][0]["frame_id"], "00/000000");
 }

@@ -195,24 +195,9 @@ fn files_the_libraries_wrote_are_answered_by_the_cli_and_the_service_and_refused
     // The CLI: a map of the tiny KITTI folder, queried with each file.
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
-    common::run_ok(
-        common::itdnet()
-            .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
-            .arg("--dataset")
-            .arg(dir.path())
-            .arg("--out")
-            .arg(&maps),
-    );
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
     for (file, _, _) in &files {
-        let out = common::run_ok(
-            common::itdnet()
-                .arg("query")
-                .arg("--map")
-                .arg(&maps)
-                .arg(file)
-                .args(["--k", "1"]),
-        );
-        let answer: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let answer = common::query(&maps, file, &["--k", "1"]);
         assert_eq!(
             (
                 answer["places"][0]["frame_id"].clone(),

@@ -126,6 +126,38 @@ pub fn run_ok(command: &mut std::process::Command) -> String {
     String::from_utf8(output.stdout).unwrap()
 }
 
+/// `itdnet map build --seq 00` of the KITTI folder `dataset` into the map directory `maps`,
+/// with `args` besides: its JSON report.
+pub fn map_build(
+    dataset: &std::path::Path,
+    maps: &std::path::Path,
+    args: &[&str],
+) -> serde_json::Value {
+    let out = run_ok(
+        itdnet()
+            .args(["map", "build", "--seq", "00"])
+            .args(args)
+            .arg("--dataset")
+            .arg(dataset)
+            .arg("--out")
+            .arg(maps),
+    );
+    serde_json::from_str(&out).unwrap()
+}
+
+/// `itdnet query --map MAPS SCAN` with `args` besides: its JSON answer.
+pub fn query(maps: &std::path::Path, scan: &std::path::Path, args: &[&str]) -> serde_json::Value {
+    let out = run_ok(
+        itdnet()
+            .arg("query")
+            .arg("--map")
+            .arg(maps)
+            .arg(scan)
+            .args(args),
+    );
+    serde_json::from_str(&out).unwrap()
+}
+
 /// `cloud` as rosbags serializes a `sensor_msgs/msg/PointCloud2` of it, in CDR as a ROS 2
 /// bag stores it: 20-byte points of x, y, z float32, a ring uint16 and the intensity
 /// float32 at byte 16, in `rows` rows.

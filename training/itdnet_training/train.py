@@ -310,10 +310,10 @@ def ldr_step(ldr, lpr, splits: list[Split], config: TrainConfig, weight: float, 
         pairs.append(crop_pair(source, split.image(i, False), rows, config.crop_columns, rng))
     degraded, clean = (tensor(list(images), config.device) for images in zip(*pairs, strict=True))
     if config.ldr_removal:
-        valid = degraded[:, :1] > 0
+        returns = degraded[:, :1] > 0
         weather = weather_returns(degraded, clean, splits[0].projection.r_max)
         logits = ldr(degraded, logits=True).float()
-        return F.binary_cross_entropy_with_logits(logits[valid], weather[valid].float())
+        return F.binary_cross_entropy_with_logits(logits[returns], weather[returns].float())
     restored = ldr(degraded)
     loss = losses.reconstruction_loss(restored, clean)
     if config.mode in ("union", "restore"):
@@ -600,9 +600,9 @@ def run(config: TrainConfig) -> list[dict]:
             lpr.eval()
             places.remember_neighbours(nearest_frames(lpr, places, config))
             lpr.train()
-        weight = losses.task_weight(epoch, config.warmup_epochs, config.warmup_weight, config.task_weight)
-        if config.mode == "restore":
-            weight = config.task_weight  # the LPR is trained already: no warm-up for its targets
+        # A restore run's LPR is trained already: no warm-up for its targets.
+        warmup = 0 if config.mode == "restore" else config.warmup_epochs
+        weight = losses.task_weight(epoch, warmup, config.warmup_weight, config.task_weight)
         started, total_loss = time.time(), 0.0
         bar = tqdm(range(config.steps), desc=f"epoch {epoch} {kind}", disable=not master, mininterval=5)
         for _ in bar:

@@ -70,3 +70,55 @@ fn query_of_a_missing_map_directory_is_refused_clearly() {
     assert_eq!(output.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("no map store here"), "{stderr}");
 }
+
+#[test]
+fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resumes() {
+    // 71 frames of 00 (a thousandth of a real scan each, shifted per frame), the last
+    // one damaged: the build stops there with the first 64 (one chunk) in the map.
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let velodyne = dir.path().join("sequences/00/velodyne");
+    let real = std::fs::read(velodyne.join("000000.bin")).unwrap();
+    let points: Vec<f32> = real
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    for frame in 0..71 {
+        let shifted: Vec<u8> = (points.chunks_exact(4).step_by(100))
+            .flat_map(|p| [p[0] + frame as f32 * 0.5, p[1], p[2], p[3]])
+            .flat_map(f32::to_le_bytes)
+            .collect();
+        std::fs::write(velodyne.join(format!("{frame:06}.bin")), shifted).unwrap();
+    }
+    let last = velodyne.join("000070.bin");
+    let whole = std::fs::read(&last).unwrap();
+    std::fs::write(&last, &whole[..whole.len() - 3]).unwrap();
+    let maps = dir.path().join("maps");
+    let build = || {
+        common::itdnet()
+            .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
+            .args(["--keep-scans", "--dataset"])
+            .arg(dir.path())
+            .arg("--out")
+            .arg(&maps)
+            .output()
+            .unwrap()
+    };
+    let stopped = build();
+    assert!(!stopped.status.success());
+    assert!(String::from_utf8_lossy(&stopped.stderr).contains("000070.bin"));
+    assert_eq!(
+        itdnet::map::Maps::open(&maps).unwrap().len("00").unwrap(),
+        64
+    );
+
+    std::fs::write(&last, whole).unwrap();
+    let resumed = build();
+    assert!(resumed.status.success(), "{resumed:?}");
+    let report: serde_json::Value = serde_json::from_slice(&resumed.stdout).unwrap();
+    assert_eq!(
+        (report["added"].as_u64(), report["present"].as_u64()),
+        (Some(7), Some(64))
+    );
+    assert_eq!(report["total"].as_u64(), Some(71));
+}

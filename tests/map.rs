@@ -162,6 +162,36 @@ fn removal_from_hnsw_which_cannot_remove_rebuilds_it() {
 }
 
 #[test]
+fn an_ivf_map_shrunk_below_its_lists_without_a_snapshot_is_unavailable_and_the_others_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    let index = IndexSpec::new("IVF4,Flat", "nprobe=4").unwrap();
+    maps.ensure_map("ivf", &MapSpec { index, ..exact() })
+        .unwrap();
+    maps.add("ivf", &scans(0..40, 1)).unwrap();
+    maps.ensure_map("m", &exact()).unwrap();
+    maps.add("m", &scans(0..10, 2)).unwrap();
+    maps.close().unwrap();
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let gone: Vec<String> = (2..40).map(|i| format!("00/{i:06}")).collect();
+    let gone: Vec<&str> = gone.iter().map(String::as_str).collect();
+    assert_eq!(maps.remove("ivf", &gone).unwrap(), 38);
+    // Dropped without a snapshot: 4 lists cannot be trained on the 2 scans left.
+    drop(maps);
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let err = maps.search("ivf", &queries()[0], 1).unwrap_err();
+    assert!(
+        matches!(err, MapError::Unavailable { .. })
+            && err
+                .to_string()
+                .contains("could not be rebuilt from the store"),
+        "{err}"
+    );
+    let scan = &scans(0..10, 2)[3];
+    assert_eq!(maps.search("m", &scan.key, 1).unwrap()[0].place, scan.place);
+}
+
+#[test]
 fn partial_files_of_a_crashed_snapshot_leave_the_last_good_one_in_use() {
     let dir = tempfile::tempdir().unwrap();
     let before = built(dir.path(), &exact(), 200);

@@ -974,6 +974,62 @@ fn the_pages_and_every_asset_the_contract_names_are_served_with_their_types() {
         .assert_error(404, None);
 }
 
+/// A `binary_compressed` PCD of `n` points at (5, 5, 5): LZF of the field-major floats as
+/// one literal float, then back references that repeat it (264 bytes each, at most).
+fn compressed_pcd_of_one_point(n: usize) -> Vec<u8> {
+    let size = n * 12;
+    let mut lzf = vec![3];
+    lzf.extend_from_slice(&5.0f32.to_le_bytes());
+    // Copies of 4 to 264 bytes (multiples of 4, as what is left always is), 4 bytes back.
+    let mut left = size - 4;
+    while left > 0 {
+        let len = left.min(264);
+        if len < 9 {
+            lzf.extend([((len - 2) << 5) as u8, 3]);
+        } else {
+            lzf.extend([7 << 5, (len - 9) as u8, 3]);
+        }
+        left -= len;
+    }
+    let mut bytes = format!(
+        "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n\
+         POINTS {n}\nDATA binary_compressed\n"
+    )
+    .into_bytes();
+    bytes.extend(
+        (lzf.len() as u32)
+            .to_le_bytes()
+            .iter()
+            .chain(&(size as u32).to_le_bytes()),
+    );
+    bytes.extend(lzf);
+    bytes
+}
+
+#[test]
+fn a_map_that_keeps_its_scans_refuses_compressed_scans_that_inflate_past_the_upload_limit() {
+    // 1 MiB uploads: at most 65,536 kept points, whatever the body's size (here 10 kB).
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &["--max-upload-mib", "1"]);
+    let key = create_key(&server.data, "mapper", "write");
+    let pcd = compressed_pcd_of_one_point(70_000);
+    assert!(pcd.len() < 16 << 10);
+    for (map, keep, status) in [("plain", false, 200), ("kept", true, 413)] {
+        let r = server.call(Request::new("POST", "/v1/maps").key(&key).body(
+            JSON,
+            json!({"id": map, "descriptor": "scancontext", "keep_scans": keep}).to_string(),
+        ));
+        assert_eq!(r.status, 201, "{}", r.text());
+        let path = format!("/v1/maps/{map}/scans?frame_id=f0&pose={}", pose(0.0));
+        let r = server.call(
+            Request::new("POST", &path)
+                .key(&key)
+                .body("application/x-pcd", pcd.clone()),
+        );
+        assert_eq!(r.status, status, "{map}: {}", r.text());
+    }
+}
+
 #[test]
 fn a_map_of_other_graphs_is_refused_for_search_until_map_redescribe_describes_it_again() {
     let (tiny, shipped) = (service::tiny_model(), common::root().join("onnx"));

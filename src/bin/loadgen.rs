@@ -123,24 +123,43 @@ fn read_scans(list: &str) -> Result<Vec<Vec<u8>>, String> {
         .collect()
 }
 
+/// Why a request got no answer.
+enum Failure {
+    /// Nothing of an answer came: the request may be sent again, as on a kept-alive
+    /// connection that the server closed while it was idle.
+    Unanswered,
+    /// The answer broke off or did not parse.
+    Broken,
+}
+
 /// One request on a keep-alive connection; returns the status, and whether the server
 /// closes the connection after it (`Connection: close`).
 fn call(
     stream: &mut BufReader<TcpStream>,
     head: &str,
     body: &[u8],
-) -> std::io::Result<(u16, bool)> {
-    let out = stream.get_mut();
-    out.write_all(head.as_bytes())?;
-    out.write_all(body)?;
+) -> Result<(u16, bool), Failure> {
     let mut line = String::new();
-    stream.read_line(&mut line)?;
+    let out = stream.get_mut();
+    let sent = out
+        .write_all(head.as_bytes())
+        .and_then(|()| out.write_all(body));
+    match sent.and_then(|()| stream.read_line(&mut line)) {
+        Ok(0) | Err(_) => return Err(Failure::Unanswered),
+        Ok(_) => {}
+    }
+    answer(stream, &line).map_err(|_| Failure::Broken)
+}
+
+/// The rest of an answer whose status line is `line`.
+fn answer(stream: &mut BufReader<TcpStream>, line: &str) -> std::io::Result<(u16, bool)> {
     let status = line
         .split_whitespace()
         .nth(1)
         .and_then(|s| s.parse().ok())
         .ok_or_else(|| std::io::Error::other(format!("status line {line:?}")))?;
     let (mut length, mut close) = (0, false);
+    let mut line = String::new();
     loop {
         line.clear();
         stream.read_line(&mut line)?;
@@ -212,20 +231,34 @@ impl Connection<'_> {
         }
     }
 
-    /// One request and its answer, connecting first where no connection is open.
-    fn exchange(&mut self) -> std::io::Result<(u16, bool)> {
-        let args = self.args;
-        let stream = match &mut self.stream {
-            Some(stream) => stream,
-            None => {
-                let s = TcpStream::connect(args.addr)?;
-                s.set_nodelay(true)?;
-                s.set_read_timeout(Some(Duration::from_secs(60)))?;
-                self.stream.insert(BufReader::new(s))
+    /// One request and its answer. A kept-alive connection that gave no answer at all is
+    /// one the server closed while idle: the request goes once more on a new connection,
+    /// so that only requests a fresh connection cannot carry count as unanswered.
+    fn exchange(&mut self) -> Result<(u16, bool), Failure> {
+        let (head, body) = next_request(self.args);
+        let reused = self.stream.is_some();
+        match call(self.open()?, &head, body) {
+            Err(Failure::Unanswered) if reused => {
+                self.stream = None;
+                call(self.open()?, &head, body)
             }
+            answer => answer,
+        }
+    }
+
+    /// The open connection, or a new one.
+    fn open(&mut self) -> Result<&mut BufReader<TcpStream>, Failure> {
+        let connect = || {
+            let s = TcpStream::connect(self.args.addr)?;
+            s.set_nodelay(true)?;
+            s.set_read_timeout(Some(Duration::from_secs(60)))?;
+            std::io::Result::Ok(BufReader::new(s))
         };
-        let (head, body) = next_request(args);
-        call(stream, &head, body)
+        let stream = match self.stream.take() {
+            Some(stream) => stream,
+            None => connect().map_err(|_| Failure::Unanswered)?,
+        };
+        Ok(self.stream.insert(stream))
     }
 }
 

@@ -62,8 +62,8 @@ pub struct EvalArgs {
     #[command(flatten)]
     source: SourceArgs,
     /// The longest N of the Recall@N curve.
-    #[arg(long, default_value_t = 20)]
-    curve: usize,
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    curve: u32,
     #[command(flatten)]
     model: ModelArgs,
 }
@@ -84,7 +84,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         radius: args.radius,
         exclude_recent: args.exclude_recent,
         source: args.source.stated(),
-        curve: args.curve.max(1),
+        curve: args.curve as usize,
     };
     let evaluation = with_bar("scans", |progress| run::evaluate(&options, progress))?;
     let files = report::write(&args.out, &evaluation)?;

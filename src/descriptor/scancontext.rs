@@ -76,7 +76,9 @@ impl ScanContext {
         let sector_width = 2.0 * PI / sectors as f64;
         for p in &cloud.points {
             let r = (p.x * p.x + p.y * p.y).sqrt();
-            if r >= self.max_range {
+            // A return as far above or below as the matrix reaches out is no part of the
+            // scene it describes (and a height of 1e30 would overflow the distances).
+            if r >= self.max_range || p.z.abs() >= self.max_range {
                 continue;
             }
             let ring = ((r / ring_width) as usize).min(rings - 1);
@@ -281,6 +283,20 @@ mod tests {
         // Straight ahead is 180 deg from sector 0's start: sector 30.
         assert_eq!(m[2 * 60 + 30], 1.0);
         assert_eq!(m.iter().filter(|&&v| v != 0.0).count(), 1);
+    }
+
+    #[test]
+    fn a_point_as_far_above_as_the_rings_reach_is_left_out() {
+        let sc = ScanContext::default();
+        let point = |z| Point {
+            x: 10.0,
+            y: 0.0,
+            z,
+            intensity: 0.0,
+        };
+        let m = sc.matrix(&PointCloud::new(vec![point(-1.0), point(1e30)]));
+        assert_eq!(m[2 * 60 + 30], 1.0);
+        assert!(m.iter().all(|v| v.is_finite()));
     }
 
     #[test]

@@ -294,6 +294,28 @@ pub fn plan(options: &PlanOptions) -> Result<Plan, EvalError> {
             options.query_seqs.join(", ")
         )));
     }
+    if let Some(r) = options.radius
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(EvalError::Options(format!(
+            "--radius {r}: a true-match radius is a positive number of metres"
+        )));
+    }
+    if options.exclude_recent.is_some() && protocol != ProtocolKind::Kitti {
+        return Err(EvalError::Options(
+            "--exclude-recent: only the kitti protocol excludes recent frames (its queries \
+             are the database's own)"
+                .into(),
+        ));
+    }
+    let seqs = options.query_seqs;
+    if let Some(seq) =
+        (seqs.iter().enumerate()).find_map(|(n, s)| seqs[..n].contains(s).then_some(s))
+    {
+        return Err(EvalError::Options(format!(
+            "--query-seq names {seq} twice: each query sequence counts once"
+        )));
+    }
     let radius = options.radius.unwrap_or_else(|| protocol.radius());
     let mut database = frames(options.clean, options.seq, options.stride)?;
     let mut queries = Vec::new();
@@ -389,6 +411,35 @@ mod tests {
                 .unwrap_err()
                 .contains("kitti, apollo, boreas")
         );
+    }
+
+    #[test]
+    fn a_radius_that_is_no_distance_a_stray_exclusion_and_a_repeated_query_sequence_are_refused() {
+        let root = tempfile::tempdir().unwrap();
+        let options = |protocol, query_seqs: &'static [&'static str], radius, exclude_recent| {
+            let query_seqs: Vec<String> = query_seqs.iter().map(|s| s.to_string()).collect();
+            let err = plan(&PlanOptions {
+                protocol,
+                clean: root.path(),
+                weather: None,
+                seq: "00",
+                query_seqs: &query_seqs,
+                stride: 1,
+                radius,
+                exclude_recent,
+            })
+            .unwrap_err();
+            assert!(matches!(err, EvalError::Options(_)), "{err}");
+            err.to_string()
+        };
+        for radius in [f64::NAN, -1.0, 0.0, f64::INFINITY] {
+            let err = options(ProtocolKind::Kitti, &["00"], Some(radius), None);
+            assert!(err.contains("a positive number of metres"), "{err}");
+        }
+        let err = options(ProtocolKind::Apollo, &["01"], None, Some(50));
+        assert!(err.contains("only the kitti protocol"), "{err}");
+        let err = options(ProtocolKind::Apollo, &["01", "02", "01"], None, None);
+        assert!(err.contains("names 01 twice"), "{err}");
     }
 
     #[test]

@@ -168,7 +168,10 @@ pub fn write(out: &Path, e: &Evaluation) -> Result<Vec<PathBuf>, EvalError> {
             .iter()
             .flat_map(|&i| {
                 pick.iter().map(move |&j| {
-                    metrics::cosine(&e.query_descriptors[i], &e.clean_descriptors[j])
+                    // A fused query descriptor carries Scan Context after the learned part
+                    // that its clean twin holds alone.
+                    let clean = &e.clean_descriptors[j];
+                    metrics::cosine(&e.query_descriptors[i][..clean.len()], clean)
                 })
             })
             .collect();

@@ -38,6 +38,16 @@ pub enum KittiError {
         /// Rows the table has.
         rows: usize,
     },
+    /// Two scan files name the same frame (`1.bin` and `000001.bin`).
+    #[error("{first} and {second}: two scans of frame {frame}")]
+    SameFrame {
+        /// One scan.
+        first: PathBuf,
+        /// The other.
+        second: PathBuf,
+        /// The frame both name.
+        frame: u32,
+    },
     /// The folder holds no scan.
     #[error("{path}: no scans (expected velodyne/*.bin)")]
     NoScans {
@@ -115,6 +125,13 @@ impl KittiSequence {
             return Err(KittiError::NoScans { path: velodyne });
         }
         frames.sort_by_key(|f| f.index);
+        if let Some(pair) = frames.windows(2).find(|w| w[0].index == w[1].index) {
+            return Err(KittiError::SameFrame {
+                first: pair[0].path.clone(),
+                second: pair[1].path.clone(),
+                frame: pair[0].index,
+            });
+        }
         Ok(Self {
             name: seq.to_owned(),
             frames,
@@ -174,5 +191,20 @@ mod tests {
         let root = sequence(&["scan.bin"]);
         let err = KittiSequence::open(root.path(), "00").unwrap_err();
         assert!(matches!(err, KittiError::FrameName { .. }), "{err}");
+    }
+
+    #[test]
+    fn two_files_of_one_frame_are_refused_naming_both() {
+        let root = sequence(&["1.bin", "000001.bin"]);
+        let err = KittiSequence::open(root.path(), "00").unwrap_err();
+        let text = err.to_string();
+        assert!(
+            matches!(err, KittiError::SameFrame { frame: 1, .. }),
+            "{text}"
+        );
+        assert!(
+            text.contains("/1.bin") && text.contains("000001.bin"),
+            "{text}"
+        );
     }
 }

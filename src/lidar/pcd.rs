@@ -211,6 +211,11 @@ struct Layout {
     slots: [Option<(usize, usize, usize)>; 4],
 }
 
+/// The widest point record read. LiDAR drivers' and PCL's point types are under 100 bytes;
+/// without a bound, a `binary_compressed` body of a few points with a huge padding field
+/// would inflate to gigabytes (its points are counted, not their bytes).
+const MAX_RECORD_BYTES: usize = 256;
+
 fn layout(fields: &[Field], line: usize) -> Result<Layout, PointsError> {
     let mut slots = [None; 4];
     let (mut bytes, mut values) = (0usize, 0usize);
@@ -238,6 +243,14 @@ fn layout(fields: &[Field], line: usize) -> Result<Layout, PointsError> {
         if slot.is_none() {
             return Err(header_error(line, format!("FIELDS has no '{name}'")));
         }
+    }
+    if bytes > MAX_RECORD_BYTES {
+        return Err(header_error(
+            line,
+            format!(
+                "a point record of {bytes} bytes: a LiDAR point has at most {MAX_RECORD_BYTES}"
+            ),
+        ));
     }
     Ok(Layout {
         record_size: bytes,
@@ -655,5 +668,17 @@ mod tests {
                 limit: 5
             }
         ));
+    }
+
+    #[test]
+    fn a_record_wider_than_a_lidar_point_is_refused_before_decompressing() {
+        // A few points with a huge padding field: the point count passes, the bytes would not.
+        let text = header("x y z pad", "4 4 4 8", "F F F U", 1000, "binary_compressed")
+            .replace("COUNT 1 1 1 1", "COUNT 1 1 1 368000");
+        let err = decode_pcd(text.as_bytes(), Limits::default()).unwrap_err();
+        assert!(
+            err.to_string().contains("a point record of 2944012 bytes"),
+            "{err}"
+        );
     }
 }

@@ -201,6 +201,9 @@ fn skip_binary(
     encoding: Encoding,
 ) -> Result<usize, PointsError> {
     let short = || data_error(format!("the body ends inside element '{}'", element.name));
+    if element.properties.is_empty() {
+        return Ok(at); // rows of no bytes, however many are declared
+    }
     let mut at = at;
     for _ in 0..element.count {
         for property in &element.properties {
@@ -244,9 +247,20 @@ pub fn decode_ply(bytes: &[u8], limits: Limits) -> Result<PointCloud, PointsErro
                 .map_err(|_| data_error("an ascii body that is not UTF-8 text"))?
                 .lines()
                 .filter(|l| !l.trim().is_empty());
-            let before: usize = header.elements[..position].iter().map(|e| e.count).sum();
-            for _ in 0..before {
-                lines.next();
+            // The rows of the elements before the vertices, skipped; counts the body cannot
+            // hold are refused before any row is read.
+            let before = header.elements[..position]
+                .iter()
+                .try_fold(0usize, |sum, e| sum.checked_add(e.count))
+                .ok_or_else(|| {
+                    data_error(
+                        "the elements before the vertices declare more rows than a file can hold",
+                    )
+                })?;
+            if before > 0 && lines.nth(before - 1).is_none() {
+                return Err(data_error(format!(
+                    "the body ends inside the {before} rows of the elements before the vertices"
+                )));
             }
             let mut values = Vec::with_capacity(vertex.properties.len());
             let mut points = Vec::with_capacity(vertex.count);
@@ -426,5 +440,31 @@ mod tests {
         bytes.extend_from_slice(b"1 2 3\nnan 0 0\n");
         let cloud = decode_ply(&bytes, Limits::default()).unwrap();
         assert_eq!((cloud.points.len(), cloud.dropped), (1, 1));
+    }
+
+    #[test]
+    fn huge_element_counts_before_the_vertices_are_refused_or_skipped_at_once() {
+        // Rows that the body cannot hold end the decode at the body's end, not after
+        // 2^64 skipped lines; counts that overflow are refused.
+        let vertex = "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n";
+        let mut bytes = header("ascii", &format!("element junk {}\n{vertex}", usize::MAX));
+        bytes.extend_from_slice(b"1 2 3\n");
+        let err = decode_ply(&bytes, Limits::default()).unwrap_err();
+        assert!(err.to_string().contains("ends inside"), "{err}");
+        let mut bytes = header(
+            "ascii",
+            &format!("element a {}\nelement b 2\n{vertex}", usize::MAX),
+        );
+        bytes.extend_from_slice(b"1 2 3\n");
+        let err = decode_ply(&bytes, Limits::default()).unwrap_err();
+        assert!(err.to_string().contains("more rows"), "{err}");
+        // An element of no properties has rows of no bytes, however many.
+        let mut bytes = header(
+            "binary_little_endian",
+            &format!("element empty {}\n{vertex}", usize::MAX),
+        );
+        bytes.extend([1.0f32, 2.0, 3.0].iter().flat_map(|v| v.to_le_bytes()));
+        let cloud = decode_ply(&bytes, Limits::default()).unwrap();
+        assert_eq!(cloud.points[0].z, 3.0);
     }
 }

@@ -96,6 +96,13 @@ pub fn protocol_position(lidar: &Pose, tr: &Pose, tr_inv: &Pose) -> Vector3<f64>
     translation(&(tr * lidar * tr_inv))
 }
 
+/// The lines of a file of one line a frame, numbered from 0, blank lines at its end left
+/// out. A blank line before the last frame stays, and is refused for its missing numbers:
+/// skipping it would give every later frame the next one's row.
+fn frame_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.trim_end().lines().enumerate()
+}
+
 /// Reads KITTI camera poses and turns them into LiDAR poses: `Tr^-1 * P * Tr`.
 pub fn read_kitti_poses(poses: &Path, calib: &Path) -> Result<Vec<Pose>, PoseError> {
     let tr = read_kitti_calib(calib)?;
@@ -105,9 +112,7 @@ pub fn read_kitti_poses(poses: &Path, calib: &Path) -> Result<Vec<Pose>, PoseErr
         reason: "Tr is not invertible".into(),
     })?;
     let text = read_text(poses)?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
+    frame_lines(&text)
         .map(|(i, line)| {
             let tokens: Vec<&str> = line.split_whitespace().collect();
             let camera = from_3x4(&parse_numbers(poses, i + 1, &tokens, 12)?);
@@ -124,9 +129,7 @@ pub fn read_kitti_sequence(dir: &Path) -> Result<Vec<Pose>, PoseError> {
 /// Reads a KITTI `times.txt`: one timestamp (seconds) a line, one line a frame.
 pub fn read_kitti_times(path: &Path) -> Result<Vec<f64>, PoseError> {
     let text = read_text(path)?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
+    frame_lines(&text)
         .map(|(i, line)| Ok(parse_numbers(path, i + 1, &[line.trim()], 1)?[0]))
         .collect()
 }
@@ -293,6 +296,17 @@ mod tests {
         std::fs::write(&path, "0.0\nsoon\n").unwrap();
         let err = read_kitti_times(&path).unwrap_err();
         assert!(err.to_string().contains("line 2: 'soon'"), "{err}");
+    }
+
+    #[test]
+    fn a_blank_line_between_frames_is_refused_and_blank_lines_at_the_end_are_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("times.txt");
+        std::fs::write(&path, "0.0\n0.1\n\n\n").unwrap();
+        assert_eq!(read_kitti_times(&path).unwrap(), vec![0.0, 0.1]);
+        std::fs::write(&path, "0.0\n\n0.1\n").unwrap();
+        let err = read_kitti_times(&path).unwrap_err();
+        assert!(err.to_string().contains("line 2"), "{err}");
     }
 
     #[test]

@@ -95,10 +95,17 @@ pub enum Misfit {
         /// The map's sensor.
         sensor: Sensor,
     },
-    /// The stated intensity scale is not a positive number.
-    #[error("intensity_scale = {0} is not a positive, finite number")]
+    /// The stated intensity scale is not a positive number within [`SCALE_RANGE`].
+    #[error(
+        "intensity_scale = {0} is not a full scale of intensities: a number from 1e-6 to 1e9 \
+         (1 for KITTI's reflectances, 255 for 8-bit, 65535 for 16-bit intensities)"
+    )]
     BadScale(f64),
 }
+
+/// The intensity scales accepted: wide enough for every sensor's counts, narrow enough that
+/// rescaling from one to another stays a finite, normal f32 factor.
+pub const SCALE_RANGE: std::ops::RangeInclusive<f64> = 1e-6..=1e9;
 
 impl Misfit {
     /// The option of the request at fault.
@@ -124,7 +131,7 @@ impl ScanSource {
     pub fn stated(stated: &Stated, default: &ScanSource) -> Result<Self, Misfit> {
         let base = stated.sensor.map_or(*default, Self::of);
         let intensity_scale = stated.intensity_scale.unwrap_or(base.intensity_scale);
-        if !(intensity_scale > 0.0 && intensity_scale.is_finite()) {
+        if !SCALE_RANGE.contains(&intensity_scale) {
             return Err(Misfit::BadScale(intensity_scale));
         }
         Ok(Self {
@@ -230,6 +237,15 @@ mod tests {
             intensity_scale: Some(0.0),
         };
         assert_eq!(ScanSource::stated(&bad, &kitti), Err(Misfit::BadScale(0.0)));
+        // Positive and finite, but its factor to the map's scale would overflow an f32.
+        let tiny = Stated {
+            sensor: None,
+            intensity_scale: Some(1e-300),
+        };
+        assert_eq!(
+            ScanSource::stated(&tiny, &kitti),
+            Err(Misfit::BadScale(1e-300))
+        );
     }
 
     #[test]

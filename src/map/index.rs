@@ -87,6 +87,13 @@ impl IndexSpec {
                 )),
             };
         }
+        // An IVF index keeps its vectors' ids itself; IDMap around it would compact its id
+        // table on removal while the IVF lists keep the old positions.
+        if factory.starts_with("IDMap") && factory.contains("IVF") {
+            return Err(format!(
+                "'{factory}': an IVF index keeps its own ids; give it without the IDMap prefix"
+            ));
+        }
         let keeps_ids = factory.starts_with("IDMap") || factory.contains("IVF");
         let factory = if keeps_ids {
             factory.to_owned()
@@ -247,14 +254,16 @@ impl VectorIndex {
         self.inner.remove_ids(&IdSelector::batch(&ids)?)
     }
 
-    /// The `k` nearest ids to one query, nearest first, with squared L2 distances; on the
-    /// calling thread alone (one query leaves faiss nothing worth sharing out).
+    /// The `k` nearest ids to one query (at most all of them), nearest first, with squared
+    /// L2 distances; on the calling thread alone (one query leaves faiss nothing worth
+    /// sharing out).
     pub fn search(&mut self, query: &[f32], k: usize) -> Result<Vec<(i64, f32)>> {
         if self.is_empty() || k == 0 {
             return Ok(Vec::new());
         }
         let _one_thread = super::omp::OneThread::new();
-        let found = self.inner.search(query, k)?;
+        // faiss allocates k results whatever the index holds: a huge k must not reach it.
+        let found = self.inner.search(query, k.min(self.len()))?;
         Ok(found
             .labels
             .iter()
@@ -267,6 +276,12 @@ impl VectorIndex {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_id_map_around_an_ivf_index_is_refused() {
+        let err = IndexSpec::new("IDMap2,IVF256,Flat", "").unwrap_err();
+        assert!(err.contains("without the IDMap prefix"), "{err}");
+    }
 
     #[test]
     fn flat_and_hnsw_get_an_id_map_and_ivf_does_not() {
@@ -319,6 +334,16 @@ mod tests {
         large.write(&dir.path().join("ivf.faiss")).unwrap();
         let read = VectorIndex::read(&dir.path().join("ivf.faiss"), &auto).unwrap();
         assert_eq!(read.spec(), large.spec());
+    }
+
+    #[test]
+    fn a_k_beyond_the_index_returns_every_vector_without_allocating_k() {
+        let data = vectors(5, 8);
+        let mut index =
+            VectorIndex::build(&IndexSpec::exact(), 8, &[1, 2, 3, 4, 5], &data).unwrap();
+        let found = index.search(&data[..8], usize::MAX).unwrap();
+        assert_eq!(found.len(), 5);
+        assert_eq!(found[0], (1, 0.0));
     }
 
     #[test]

@@ -26,6 +26,13 @@ pub struct AddReport {
     pub present: usize,
 }
 
+impl std::ops::AddAssign for AddReport {
+    fn add_assign(&mut self, other: Self) {
+        self.added += other.added;
+        self.present += other.present;
+    }
+}
+
 struct Map {
     row: MapRow,
     /// `Err` says why the index is unavailable (a failed change it could not be rebuilt
@@ -114,6 +121,13 @@ impl Maps {
     /// The index a map searches now: its spec, an automatic one resolved for its size.
     pub fn index_in_use(&self, name: &str) -> Result<IndexSpec, MapError> {
         Ok(self.index(name)?.spec().clone())
+    }
+
+    /// Whether a map's index takes scans a batch at a time: one that needs no training
+    /// (exact, HNSW, an automatic one while small) or has had it. An untrained IVF index
+    /// is trained on the keys of its first add, which must bring all it is to learn from.
+    pub fn takes_batches(&self, name: &str) -> Result<bool, MapError> {
+        Ok(self.index(name)?.is_trained())
     }
 
     /// The number of scans a map holds.
@@ -515,7 +529,22 @@ fn load(store: &Store, snapshots: &Snapshots, row: MapRow) -> Result<Map, MapErr
         }),
         Err(reason) => {
             tracing::warn!(map = %row.name, %reason, "rebuilding the index from the store");
-            let index = rebuild(store, &row)?;
+            let index = match rebuild(store, &row) {
+                Ok(index) => index,
+                // faiss refusing this map's index (an IVF map shrunk below its lists) leaves
+                // this one map unavailable, saying why, and every other map in use.
+                Err(e @ MapError::Index { .. }) => {
+                    tracing::error!(map = %row.name, error = %e, "index unavailable");
+                    return Ok(Map {
+                        index: Err(format!(
+                            "its index could not be rebuilt from the store: {e}"
+                        )),
+                        snapshot_version: None,
+                        row,
+                    });
+                }
+                Err(e) => return Err(e),
+            };
             let snapshot_version = match snapshots.write(&row.name, &index, covers) {
                 Ok(()) => Some(row.version),
                 Err(e) => {

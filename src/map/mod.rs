@@ -263,8 +263,8 @@ pub enum MapError {
         /// The frame id.
         frame_id: String,
     },
-    /// The map's index could not be rebuilt after a failed change; it answers no query
-    /// until the directory is opened again.
+    /// The map's index could not be rebuilt, after a failed change or when the directory
+    /// was opened; it answers no query until the directory is opened again.
     #[error("map '{map}' is unavailable: {reason}")]
     Unavailable {
         /// The map.

@@ -168,7 +168,10 @@ impl Manifest {
         if let Some(grid) = manifest.grid
             && (grid.features == 0
                 || grid.sectors == 0
-                || grid.features * grid.sectors >= manifest.descriptor_size)
+                || grid
+                    .features
+                    .checked_mul(grid.sectors)
+                    .is_none_or(|cells| cells >= manifest.descriptor_size))
         {
             return Err(mismatch(format!(
                 "a grid of {} x {} does not fit a {}-long row after a descriptor",
@@ -292,6 +295,11 @@ mod tests {
             err.contains("a grid of 4 x 64 does not fit a 256-long row"),
             "{err}"
         );
+        // A product that overflows is refused as well, not wrapped to a fit.
+        json["grid"] = serde_json::json!({"features": 1u64 << 32, "sectors": 1u64 << 32});
+        let (_dir, path) = write(&json.to_string());
+        let err = Manifest::read(&path).unwrap_err().to_string();
+        assert!(err.contains("does not fit"), "{err}");
     }
 
     #[test]

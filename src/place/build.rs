@@ -18,7 +18,7 @@ use crate::lidar::cloud::PointCloud;
 use crate::lidar::kitti::KittiSequence;
 use crate::lidar::points::Limits;
 use crate::lidar::source::{ScanSource, Stated, fit};
-use crate::map::{IndexSpec, MapSpec, Maps, Place};
+use crate::map::{AddReport, IndexSpec, MapSpec, Maps, Place};
 use crate::progress::{Progress, Report};
 
 /// How to build.
@@ -65,8 +65,11 @@ pub const CHUNK: usize = 64;
 
 /// Describes a sequence's scans into a map of `maps` (created if missing) and snapshots
 /// it. The scans are added in one transaction, so that an IVF index trains on all of
-/// them; a build that stops early adds nothing and can simply be run again. Reports one
-/// step per scan described.
+/// them; a build that stops early adds nothing and can simply be run again. A map that
+/// keeps its scans (2 MB of points a KITTI scan, 9 GB for sequence 00) gets each chunk as
+/// it is described where its index takes batches ([`Maps::takes_batches`]); stopped
+/// early, it keeps those, and running the build again adds the rest. Reports one step
+/// per scan described.
 pub fn build_from_kitti(
     maps: &mut Maps,
     dataset: &Path,
@@ -91,6 +94,7 @@ pub fn build_from_kitti(
         .step_by(options.stride.max(1))
         .collect();
     let mut scans = Vec::with_capacity(frames.len());
+    let (mut described, mut report) = (0, AddReport::default());
     progress(Progress::Begin {
         name: "",
         total: frames.len(),
@@ -133,26 +137,31 @@ pub fn build_from_kitti(
             let cloud = options.keep_scans.then(|| Arc::new(cloud));
             scans.push(super::map_scan(place, descriptor, &*describer, cloud));
         }
+        described += chunk.len();
+        if options.keep_scans && maps.takes_batches(&options.name)? {
+            report += maps.add(&options.name, &scans)?;
+            scans.clear();
+        }
         progress(Progress::Advance(chunk.len()));
     }
     let describe_seconds = started.elapsed().as_secs_f64();
     tracing::info!(
-        scans = scans.len(),
+        scans = described,
         seconds = describe_seconds,
-        per_second = scans.len() as f64 / describe_seconds.max(1e-9),
+        per_second = described as f64 / describe_seconds.max(1e-9),
         "described"
     );
-    let report = maps.add(&options.name, &scans)?;
+    report += maps.add(&options.name, &scans)?;
     maps.snapshot(&options.name)?;
     Ok(BuildReport {
         map: options.name.clone(),
         descriptor: spec.descriptor,
-        described: scans.len(),
+        described,
         added: report.added,
         present: report.present,
         total: maps.len(&options.name)?,
         describe_seconds,
-        scans_per_second: scans.len() as f64 / describe_seconds.max(1e-9),
+        scans_per_second: described as f64 / describe_seconds.max(1e-9),
     })
 }
 

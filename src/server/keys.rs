@@ -156,8 +156,17 @@ impl KeyStore {
         scopes: &[Scope],
         expires: Option<u64>,
     ) -> Result<String, KeyError> {
-        let mut store = Self::read(path)?;
-        if let Some(old) = store.keys.iter().find(|k| k.name == name) {
+        Self::update(path, |store| store.add(path, name, scopes, expires))
+    }
+
+    fn add(
+        &mut self,
+        path: &Path,
+        name: &str,
+        scopes: &[Scope],
+        expires: Option<u64>,
+    ) -> Result<String, KeyError> {
+        if let Some(old) = self.keys.iter().find(|k| k.name == name) {
             let state = match old.state(unix_now()) {
                 KeyState::Active => String::new(),
                 other => format!(" ({other})"),
@@ -168,7 +177,7 @@ impl KeyStore {
             ));
         }
         let key = random_key().map_err(IoError::at("/dev/urandom"))?;
-        store.keys.push(KeyRecord {
+        self.keys.push(KeyRecord {
             name: name.to_owned(),
             sha256: sha256_hex(key.as_bytes()),
             scopes: scopes.to_vec(),
@@ -176,16 +185,18 @@ impl KeyStore {
             expires,
             revoked: None,
         });
-        store.write(path)?;
         Ok(key)
     }
 
     /// Revokes the key named `name`: it stops working at once in a running server (which
     /// reads the file again when it changes) and stays listed as revoked.
     pub fn revoke(path: &Path, name: &str) -> Result<(), KeyError> {
-        let mut store = Self::read(path)?;
-        let names = store.names();
-        let record = store
+        Self::update(path, |store| store.mark_revoked(path, name))
+    }
+
+    fn mark_revoked(&mut self, path: &Path, name: &str) -> Result<(), KeyError> {
+        let names = self.names();
+        let record = self
             .keys
             .iter_mut()
             .find(|k| k.name == name)
@@ -197,7 +208,32 @@ impl KeyStore {
             ));
         }
         record.revoked = Some(unix_now());
-        store.write(path)
+        Ok(())
+    }
+
+    /// Reads the file, applies `change` and writes the file back if it succeeds, holding
+    /// an exclusive lock on `PATH.lock` throughout, so that two `itdnet keys` commands at
+    /// once never lose each other's change.
+    fn update<T>(
+        path: &Path,
+        change: impl FnOnce(&mut Self) -> Result<T, KeyError>,
+    ) -> Result<T, KeyError> {
+        let mut lock_path = path.as_os_str().to_owned();
+        lock_path.push(".lock");
+        let lock_path = PathBuf::from(lock_path);
+        let lock = match std::fs::File::create(&lock_path) {
+            // No folder, so no keys: `change` says what is missing (no such key) or
+            // writing says the folder is.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            opened => Some(opened.map_err(IoError::at(&lock_path))?),
+        };
+        if let Some(lock) = &lock {
+            lock.lock().map_err(IoError::at(&lock_path))?;
+        }
+        let mut store = Self::read(path)?;
+        let changed = change(&mut store)?;
+        store.write(path)?;
+        Ok(changed)
     }
 
     /// Every key, revoked and expired ones included, in the order they were made.
@@ -271,6 +307,28 @@ mod tests {
             ("fleet", &[Scope::Read][..])
         );
         assert!(store.find("itd_not-a-key").is_none());
+    }
+
+    #[test]
+    fn keys_created_and_revoked_at_once_are_all_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        KeyStore::create(&path, "old", &[Scope::Read], None).unwrap();
+        std::thread::scope(|scope| {
+            for writer in 0..4 {
+                let path = &path;
+                scope.spawn(move || {
+                    for n in 0..10 {
+                        KeyStore::create(path, &format!("k{writer}-{n}"), &[Scope::Read], None)
+                            .unwrap();
+                    }
+                });
+            }
+            scope.spawn(|| KeyStore::revoke(&path, "old").unwrap());
+        });
+        let store = KeyStore::read(&path).unwrap();
+        assert_eq!(store.records().len(), 41);
+        assert!(store.records()[0].revoked.is_some());
     }
 
     #[test]

@@ -16,7 +16,7 @@ use super::state::{AppState, Core};
 use crate::descriptor::fused::Fusion;
 use crate::descriptor::scancontext::ScanContext;
 use crate::descriptor::{Describe, DescribeError, Kind, Rank};
-use crate::lidar::points::{self, Format, Limits, PointCloud, PointsError};
+use crate::lidar::points::{self, Format, Limits, Point, PointCloud, PointsError};
 use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::{Fitted, Stated, fit};
 use crate::map::{AddReport, MapSpec, Place};
@@ -229,16 +229,30 @@ async fn prepare(
     let kind = target.kind;
     let restores_cloud = restore && !kind.is_learned();
     let (metrics, max_points) = (state.metrics.clone(), state.limits.max_points);
+    // Kept clouds are held until the batch is stored: at most the points of an upload at
+    // its limit in x y z i floats, however far compressed scans inflate.
+    let max_kept_points = state.limits.max_upload_bytes / std::mem::size_of::<Point>();
     let (source, stated) = (target.spec.source, target.stated);
     let projection = graphs.as_deref().map(|g| target.projection(g));
     blocking(move || {
         let mut timings = Timings::default();
-        let mut dropped = 0;
+        let (mut dropped, mut kept_points) = (0, 0);
         let prepared = scans
             .iter()
             .map(|raw| {
                 let mut cloud = decode(raw, max_points, &mut timings, &metrics)?;
                 dropped += cloud.dropped;
+                if keep_clouds {
+                    kept_points += cloud.points.len();
+                    if kept_points > max_kept_points {
+                        return Err(ApiError::too_large(format!(
+                            "{}: the scans up to this one hold {kept_points} points, more than \
+                             the {max_kept_points} a map that keeps its scans takes in one upload",
+                            raw.field
+                        ))
+                        .with_field(&raw.field));
+                    }
+                }
                 let fitted = fit(&source, &stated, &mut cloud).map_err(|e| {
                     ApiError::unprocessable(format!("{}: {e}", raw.field)).with_field(e.field())
                 })?;

@@ -30,8 +30,9 @@ class ImageCache:
 
     Projecting a 120k-point scan in numpy takes ~0.1 s, so a training set of a few thousand
     scans costs minutes per run; the disk cache keeps them across runs (and weathers of a
-    sequence share their clean images). The folder is keyed by the projection, so a change
-    of sensor or size never reads stale images.
+    sequence share their clean images). The folder is keyed by the projection and each file
+    by its scan's path, size and modification time, so neither a change of sensor or size nor
+    a scan rendered again reads stale images.
     """
 
     def __init__(self, projection: Projection, folder: str | Path = "") -> None:
@@ -43,7 +44,9 @@ class ImageCache:
             self.folder = Path(folder) / hashlib.sha256(spec).hexdigest()[:16]
 
     def _file(self, scan: Path) -> Path:
-        return self.folder / (hashlib.sha256(str(scan.resolve()).encode()).hexdigest()[:24] + ".npy")
+        stat = scan.stat()
+        key = f"{scan.resolve()}:{stat.st_size}:{stat.st_mtime_ns}"
+        return self.folder / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".npy")
 
     def _from_disk(self, scan: Path) -> bool:
         """Loads a scan's image from the disk cache into memory; whether it was there."""

@@ -28,9 +28,10 @@ Modes (epochs count from 0):
 Every epoch ends with a validation on `val_sequence` (R@1, R@5, R@1%, F1max; SSIM and FSS
 when there is an LDR) written to `out/metrics.csv`, `out/history.json` and `out/curves.png`, and a checkpoint
 `out/ckpt.pt` (models, optimisers, model configs, counters, best R@1, config, history);
-`--resume=True` continues it. A resumed run's architecture and mode (`RESUMED`) are the
-checkpoint's: left out of the command line, they are taken from it; set to another value,
-they are refused.
+`--resume=True` continues it: a resumed run's config is the checkpoint's, with the command
+line's overrides; its architecture and mode (`RESUMED`) cannot be overridden (another value
+is refused). A new run into a folder that holds a checkpoint is refused: resume it, or train
+into another folder.
 
 Options that name one of a few things (`CHOICES`: --preset, --mode, --ltd, ...) are
 checked when the config is made, before any data is read.
@@ -58,7 +59,7 @@ from tqdm import tqdm
 
 from . import losses, metrics, plots, precision
 from .data import ImageCache, Places, Split, crop_pair
-from .datasets import ADAPTERS, open_sequence
+from .datasets import ADAPTERS, DatasetError, open_sequence
 from .models import LDR, LPR, PRESETS, LDRConfig, LPRConfig, OTConfig, OverlapTransformer
 from .models.bev import shift_similarity
 from .projection import EMPTY, Projection
@@ -88,6 +89,9 @@ CHOICES = {
 # they take, and which module each epoch trains.
 RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
 RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid", "ldr_removal")
+
+# Options that count something there must be at least one of.
+COUNTS = ("stride", "val_stride", "epochs", "steps", "batch")
 
 # A return farther than this from the clean scan's at its pixel (or where the clean scan has
 # none) is the weather's: what a removal LDR learns to drop.
@@ -173,6 +177,9 @@ class TrainConfig:
             for name in names:
                 if name not in accepted:
                     raise ConfigError(f"--{key}={name}: not one of {', '.join(accepted)}")
+        for key in COUNTS:
+            if getattr(self, key) < 1:
+                raise ConfigError(f"--{key}={getattr(self, key)}: at least 1")
 
 
 def parse_overrides(config: TrainConfig, args: list[str]) -> TrainConfig:
@@ -199,13 +206,17 @@ def parse_overrides(config: TrainConfig, args: list[str]) -> TrainConfig:
 
 
 def command_line_config(args: list[str]) -> TrainConfig:
-    """The config of the command line's overrides; resuming, with the checkpoint's
-    `RESUMED` values where the overrides leave them out."""
+    """The config of the command line's overrides; resuming, the checkpoint's config with
+    the overrides (a field the checkpoint predates takes its default)."""
     config = parse_overrides(TrainConfig(), args)
     if not config.resume:
         return config
-    saved = torch.load(Path(config.out) / "ckpt.pt", map_location="cpu")["config"]
-    return parse_overrides(dataclasses.replace(TrainConfig(), **{k: saved[k] for k in RESUMED}), args)
+    checkpoint = Path(config.out) / "ckpt.pt"
+    if not checkpoint.is_file():
+        raise ConfigError(f"--resume=True: no checkpoint at {checkpoint}")
+    saved = torch.load(checkpoint, map_location="cpu")["config"]
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    return parse_overrides(TrainConfig(**{k: v for k, v in saved.items() if k in known}), args)
 
 
 def cosine_lr(step: int, total: int, lr: float, min_lr: float) -> float:
@@ -486,6 +497,8 @@ def run(config: TrainConfig) -> list[dict]:
     torch.manual_seed(config.seed + rank)
     rng = np.random.default_rng(config.seed + rank)
 
+    if not config.resume and (out / "ckpt.pt").exists():
+        raise ConfigError(f"--out={out} holds a checkpoint: resume it (--resume=True) or train elsewhere")
     checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
     if checkpoint:
         for key in RESUMED:
@@ -646,8 +659,9 @@ def run(config: TrainConfig) -> list[dict]:
                 "config": dataclasses.asdict(config),
                 "history": history,
             },
-            out / "ckpt.pt",
+            out / "ckpt.pt.tmp",
         )
+        os.replace(out / "ckpt.pt.tmp", out / "ckpt.pt")  # a killed run leaves the last whole checkpoint
         write_history(out, history)
         plots.training_curves(history, out / "curves.png")
     if ddp:
@@ -673,7 +687,10 @@ def write_history(out: Path, history: list[dict]) -> None:
 
 
 def main() -> None:
-    run(command_line_config(sys.argv[1:]))
+    try:
+        run(command_line_config(sys.argv[1:]))
+    except (ConfigError, DatasetError) as e:
+        sys.exit(f"train: {e}")
 
 
 if __name__ == "__main__":

@@ -112,6 +112,18 @@ def test_image_cache_on_disk_gives_back_the_projection_and_is_keyed_by_it(tmp_pa
     assert len(list(tmp_path.rglob("*.npy"))) == 3  # another projection, another folder
 
 
+def test_a_scan_rendered_again_is_projected_again_not_read_from_the_disk_cache(tmp_path, tiny_kitti):
+    clean, _ = tiny_kitti
+    scan = tmp_path / "000000.bin"
+    shutil.copy(open_sequence("kitti", clean, "00").scans[0], scan)
+    projection = Projection.preset("hdl64")
+    ImageCache(projection, tmp_path / "cache").get(scan)
+    points = np.fromfile(scan, dtype=np.float32).reshape(-1, 4)
+    points[::2].tofile(scan)  # another rendering: half the points
+    again = ImageCache(projection, tmp_path / "cache").get(scan)
+    assert np.array_equal(again, projection.project(read(scan, "kitti")))
+
+
 def test_a_weather_tree_may_hold_a_subset_of_the_clean_frames_but_no_others(tmp_path, tiny_kitti):
     clean, fog = tiny_kitti
     subset = tmp_path / "subset"

@@ -18,6 +18,7 @@ from itdnet_training.models import LDR, LPR, PRESETS, OverlapTransformer
 from itdnet_training.projection import Projection
 from itdnet_training.train import (
     CHOICES,
+    COUNTS,
     RESUMED,
     ConfigError,
     TrainConfig,
@@ -84,10 +85,16 @@ def test_a_value_that_is_not_one_of_an_options_choices_is_refused_before_any_dat
     monkeypatch.setattr(
         sys, "argv", ["train", f"--clean={tmp_path / 'none'}", f"--out={tmp_path}", f"--{key}=nope"]
     )
-    message = f"--{key}=nope: not one of {', '.join(CHOICES[key])}"
-    with pytest.raises(ConfigError, match=f"^{re.escape(message)}$"):
+    message = f"train: --{key}=nope: not one of {', '.join(CHOICES[key])}"
+    with pytest.raises(SystemExit, match=f"^{re.escape(message)}$"):
         main()
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("key", list(COUNTS))
+def test_a_count_below_one_is_refused(key):
+    with pytest.raises(ConfigError, match=f"^--{key}=0: at least 1$"):
+        TrainConfig(**{key: 0})
 
 
 def test_learning_rate_is_a_cosine_of_the_step_and_modes_alternate_as_algorithm_1():
@@ -142,6 +149,8 @@ def test_union_epochs_train_one_module_each_and_resume_continues(tmp_path, tiny_
     trained.load_state_dict(first["ldr"])
     assert _restoration_error(trained, tiny_kitti) < _restoration_error(ldr0, tiny_kitti)
 
+    with pytest.raises(ConfigError, match="holds a checkpoint: resume it"):
+        run(config)  # a new run would overwrite it
     history = run(dataclasses.replace(config, epochs=2, resume=True))
     second = torch.load(tmp_path / "ckpt.pt")
     assert [r["trained"] for r in history] == ["ldr", "lpr"] and second["steps"] == {"ldr": 6, "lpr": 6}
@@ -220,10 +229,14 @@ def test_separate_with_a_given_ldr_trains_only_the_lpr_and_keeps_that_ldr(tmp_pa
     assert all(torch.equal(v, ldr[k]) for k, v in saved["ldr"].items())
     assert saved["steps"] == {"ldr": 0, "lpr": 4}
     with pytest.raises(ConfigError, match="separate mode, not in union"):
-        run(dataclasses.replace(config, mode="union"))
+        run(dataclasses.replace(config, mode="union", out=str(tmp_path / "union")))
     run(tiny_config(tiny_kitti, tmp_path / "direct", mode="direct", epochs=1, steps=1))
     with pytest.raises(ConfigError, match="has no LDR"):
-        run(dataclasses.replace(config, ldr_from=str(tmp_path / "direct" / "ckpt.pt")))
+        run(
+            dataclasses.replace(
+                config, ldr_from=str(tmp_path / "direct" / "ckpt.pt"), out=str(tmp_path / "none")
+            )
+        )
 
 
 def test_training_runs_under_torchrun_with_two_processes(tmp_path, tiny_kitti):
@@ -256,14 +269,19 @@ def test_overlaptransformer_baseline_trains_and_reloads_from_its_checkpoint(tmp_
     assert all(torch.equal(v, saved[k]) for k, v in lpr.state_dict().items())
 
 
-def test_resuming_takes_the_architecture_and_mode_from_the_checkpoint(tmp_path):
-    # A checkpoint of its config alone: what the command line reads of it.
+def test_a_resume_is_the_checkpoints_config_with_the_command_lines_overrides(tmp_path):
+    with pytest.raises(ConfigError, match=f"^--resume=True: no checkpoint at {re.escape(str(tmp_path))}"):
+        command_line_config([f"--out={tmp_path}", "--resume=True"])
+    # A checkpoint of its config alone, from an older version (without bev_phase, with an
+    # option since retired): what the command line reads of it.
     saved = TrainConfig(
-        mode="direct", lpr_model="ot", preset="tiny", ablate="fmx", rows=64, out=str(tmp_path)
-    )
-    torch.save({"config": dataclasses.asdict(saved)}, tmp_path / "ckpt.pt")
-    config = command_line_config([f"--out={tmp_path}", "--resume=True", "--epochs=3", "--mode=direct"])
-    assert all(getattr(config, key) == getattr(saved, key) for key in RESUMED) and config.epochs == 3
+        mode="direct", lpr_model="ot", preset="tiny", ablate="fmx", rows=64, out=str(tmp_path),
+        clean="twin/clean", degraded="twin/snow", epochs=40, lr_lpr=1e-3,
+    )  # fmt: skip
+    older = {k: v for k, v in dataclasses.asdict(saved).items() if k != "bev_phase"} | {"retired": 1}
+    torch.save({"config": older}, tmp_path / "ckpt.pt")
+    config = command_line_config([f"--out={tmp_path}", "--resume=True", "--epochs=50", "--mode=direct"])
+    assert config == dataclasses.replace(saved, epochs=50, resume=True)
     assert command_line_config([f"--out={tmp_path}"]).mode == "union"  # not resuming: the defaults
 
 
@@ -279,8 +297,9 @@ def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_tho
     resume = [*common, "--epochs=2", "--resume=True"]
     for key, value, saved in [("mode", "union", "direct"), ("lpr_model", "ot", "itdnet"), ("rows", 64, 16)]:
         monkeypatch.setattr(sys, "argv", ["train", *resume, f"--{key}={value}"])
-        message = f"--{key}={value}: the checkpoint {tmp_path / 'ckpt.pt'} was trained with {key}={saved}"
-        with pytest.raises(ConfigError, match=f"^{re.escape(message)} \\(resume it without --{key}\\)$"):
+        checkpoint = tmp_path / "ckpt.pt"
+        message = f"train: --{key}={value}: the checkpoint {checkpoint} was trained with {key}={saved}"
+        with pytest.raises(SystemExit, match=f"^{re.escape(message)} \\(resume it without --{key}\\)$"):
             main()
     monkeypatch.setattr(sys, "argv", ["train", *resume])
     main()
@@ -288,6 +307,16 @@ def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_tho
     assert [r["trained"] for r in history] == ["lpr", "lpr"] and "ssim" not in history[-1]
     resumed = torch.load(tmp_path / "ckpt.pt")
     assert resumed["ldr"] is None and resumed["config"]["preset"] == "tiny" and resumed["steps"]["lpr"] == 2
+
+    def killed_while_saving(state, path):
+        Path(path).write_bytes(b"half a checkpoint")
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(torch, "save", killed_while_saving)
+    monkeypatch.setattr(sys, "argv", ["train", f"--out={tmp_path}", "--resume=True", "--epochs=3"])
+    with pytest.raises(OSError, match="no space left"):
+        main()
+    assert torch.load(tmp_path / "ckpt.pt")["epoch"] == 1  # the last whole checkpoint is kept
 
 
 def test_the_shipped_graphs_load_back_into_networks_that_compute_what_they_compute():

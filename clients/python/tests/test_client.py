@@ -220,6 +220,24 @@ def test_a_second_push_skips_what_the_first_stored_and_without_its_state_changes
     assert push(url, key, "kitti-07", str(twin), cwd=tmp_path)["unchanged"] == 10
 
 
+def test_a_push_into_a_map_deleted_and_created_again_uploads_every_scan_again(twin, server, tmp_path):
+    url, key = server
+    assert push(url, key, "recreated", str(twin), "--descriptor", "scancontext", cwd=tmp_path)["added"] == 10
+    client = Client(url, key)
+    client.delete_map("recreated")
+    client.create_map("recreated", descriptor="scancontext")
+    again = push(url, key, "recreated", str(twin), cwd=tmp_path)  # the same state file
+    assert (again["created"], again["added"], again["skipped"]) == (False, 10, 0)
+    assert client.map("recreated")["scans"] == 10
+
+
+def test_a_batch_below_one_scan_is_refused_before_anything_is_read(tmp_path):
+    result = subprocess.run(
+        [CLIENT, "push", "m", str(tmp_path / "none"), "--batch", "0"], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and "--batch: at least 1, not 0" in result.stderr, result.stderr
+
+
 def test_server_errors_carry_their_code_and_field(twin, server):
     url, key = server
     with pytest.raises(ItdnetError) as refused:
@@ -264,6 +282,23 @@ def test_a_bag_with_two_poses_topics_is_refused_naming_them(tmp_path):
         writer.add_connection("/gnss", "geometry_msgs/msg/PoseStamped", typestore=store)
     with pytest.raises(BagError, match=r"2 poses topics \(\['/gnss', '/odom'\]\)"):
         Bag(tmp_path / "two-poses")
+
+
+def test_a_bag_without_message_definitions_is_read_and_a_folder_that_is_no_bag_is_refused(twin, tmp_path):
+    import sqlite3
+
+    scans = read_sequence(twin)[:2]
+    bag = tmp_path / "humble"
+    write_bag(bag, scans)
+    # Humble's sqlite3 bags carry no message definitions.
+    with sqlite3.connect(next(bag.glob("*.db3"))) as db:
+        db.execute("DELETE FROM message_definitions")
+    read = list(Bag(bag))
+    assert len(read) == 2
+    np.testing.assert_allclose(read[1].pose, scans[1].pose, atol=1e-3)
+    (tmp_path / "not-a-bag").mkdir()
+    with pytest.raises(BagError, match="not-a-bag: not a bag that rosbags can read"):
+        Bag(tmp_path / "not-a-bag")
 
 
 def cloud(records: np.ndarray, fields, big: bool, row_padding: int = 0) -> SimpleNamespace:

@@ -12,6 +12,7 @@ missing returns) are sent as they are: the service drops and counts them.
 """
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,12 +136,25 @@ class Odometry:
         return self.kiss.last_pose.copy()
 
 
-def _reader():
+@contextmanager
+def _open(path: Path):
+    """The bag at `path`, read by rosbags. Bags that carry no message definitions (ROS 2
+    Humble's sqlite3 bags) are read with the standard ones: PointCloud2, Odometry and
+    PoseStamped have not changed between distributions."""
     try:
-        from rosbags.highlevel import AnyReader
+        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise BagError("reading bags needs rosbags: pip install 'itdnet-client[bag]'") from None
-    return AnyReader
+    try:
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+        reader.open()
+    except (AnyReaderError, FileNotFoundError) as e:
+        raise BagError(f"{path}: not a bag that rosbags can read ({e})") from None
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 class Bag:
@@ -160,7 +174,7 @@ class Bag:
         self.path, self.max_gap_s = Path(path), max_gap_s
         self.mount = np.eye(4) if lidar_in_body is None else np.asarray(lidar_in_body, dtype=np.float64)
         stamps, poses = [], []
-        with _reader()([self.path]) as reader:
+        with _open(self.path) as reader:
             self.topics = topics(reader.connections, points_topic, poses_topic)
             self.count = sum(c.msgcount for c in reader.connections if c.topic == self.topics.points)
             if self.topics.poses is None:
@@ -192,7 +206,7 @@ class Bag:
 
     def __iter__(self) -> Iterator[Scan]:
         odometry = Odometry() if self.topics.poses is None else None
-        with _reader()([self.path]) as reader:
+        with _open(self.path) as reader:
             wanted = [c for c in reader.connections if c.topic == self.topics.points]
             for connection, time, raw in reader.messages(connections=wanted):
                 message = reader.deserialize(raw, connection.msgtype)

@@ -49,6 +49,17 @@ def add_source_options(c: argparse.ArgumentParser, whose: str, default: str) -> 
     c.add_argument("--intensity-scale", type=float, help=scale)
 
 
+def positive(text: str) -> int:
+    """An argparse type: a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"at least 1, not {value}")
+    return value
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="itdnet-client", description=__doc__.split("\n\n")[0])
     p.add_argument("--server", default=os.environ.get("ITDNET_URL", "http://127.0.0.1:8080"))
@@ -62,7 +73,7 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("map")
     c.add_argument("source", type=Path, help="SEQ folder (velodyne/, poses.txt, calib.txt) or a bag")
     add_map_options(c)
-    c.add_argument("--batch", type=int, default=16, help="scans per upload")
+    c.add_argument("--batch", type=positive, default=16, help="scans per upload")
     c.add_argument("--state", type=Path, help="acknowledged frame ids (default: .itdnet-push-MAP.txt)")
     c.add_argument("--points-topic", help="bag: the PointCloud2 topic (default: the only one)")
     c.add_argument("--poses-topic", help="bag: the Odometry or PoseStamped topic (default: the only one)")
@@ -89,7 +100,10 @@ def parser() -> argparse.ArgumentParser:
 def mounting(text: str | None) -> np.ndarray | None:
     if text is None:
         return None
-    values = [float(v) for v in text.split(",")]
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--lidar-in-body is 12 comma-separated numbers, got {text!r}") from None
     if len(values) != 12:
         raise ValueError(f"--lidar-in-body is 12 numbers, got {len(values)}")
     return np.vstack([np.reshape(values, (3, 4)), [0, 0, 0, 1]])
@@ -112,9 +126,9 @@ def run(args: argparse.Namespace) -> object:
         scans = read_sequence(args.source)
     else:
         scans = Bag(args.source, args.points_topic, args.poses_topic, mounting(args.lidar_in_body))
-    created = ensure_map(client, args.map, map_options(args))
+    info, created = ensure_map(client, args.map, map_options(args))
     state = args.state or Path(f".itdnet-push-{args.map}.txt")
-    report = push(client, args.map, scans, len(scans), state, args.batch, fresh=created)
+    report = push(client, args.map, scans, len(scans), state, args.batch, fresh=info["scans"] == 0)
     return {"map": args.map, "created": created} | vars(report)
 
 

@@ -4,8 +4,9 @@ stopped.
 The frame ids the server has acknowledged are appended to a state file after each batch, so a
 push that is stopped (Ctrl-C, a lost link) and started again skips them. The server is
 idempotent by frame id, so a batch sent twice (acknowledged, but killed before the state file
-was written) changes nothing. A push that creates its map starts a new state file: ids kept
-from a map that has since been deleted would otherwise be skipped.
+was written) changes nothing. A push into an empty map (created now, or deleted and created
+again since) starts a new state file: the ids kept from the map that was would otherwise be
+skipped.
 """
 
 from collections.abc import Iterable
@@ -25,17 +26,15 @@ class PushReport:
     dropped_points: int = 0
 
 
-def ensure_map(client: Client, map_id: str, options: dict) -> bool:
-    """Creates the map with `options` (`Client.create_map`'s) unless it exists; whether it
-    was created."""
+def ensure_map(client: Client, map_id: str, options: dict) -> tuple[dict, bool]:
+    """The map's description, creating it with `options` (`Client.create_map`'s) unless it
+    exists; and whether it was created."""
     try:
-        client.map(map_id)
-        return False
+        return client.map(map_id), False
     except ItdnetError as e:
         if e.status != 404:
             raise
-    client.create_map(map_id, **options)
-    return True
+    return client.create_map(map_id, **options), True
 
 
 def push(
@@ -49,7 +48,9 @@ def push(
     progress: bool = True,
 ) -> PushReport:
     """Uploads `scans` to the map `map_id` in batches of `batch`. `state` keeps the
-    acknowledged frame ids across runs; `fresh` empties it first (a new map)."""
+    acknowledged frame ids across runs; `fresh` empties it first (an empty map)."""
+    if batch < 1:
+        raise ValueError(f"a batch is at least 1 scan, not {batch}")
     done: set[str] = set()
     if state is not None:
         if fresh:

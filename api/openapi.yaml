@@ -183,6 +183,7 @@ paths:
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -211,6 +212,7 @@ paths:
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/scans:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -364,6 +366,7 @@ paths:
         "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
   /v1/queries/recent:
     get:
       operationId: recentQueries
@@ -467,7 +470,7 @@ components:
       name: intensity_scale
       in: query
       required: false
-      schema: {type: number, exclusiveMinimum: 0, examples: [1, 255]}
+      schema: {type: number, minimum: 0.000001, maximum: 1000000000, examples: [1, 255]}
       description: "The full scale of the scan's intensities, when not the map's: rescaled to the map's (`scan.rescaled` says so). A scan that states neither this nor its sensor and whose intensities pass the map's full scale is a 422 naming intensity_scale, never clamped in silence."
     MapId:
       name: id
@@ -525,11 +528,11 @@ components:
       additionalProperties: false
       properties:
         id: {type: string, pattern: "^[A-Za-z0-9_-]{1,64}$"}
-        descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold)."}
+        descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold: a 409 naming descriptor otherwise)."}
         index: {type: string, pattern: "^(auto|Flat|IDMap2,Flat|HNSW([4-9]|[1-9][0-9]|1[01][0-9]|12[0-8])|IVF([1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-6]),Flat)$", description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536, trained at the first upload, which must bring at least n scans).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
         keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.8 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
         sensor: {type: string, enum: [hdl64, os1-64, vls128], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
-        intensity_scale: {type: number, exclusiveMinimum: 0, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
+        intensity_scale: {type: number, minimum: 0.000001, maximum: 1000000000, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
     MapInfo:
       type: object
       required: [id, descriptor, dim, index, index_in_use, scans, graphs, keep_scans, sensor, intensity_scale]
@@ -538,7 +541,7 @@ components:
         descriptor: {type: string}
         dim: {type: integer}
         index: {type: string, description: "as created: auto, Flat, HNSW<M> or IVF<n>,Flat"}
-        index_in_use: {type: string, description: "the faiss index searched now and its search parameters (auto's choice for the map's size)", examples: ["IDMap2,Flat", "IVF512,Flat nprobe=32"]}
+        index_in_use: {type: string, description: "the faiss index searched now and its search parameters (auto's choice for the map's size); `unavailable: REASON` for a map whose index could not be rebuilt (its queries and uploads answer 503)", examples: ["IDMap2,Flat", "IVF512,Flat nprobe=32"]}
         scans: {type: integer}
         graphs: {type: [string, "null"], description: "the sha256 of the graph (the LPR) that described the map's scans; null for Scan Context, and for a map made before maps recorded it"}
         keep_scans: {type: boolean, description: "whether the map keeps its scans' points"}

@@ -9,8 +9,10 @@ services:
   itdnet:
     image: localhost/itdnet:latest
     container_name: itdnet
+    # The host's loopback only: keys are bearer tokens and this is plain HTTP, so a TLS
+    # proxy in front (and its scrape target for Prometheus) opens it to a network.
     ports:
-      - "8080:8080"
+      - "127.0.0.1:8080:8080"
     volumes:
       - itdnet-data:/var/lib/itdnet
       # - ../out/twin:/twin:ro

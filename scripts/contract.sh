@@ -26,6 +26,8 @@ for _ in $(seq 600); do
 done
 [ -n "$url" ] || { echo "the server did not become ready:"; cat "$data/server.log"; exit 1; }
 
+# One worker: with two, hypothesis parses lambdas' source in both threads at once, which
+# CPython 3.11 can fail with "AST constructor recursion depth mismatch" (seen once here).
 .venv/bin/schemathesis --config-file api/schemathesis.toml run api/openapi.yaml \
     --url "$url" --header "Authorization: Bearer $key" --checks all \
-    --max-examples "$examples" --seed "$seed" --workers 2
+    --max-examples "$examples" --seed "$seed" --workers 1

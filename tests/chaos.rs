@@ -357,6 +357,28 @@ fn a_terabyte_content_length_is_refused_at_once_with_413() {
 }
 
 #[test]
+fn an_unknown_caller_is_refused_before_its_body_is_read_or_budgeted() {
+    // A body declared and never sent: refused at once with 401, not waited for, so a
+    // stranger can hold none of the body budget that queries need.
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), None, &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    create_map(&server, &key, "m");
+    let stream = service::start_query(server.addr, "itd_not-a-key", 50_000_000, &[]);
+    let started = Instant::now();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let r = service::read_response(&mut BufReader::new(stream)).unwrap();
+    r.assert_error(401, None);
+    assert!(
+        started.elapsed() < Duration::from_secs(1),
+        "{:?}",
+        started.elapsed()
+    );
+}
+
+#[test]
 fn overload_answers_503_with_retry_after_and_closes_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(

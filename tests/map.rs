@@ -187,6 +187,9 @@ fn an_ivf_map_shrunk_below_its_lists_without_a_snapshot_is_unavailable_and_the_o
                 .contains("could not be rebuilt from the store"),
         "{err}"
     );
+    // Still listed, with the scans its store holds (what `GET /v1/maps` shows).
+    assert_eq!(maps.names(), ["ivf", "m"]);
+    assert_eq!(maps.stored("ivf").unwrap(), 2);
     let scan = &scans(0..10, 2)[3];
     assert_eq!(maps.search("m", &scan.key, 1).unwrap()[0].place, scan.place);
 }
@@ -359,6 +362,17 @@ fn deleted_map_is_gone_with_its_files_and_others_stay() {
     // A new map of the old name starts empty, whatever files were left.
     maps.ensure_map("a", &exact()).unwrap();
     assert_eq!(maps.len("a").unwrap(), 0);
+}
+
+#[test]
+fn a_map_name_the_api_could_not_reach_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    for name in ["kitti.07", "", "a/b", &"m".repeat(65)] {
+        let err = maps.ensure_map(name, &exact()).unwrap_err();
+        assert!(err.to_string().contains(itdnet::map::NAME_RULE), "{err}");
+    }
+    maps.ensure_map("kitti-07_a", &exact()).unwrap();
 }
 
 #[test]

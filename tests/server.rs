@@ -587,6 +587,22 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
 }
 
 #[test]
+fn an_itdnet_sc_map_on_graphs_without_its_calibrated_threshold_is_refused_at_creation() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), Some(&service::tiny_model()), &[]);
+    let key = create_key(&server.data, "mapper", "write");
+    let r = server.call(
+        Request::new("POST", "/v1/maps")
+            .key(&key)
+            .body(JSON, r#"{"id":"both","descriptor":"itdnet-sc"}"#),
+    );
+    r.assert_error(409, Some("descriptor"));
+    assert!(r.text().contains("fusion_threshold"), "{}", r.text());
+    let maps = server.call(Request::new("GET", "/v1/maps").key(&key));
+    assert_eq!(maps.json()["maps"], json!([]), "{}", maps.text());
+}
+
+#[test]
 fn itdnet_sc_maps_rank_by_both_descriptors_with_the_calibrated_threshold() {
     // The tiny graphs, with a fused threshold written into a copy of their manifest.
     let models = common::with_fusion_threshold(&service::tiny_model(), 0.25);

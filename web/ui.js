@@ -111,9 +111,9 @@ function draw(points, recent) {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   document.body.dataset.trajectoryPoints = String(points.length);
   if (!points.length) return;
-  const xs = points.map((p) => p[0]);
-  const ys = points.map((p) => p[1]);
-  const [x0, x1, y0, y1] = [Math.min(...xs), Math.max(...xs), Math.min(...ys), Math.max(...ys)];
+  // A loop, not Math.min(...xs): spreading a map of 100k+ places overflows the call stack.
+  let [x0, x1, y0, y1] = [Infinity, -Infinity, Infinity, -Infinity];
+  for (const [x, y] of points) [x0, x1, y0, y1] = [Math.min(x0, x), Math.max(x1, x), Math.min(y0, y), Math.max(y1, y)];
   const pad = 20;
   const scale = Math.min((canvas.width - 2 * pad) / (x1 - x0 || 1), (canvas.height - 2 * pad) / (y1 - y0 || 1));
   const at = (x, y) => [pad + (x - x0) * scale, canvas.height - pad - (y - y0) * scale];

@@ -99,7 +99,8 @@ def test_the_compose_file_runs_the_image_make_image_builds_with_its_volume_and_h
     assert volume in compose["volumes"] and f'VOLUME ["{mount}"]' in dockerfile
     assert service["healthcheck"]["test"][-1] == "http://127.0.0.1:8080/readyz"
     assert "curl -fsS http://127.0.0.1:8080/readyz" in dockerfile
-    assert service["ports"] == ["8080:8080"] and "EXPOSE 8080" in dockerfile
+    assert service["ports"] == ["127.0.0.1:8080:8080"]  # loopback only
+    assert "EXPOSE 8080" in dockerfile
     # The limits the image's scripts found this machine lets a container set.
     assert (
         service["ulimits"]["nproc"] == 4096

@@ -97,7 +97,7 @@ pub enum Misfit {
     },
     /// The stated intensity scale is not a positive number within [`SCALE_RANGE`].
     #[error(
-        "intensity_scale = {0} is not a full scale of intensities: a number from 1e-6 to 1e9 \
+        "intensity_scale = {0:?} is not a full scale of intensities: a number from 1e-6 to 1e9 \
          (1 for KITTI's reflectances, 255 for 8-bit, 65535 for 16-bit intensities)"
     )]
     BadScale(f64),

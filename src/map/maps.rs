@@ -130,6 +130,11 @@ impl Maps {
         Ok(self.index(name)?.is_trained())
     }
 
+    /// The number of scans the store holds for a map, whether its index is available or not.
+    pub fn stored(&self, name: &str) -> Result<usize, MapError> {
+        Ok(self.store.ids(self.get(name)?.row.id)?.len())
+    }
+
     /// The number of scans a map holds.
     pub fn len(&self, name: &str) -> Result<usize, MapError> {
         Ok(self.index(name)?.len())
@@ -165,8 +170,8 @@ impl Maps {
         Ok(self.store.find(&map.row, frame_id)?.map(|scan| scan.place))
     }
 
-    /// Creates a map, or checks that the one of this name has this spec. A name is 1 to
-    /// 64 letters, digits, `.`, `_` or `-`, not starting with `.` (it names files).
+    /// Creates a map, or checks that the one of this name has this spec. A name follows
+    /// [`super::NAME_RULE`]: it names files, and the API reaches it by it.
     /// An existing map described by other graphs is [`MapError::OtherGraphs`].
     pub fn ensure_map(&mut self, name: &str, spec: &MapSpec) -> Result<(), MapError> {
         if let Some(map) = self.maps.get(name) {
@@ -188,16 +193,8 @@ impl Maps {
             name: name.to_owned(),
             reason,
         };
-        let name_ok = (1..=64).contains(&name.len())
-            && !name.starts_with('.')
-            && name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
-        if !name_ok {
-            return Err(bad(
-                "a map name is 1 to 64 letters, digits, '.', '_' or '-', not starting with '.'"
-                    .into(),
-            ));
+        if !super::valid_name(name) {
+            return Err(bad(super::NAME_RULE.into()));
         }
         if spec.dim == 0 {
             return Err(bad("the key dimension must be at least 1".into()));

@@ -59,6 +59,18 @@ use crate::lidar::source::ScanSource;
 pub use index::IndexSpec;
 pub use maps::{AddReport, Maps};
 
+/// What a map name may be: the API's map id (`^[A-Za-z0-9_-]{1,64}$`), so that every map,
+/// however made, can be reached at `/v1/maps/{id}`.
+pub const NAME_RULE: &str = "a map name is 1 to 64 letters, digits, '_' or '-'";
+
+/// Whether `name` follows [`NAME_RULE`].
+pub fn valid_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
 /// How a map describes and indexes its scans; fixed when the map is created, except
 /// `graphs`, which [`Maps::redescribe`] changes.
 #[derive(Clone, Debug, PartialEq)]

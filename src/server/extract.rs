@@ -49,33 +49,35 @@ impl<S: Needs> FromRequestParts<AppState> for Authorized<S> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let core = state.core()?.clone();
-        let mut presented = HeaderMap::new();
-        if let Some(value) = parts.headers.get(header::AUTHORIZATION) {
-            presented.insert(header::AUTHORIZATION, value.clone());
-        }
-        // The key file is checked for changes on each request: file system work, off the
-        // async runtime.
-        let caller = {
-            let core = core.clone();
-            blocking(move || core.keys.authorize(&presented, S::SCOPE)).await?
-        };
-        if let Caller::Key(name) = &caller {
-            tracing::Span::current().record("key", name.as_str());
-        }
         Ok(Self {
-            core,
+            core: authorize(state, &parts.headers, S::SCOPE).await?,
             scope: PhantomData,
         })
     }
 }
 
-/// Whether `id` is a map id of the API (`^[A-Za-z0-9_-]{1,64}$`).
-pub fn valid_id(id: &str) -> bool {
-    (1..=64).contains(&id.len())
-        && id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+/// The loaded server, if the request's key holds `need` (401, 403 or 503 otherwise); the
+/// key's name goes into the request's log span.
+pub async fn authorize(
+    state: &AppState,
+    headers: &HeaderMap,
+    need: Scope,
+) -> Result<Arc<Core>, ApiError> {
+    let core = state.core()?.clone();
+    let mut presented = HeaderMap::new();
+    if let Some(value) = headers.get(header::AUTHORIZATION) {
+        presented.insert(header::AUTHORIZATION, value.clone());
+    }
+    // The key file is checked for changes on each request: file system work, off the
+    // async runtime.
+    let caller = {
+        let core = core.clone();
+        blocking(move || core.keys.authorize(&presented, need)).await?
+    };
+    if let Caller::Key(name) = &caller {
+        tracing::Span::current().record("key", name.as_str());
+    }
+    Ok(core)
 }
 
 /// The map id of the path; one that cannot name a map is a 404 like any absent map.
@@ -86,7 +88,7 @@ impl<S: Send + Sync> FromRequestParts<S> for MapId {
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
         match path_param(parts, state, "id").await {
-            Some(id) if valid_id(&id) => Ok(Self(id)),
+            Some(id) if crate::map::valid_name(&id) => Ok(Self(id)),
             _ => Err(ApiError::not_found("no such map").with_field("id")),
         }
     }

@@ -59,7 +59,7 @@ use crate::model::runtime::SessionConfig;
 use encoding::Encoding;
 use error::ApiError;
 use infer::InferenceQueue;
-use keys::KeyError;
+use keys::{KeyError, Scope};
 use limits::Limits;
 use maps::MapService;
 use metrics::Metrics;
@@ -125,10 +125,10 @@ pub enum ServeError {
 pub fn app(state: AppState) -> Router {
     let limits = &state.limits;
     // The heavy routes: each behind the guard, with its body limit.
-    let heavy = |path: &str, handler: MethodRouter<AppState>, max_body: usize| {
+    let heavy = |path: &str, handler: MethodRouter<AppState>, max_body: usize, need: Scope| {
         Router::new()
             .route(path, handler.layer(DefaultBodyLimit::max(max_body)))
-            .route_layer(from_fn_with_state((state.clone(), max_body), guard))
+            .route_layer(from_fn_with_state((state.clone(), max_body, need), guard))
     };
     Router::new()
         .route("/healthz", get(routes::healthz))
@@ -158,16 +158,19 @@ pub fn app(state: AppState) -> Router {
             "/v1/maps/{id}/scans",
             post(routes::upload),
             limits.max_upload_bytes,
+            Scope::Write,
         ))
         .merge(heavy(
             "/v1/maps/{id}/batches",
             post(routes::upload_batch),
             limits.max_upload_bytes,
+            Scope::Write,
         ))
         .merge(heavy(
             "/v1/maps/{id}/query",
             post(routes::query),
             limits.max_body_bytes,
+            Scope::Read,
         ))
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
@@ -175,7 +178,8 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// The middleware of the heavy routes: a declared body over the route's limit is refused
+/// The middleware of the heavy routes: the key is checked first, so that no unknown
+/// caller holds any of the body budget; a declared body over the route's limit is refused
 /// before anything is read; then the body is read whole, within the body budget and at
 /// the floor rate ([`slow_body`], 408 past it), before the request asks the gate for a
 /// slot, so a slow sender never holds one; then the handler, which inflates a gzip or zstd
@@ -186,7 +190,7 @@ pub fn app(state: AppState) -> Router {
 /// socket, so it closes the connection rather than read a stranger's bytes as the next
 /// request.
 async fn guard(
-    State((state, max_body)): State<(AppState, usize)>,
+    State((state, max_body, need)): State<(AppState, usize, Scope)>,
     request: Request,
     next: Next,
 ) -> Response {
@@ -195,6 +199,7 @@ async fn guard(
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
     let work = async {
+        extract::authorize(&state, request.headers(), need).await?;
         if let Some(length) = declared.filter(|n| *n > max_body as u64) {
             return Err(ApiError::too_large(format!(
                 "the body declares {length} bytes; this endpoint takes at most {max_body}"

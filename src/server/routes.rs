@@ -9,7 +9,7 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
 use super::error::ApiError;
-use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write, valid_id};
+use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write};
 use super::metrics::{Gauges, ServedGraphs};
 use super::pipeline::{self, Queried, RawScan, Restoration, Target};
 use super::recent::{self, RecentQuery};
@@ -150,14 +150,22 @@ pub struct MapInfo {
 
 fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
     let spec = maps.spec(id)?;
-    let in_use = maps.index_in_use(id)?;
+    // An unavailable map is described too, saying why, so that listing the maps never
+    // fails for one of them.
+    let (in_use, scans) = match maps.index_in_use(id) {
+        Ok(in_use) => (in_use.to_string(), maps.len(id)?),
+        Err(MapError::Unavailable { reason, .. }) => {
+            (format!("unavailable: {reason}"), maps.stored(id)?)
+        }
+        Err(e) => return Err(e),
+    };
     Ok(MapInfo {
         id: id.to_owned(),
         descriptor: spec.descriptor.clone(),
         dim: spec.dim,
         index: spec.index.factory().to_owned(),
-        index_in_use: in_use.to_string(),
-        scans: maps.len(id)?,
+        index_in_use: in_use,
+        scans,
         graphs: spec.graphs.clone(),
         keep_scans: spec.keeps_scans,
         source: spec.source,
@@ -411,16 +419,18 @@ pub async fn create_map(
     let core = auth.core;
     request::body_kind(&headers, &[BodyKind::Json])?;
     let new: NewMap = request::json(&request::bytes(request).await?)?;
-    if !valid_id(&new.id) {
-        return Err(
-            ApiError::unprocessable("a map id is 1 to 64 letters, digits, '_' or '-'")
-                .with_field("id"),
-        );
+    if !crate::map::valid_name(&new.id) {
+        return Err(ApiError::unprocessable(crate::map::NAME_RULE).with_field("id"));
     }
     let dim = new
         .descriptor
         .key_dim(core.manifest())
         .map_err(|_| pipeline::no_graphs())?;
+    // A map the served graphs cannot rank (a fused one without its calibrated threshold)
+    // is refused now, as a conflict with those graphs, not at every upload and query after.
+    new.descriptor
+        .ranking(core.manifest())
+        .map_err(|e| ApiError::conflict(e.to_string()).with_field("descriptor"))?;
     let spec = MapSpec {
         descriptor: new.descriptor.name().to_owned(),
         dim,

@@ -168,6 +168,17 @@ def test_the_operator_page_shows_the_maps_trajectory_and_a_query_just_made(
     assert errors == []
 
 
+def test_the_trajectory_of_a_map_of_200k_places_is_drawn(served, browser):
+    client, _ = served
+    page, errors = opened(browser, f"{client.url}/ui")
+    drawn = page.evaluate(
+        "() => { draw(Array.from({length: 200000}, (_, i) => [i, Math.sin(i)]), []);"
+        " return document.body.dataset.trajectoryPoints; }"
+    )
+    assert drawn == "200000"
+    assert errors == []
+
+
 def test_the_api_reference_renders_the_contract(served, browser):
     client, _ = served
     page, errors = opened(browser, f"{client.url}/docs")

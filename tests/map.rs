@@ -162,24 +162,64 @@ fn removal_from_hnsw_which_cannot_remove_rebuilds_it() {
 }
 
 #[test]
-fn an_ivf_map_shrunk_below_its_lists_without_a_snapshot_is_unavailable_and_the_others_open() {
+fn an_ivf_map_is_searched_exactly_below_its_lists_and_trained_once_it_holds_enough() {
     let dir = tempfile::tempdir().unwrap();
     let mut maps = Maps::create_or_open(dir.path()).unwrap();
-    let index = IndexSpec::new("IVF4,Flat", "nprobe=4").unwrap();
-    maps.ensure_map("ivf", &MapSpec { index, ..exact() })
-        .unwrap();
-    maps.add("ivf", &scans(0..40, 1)).unwrap();
-    maps.ensure_map("m", &exact()).unwrap();
-    maps.add("m", &scans(0..10, 2)).unwrap();
-    maps.close().unwrap();
-    let mut maps = Maps::open(dir.path()).unwrap();
+    let ivf = IndexSpec::new("IVF16,Flat", "nprobe=16").unwrap();
+    maps.ensure_map(
+        "ivf",
+        &MapSpec {
+            index: ivf.clone(),
+            ..exact()
+        },
+    )
+    .unwrap();
+    // Uploads smaller than its lists fill it: exact until 16 scans, then the IVF.
+    let all = scans(0..40, 1);
+    for batch in all.chunks(5) {
+        maps.add("ivf", batch).unwrap();
+        let expected = if maps.len("ivf").unwrap() < 16 {
+            IndexSpec::exact()
+        } else {
+            ivf.clone()
+        };
+        assert_eq!(maps.index_in_use("ivf").unwrap(), expected);
+    }
     let gone: Vec<String> = (2..40).map(|i| format!("00/{i:06}")).collect();
     let gone: Vec<&str> = gone.iter().map(String::as_str).collect();
     assert_eq!(maps.remove("ivf", &gone).unwrap(), 38);
-    // Dropped without a snapshot: 4 lists cannot be trained on the 2 scans left.
+    // Dropped without a snapshot: the 2 scans left are rebuilt into an exact index.
     drop(maps);
     let mut maps = Maps::open(dir.path()).unwrap();
-    let err = maps.search("ivf", &queries()[0], 1).unwrap_err();
+    assert_eq!(maps.index_in_use("ivf").unwrap(), IndexSpec::exact());
+    for scan in &all[..2] {
+        assert_eq!(
+            maps.search("ivf", &scan.key, 1).unwrap()[0].place,
+            scan.place
+        );
+    }
+}
+
+#[test]
+fn a_map_whose_index_faiss_cannot_rebuild_at_open_is_unavailable_and_the_others_serve() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    for name in ["gone", "m"] {
+        maps.ensure_map(name, &exact()).unwrap();
+        maps.add(name, &scans(0..10, 2)).unwrap();
+    }
+    maps.close().unwrap();
+    // As if a faiss upgrade dropped the stored index's factory, with no snapshot to read.
+    let db = rusqlite::Connection::open(dir.path().join("store.sqlite")).unwrap();
+    db.execute(
+        "UPDATE maps SET factory = 'NoSuchIndex' WHERE name = 'gone'",
+        [],
+    )
+    .unwrap();
+    drop(db);
+    std::fs::remove_dir_all(dir.path().join("snapshots")).unwrap();
+    let mut maps = Maps::open(dir.path()).unwrap();
+    let err = maps.search("gone", &queries()[0], 1).unwrap_err();
     assert!(
         matches!(err, MapError::Unavailable { .. })
             && err
@@ -188,8 +228,8 @@ fn an_ivf_map_shrunk_below_its_lists_without_a_snapshot_is_unavailable_and_the_o
         "{err}"
     );
     // Still listed, with the scans its store holds (what `GET /v1/maps` shows).
-    assert_eq!(maps.names(), ["ivf", "m"]);
-    assert_eq!(maps.stored("ivf").unwrap(), 2);
+    assert_eq!(maps.names(), ["gone", "m"]);
+    assert_eq!(maps.stored("gone").unwrap(), 10);
     let scan = &scans(0..10, 2)[3];
     assert_eq!(maps.search("m", &scan.key, 1).unwrap()[0].place, scan.place);
 }

@@ -506,16 +506,24 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
             .assert_error(status, field);
     }
 
-    // An IVF map whose first upload is too small to train it: the client's to fix.
+    // An IVF map takes an upload smaller than its lists: searched exactly until it can
+    // train them.
     app.post(
         "/v1/maps",
         JSON,
         br#"{"id":"ivf","descriptor":"scancontext","index":"IVF64,Flat"}"#.to_vec(),
     )
     .await;
-    app.post(&ok_scan.replace("/m/", "/ivf/"), OCTET, scan(2))
-        .await
-        .assert_error(422, Some("body"));
+    let added = app
+        .post(&ok_scan.replace("/m/", "/ivf/"), OCTET, scan(2))
+        .await;
+    assert_eq!(
+        added.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&added.body)
+    );
+    assert_eq!(app.map_scans("ivf").await, 1);
 
     app.call("GET", "/nowhere", JSON, Vec::new())
         .await

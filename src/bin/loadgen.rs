@@ -1,5 +1,8 @@
 //! The service's HTTP load generator; one JSON line per client count or rate, with the
-//! requests, the answers by status (0: no answer), and the latency percentiles.
+//! requests, the answers by status (0: no answer), and the latency percentiles. A request
+//! that a kept-alive connection carried no answer for (the server closed it while idle) is
+//! sent once more on a new connection, as HTTP clients do; only what a fresh connection
+//! cannot carry counts as 0.
 //!
 //! - Closed loop (`--clients 1,4,16`): N clients, each on its own keep-alive connection,
 //!   send requests back to back. A slow answer delays the next request, so the figures

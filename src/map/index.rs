@@ -52,7 +52,15 @@ impl IndexSpec {
     /// two at most 2 sqrt(n) (512 at 100k, 1024 at 1M: faiss trains each list on 39 or
     /// more vectors) and nprobe a sixteenth of them, the share that found exact search's
     /// top-1 in every revisit query over 1M (BENCHMARKS.md, "Map").
+    ///
+    /// An `IVF<lists>,…` index holding fewer than `lists` vectors, too few to train its
+    /// lists, is searched exactly until it holds enough, then built as itself, trained on
+    /// all of them (so that uploads of any size fill it, and a map shrunk below its lists
+    /// can always be rebuilt).
     pub fn resolved(&self, n: usize) -> Self {
+        if self.ivf_lists().is_some_and(|lists| n < lists) {
+            return Self::exact();
+        }
         if !self.is_auto() {
             return self.clone();
         }
@@ -64,6 +72,16 @@ impl IndexSpec {
             factory: format!("IVF{lists},Flat"),
             search: format!("nprobe={}", lists / 16),
         }
+    }
+
+    /// The lists of an `IVF<lists>,…` factory.
+    fn ivf_lists(&self) -> Option<usize> {
+        let rest = self.factory.strip_prefix("IVF")?;
+        rest[..rest
+            .find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(rest.len())]
+            .parse()
+            .ok()
     }
 
     /// Exact search: `IDMap2,Flat`.
@@ -371,6 +389,18 @@ mod tests {
         assert_eq!(index.remove(&[1017, 5]).unwrap(), 1);
         assert_eq!(index.len(), 49);
         assert_ne!(index.search(&data[8 * 17..8 * 18], 1).unwrap()[0].0, 1017);
+    }
+
+    #[test]
+    fn an_ivf_index_below_its_lists_is_exact_until_it_holds_enough_to_train_them() {
+        let spec = IndexSpec::new("IVF16,Flat", "nprobe=4").unwrap();
+        assert_eq!(spec.resolved(15), IndexSpec::exact());
+        assert_eq!(spec.resolved(16), spec);
+        let data = vectors(15, 8);
+        let ids: Vec<i64> = (1..=15).collect();
+        let small = VectorIndex::build(&spec, 8, &ids, &data).unwrap();
+        assert_eq!(small.spec(), &IndexSpec::exact());
+        assert!(!small.needs_rebuild(&spec, 15) && small.needs_rebuild(&spec, 16));
     }
 
     #[test]

@@ -124,8 +124,7 @@ impl Maps {
     }
 
     /// Whether a map's index takes scans a batch at a time: one that needs no training
-    /// (exact, HNSW, an automatic one while small) or has had it. An untrained IVF index
-    /// is trained on the keys of its first add, which must bring all it is to learn from.
+    /// (exact, HNSW, an automatic or IVF one while small) or has had it.
     pub fn takes_batches(&self, name: &str) -> Result<bool, MapError> {
         Ok(self.index(name)?.is_trained())
     }
@@ -222,9 +221,9 @@ impl Maps {
 
     /// Adds scans to a map in one transaction, durable when this returns. A frame id the
     /// map holds already is skipped when its contents are the same and refused
-    /// ([`MapError::Conflict`]) when they differ; a refused batch changes nothing. An
-    /// untrained index (IVF) is trained on all the map's keys at the first add, which
-    /// must bring enough of them.
+    /// ([`MapError::Conflict`]) when they differ; a refused batch changes nothing. An IVF
+    /// index is searched exactly until the map holds as many scans as its lists, then
+    /// trained on all of them ([`IndexSpec::resolved`]).
     pub fn add(&mut self, name: &str, scans: &[Scan]) -> Result<AddReport, MapError> {
         let mut reports = self.add_batches(name, &[scans])?;
         reports.pop().unwrap_or(Ok(AddReport::default()))

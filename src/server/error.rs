@@ -214,14 +214,11 @@ impl From<MapError> for ApiError {
             MapError::Unavailable { .. } | MapError::Locked { .. } => {
                 Self::unavailable(e.to_string())
             }
-            // Training an IVF index on too few scans: the upload must bring more.
+            // faiss refusing to build an index of these keys (a factory of the CLI's that
+            // trains on more vectors than the map holds): what the upload brought.
             MapError::Index {
                 operation: "build", ..
-            } => Self::unprocessable(format!(
-                "{e} (an IVF index is trained at the map's first upload, which must bring at \
-                 least as many scans as the index has lists)"
-            ))
-            .with_field("body"),
+            } => Self::unprocessable(e.to_string()).with_field("body"),
             MapError::Index { .. }
             | MapError::Store { .. }
             | MapError::StoreUnusable { .. }

@@ -195,6 +195,17 @@ pub async fn describe(
     keep_clouds: bool,
 ) -> Result<Described, ApiError> {
     let graphs = graphs_for(core, target.kind, false)?;
+    // Every scan's image waits in memory until the graphs take it (128 KiB at 2 x 64 x 256):
+    // a batch of a thousand one-point scans, a body of 160 kB, would hold 128 MiB, so the
+    // images are held within the body budget too.
+    let _images = match &graphs {
+        Some(graphs) => {
+            let p = target.projection(&**graphs);
+            let bytes = scans.len() * 2 * p.height * p.width * std::mem::size_of::<f32>();
+            Some(state.bodies.reserve(bytes as u64).await?)
+        }
+        None => None,
+    };
     let (mut prepared, timings, dropped_points) =
         prepare(state, graphs.clone(), target, false, scans, keep_clouds).await?;
     let clouds = prepared.iter_mut().filter_map(|p| p.cloud.take()).collect();

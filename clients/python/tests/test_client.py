@@ -238,6 +238,31 @@ def test_a_batch_below_one_scan_is_refused_before_anything_is_read(tmp_path):
     assert result.returncode == 2 and "--batch: at least 1, not 0" in result.stderr, result.stderr
 
 
+def test_a_server_behind_a_path_prefix_is_asked_under_that_prefix():
+    import http.server
+    import threading
+
+    paths = []
+
+    class Proxy(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 (http.server's name)
+            paths.append(self.path)
+            body = b'{"maps": []}'
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    with http.server.HTTPServer(("127.0.0.1", 0), Proxy) as proxy:
+        threading.Thread(target=proxy.serve_forever, daemon=True).start()
+        assert Client(f"http://127.0.0.1:{proxy.server_port}/itdnet/").maps() == []
+        proxy.shutdown()
+    assert paths == ["/itdnet/v1/maps"]
+
+
 def test_server_errors_carry_their_code_and_field(twin, server):
     url, key = server
     with pytest.raises(ItdnetError) as refused:

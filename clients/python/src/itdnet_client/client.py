@@ -132,6 +132,7 @@ class Client:
         self.url, self.key, self.timeout, self.retries = url.rstrip("/"), key, timeout, retries
         self.gzip = gzip
         self._parts = parts
+        self._prefix = parts.path.rstrip("/")  # a server behind a proxy at http://HOST/PREFIX
         self._connection: http.client.HTTPConnection | None = None
 
     def close(self) -> None:
@@ -274,7 +275,7 @@ class Client:
         for attempt in range(2):
             try:
                 connection = self._open()
-                connection.request(method, path, body=body, headers=headers)
+                connection.request(method, self._prefix + path, body=body, headers=headers)
                 response = connection.getresponse()
                 data = response.read()
                 if response.getheader("Connection", "").lower() == "close":

@@ -33,7 +33,7 @@ for seed in 1 2; do
 done
 for seed in 0 1 2; do
     [ -f "$RUNS/untrained/seed$seed/manifest.json" ] ||
-        (cd training && $PYTHON -m itdnet_training.export --preset=bev --seed=$seed --columns=256 \
+        (cd training && "$PYTHON" -m itdnet_training.export --preset=bev --seed=$seed --columns=256 \
             --threshold=1.0 --runs=5 --out="$(realpath -m "$RUNS/untrained/seed$seed")")
 done
 train separate separate 12

@@ -10,7 +10,7 @@
 # them; the precision is measured, not assumed.
 # Extra `--key=value` arguments in TRAIN_ARGS go to every training run.
 ITDNET=target/release/itdnet
-PYTHON=$PWD/.venv/bin/python
+PYTHON="$PWD/.venv/bin/python"
 
 [ -x "$ITDNET" ] || cargo build --release
 if [ ! -d "$DATA/kitti/sequences/10" ]; then
@@ -42,14 +42,14 @@ train() {  # name mode epochs [--key=value ...]: trains RUNS/name, resuming its 
     local out resume=False
     out=$(realpath -m "$RUNS/$1")
     [ -f "$out/ckpt.pt" ] && resume=True
-    (cd training && $PYTHON -m itdnet_training.train "${COMMON[@]}" --mode="$2" --epochs="$3" \
+    (cd training && "$PYTHON" -m itdnet_training.train "${COMMON[@]}" --mode="$2" --epochs="$3" \
         --out="$out" --resume=$resume "${@:4}")
 }
 
 export_run() {  # checkpoint out [--key=value ...]
     local checkpoint out
     checkpoint=$(realpath "$1") out=$(realpath -m "$2")
-    (cd training && $PYTHON -m itdnet_training.export --checkpoint="$checkpoint" --out="$out" --runs=20 "${@:3}")
+    (cd training && "$PYTHON" -m itdnet_training.export --checkpoint="$checkpoint" --out="$out" --runs=20 "${@:3}")
 }
 
 # Exports that only `itdnet eval` reads (the tables) are never served: eval sweeps its own

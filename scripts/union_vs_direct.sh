@@ -21,9 +21,9 @@ train "seed$SEED/direct" direct 6 --seed="$SEED"
 # The twin keeps every 5th frame of 00 and every 2nd of 07: the protocol's 50 excluded
 # frames are 10 and 25 of them.
 for seq_exclude in 00:10 07:25; do
-    (cd training && $PYTHON -m itdnet_training.evaluate --clean="$(realpath "$DATA/kitti")" \
+    (cd training && "$PYTHON" -m itdnet_training.evaluate --clean="$(realpath "$DATA/kitti")" \
         --weather="$W" --sequences="${seq_exclude%:*}" --exclude_recent="${seq_exclude#*:}" \
         --cache="$(realpath -m "$DATA/cache")" \
         "$(realpath "$RUNS/seed$SEED/union/ckpt.pt")" "$(realpath "$RUNS/seed$SEED/direct/ckpt.pt")")
 done | tee "$RUNS/seed$SEED/compare.txt"
-$PYTHON scripts/union_vs_direct_report.py "$RUNS" docs/union_vs_direct.md docs/results/union_vs_direct.png
+"$PYTHON" scripts/union_vs_direct_report.py "$RUNS" docs/union_vs_direct.md docs/results/union_vs_direct.png

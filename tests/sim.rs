@@ -325,6 +325,37 @@ fn ouster_preset_writes_its_intensity_scale() {
 }
 
 #[test]
+fn simulate_refuses_to_render_over_a_real_dataset_and_leaves_it_as_it_was() {
+    // The real material of 00, copied: --out the same folder the twin is built from.
+    let dir = tempfile::tempdir().unwrap();
+    let (from, to) = (
+        kitti().join("sequences/00"),
+        dir.path().join("sequences/00"),
+    );
+    std::fs::create_dir_all(to.join("velodyne")).unwrap();
+    for file in ["poses.txt", "calib.txt", "times.txt", "velodyne/000000.bin"] {
+        std::fs::copy(from.join(file), to.join(file)).unwrap();
+    }
+    let folder = dir.path().to_str().unwrap();
+    let output = itdnet(&[
+        "simulate", "--seq", "00", "--tiny", "--kitti", folder, "--out", folder,
+    ]);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("holds scans that no simulation wrote"),
+        "{stderr}"
+    );
+    for file in ["poses.txt", "velodyne/000000.bin"] {
+        assert_eq!(
+            std::fs::read(to.join(file)).unwrap(),
+            std::fs::read(from.join(file)).unwrap()
+        );
+    }
+    assert!(!dir.path().join("simulation.txt").exists());
+}
+
+#[test]
 fn bad_arguments_are_refused_with_a_message() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().to_str().unwrap();

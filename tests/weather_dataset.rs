@@ -205,6 +205,24 @@ fn weather_command_names_a_dataset_run_by_kind_and_severity() {
 }
 
 #[test]
+fn a_named_sequence_the_dataset_lacks_is_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = tiny_layout(dir.path());
+    let out = dir.path().join("out");
+    let output = common::itdnet()
+        .args(["weather", "--kind", "fog", "--tiny", "--sequences", "00,7"])
+        .arg(&input)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("no scans of sequence 7"), "{stderr}");
+    assert!(!out.exists());
+}
+
+#[test]
 fn a_parameter_of_another_weather_is_refused_with_a_message() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, scan) = &common::real_scans()[0];

@@ -144,6 +144,17 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
         ..Selection::default()
     };
     let scans = dataset::find_scans(&args.input, &selection)?;
+    let missing: Vec<&str> = (args.sequences.iter().flatten())
+        .filter(|wanted| !scans.iter().any(|s| s.sequence == **wanted))
+        .map(String::as_str)
+        .collect();
+    if !missing.is_empty() {
+        anyhow::bail!(
+            "{}: no scans of sequence {} (sequences/NN/velodyne/*.bin); nothing was written",
+            args.input.display(),
+            missing.join(", ")
+        );
+    }
     let summary = with_bar("scans", |progress| {
         dataset::degrade_dataset(&args.input, &scans, &args.out, &run, progress)
     })?;

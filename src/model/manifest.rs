@@ -184,6 +184,19 @@ impl Manifest {
                 manifest.distance
             )));
         }
+        // A graph is a file of the export's own folder, never a path out of it.
+        let graphs = manifest.graphs.ldr.iter().chain([&manifest.graphs.lpr]);
+        for graph in graphs {
+            let mut parts = Path::new(&graph.file).components();
+            let plain = matches!(parts.next(), Some(std::path::Component::Normal(_)))
+                && parts.next().is_none();
+            if !plain {
+                return Err(mismatch(format!(
+                    "graph file '{}' is not a file name in the export's folder",
+                    graph.file
+                )));
+            }
+        }
         let (h, w) = (manifest.projection.height, manifest.projection.width);
         let image = [Dim::Fixed(2), Dim::Fixed(h), Dim::Fixed(w)];
         let descriptor = [Dim::Fixed(manifest.descriptor_size)];
@@ -310,6 +323,20 @@ mod tests {
         assert_eq!(manifest.descriptor_size, 256);
         assert_eq!(manifest.key_size(), 256);
         assert_eq!(manifest.graphs.lpr.output.name, "descriptor");
+    }
+
+    #[test]
+    fn a_graph_file_outside_the_export_folder_is_refused() {
+        for file in ["/dev/zero", "../lpr.onnx", "sub/lpr.onnx", ""] {
+            let mut json: serde_json::Value = serde_json::from_str(&manifest_json(1, 64)).unwrap();
+            json["graphs"]["lpr"]["file"] = file.into();
+            let (_dir, path) = write(&json.to_string());
+            let err = Manifest::read(&path).unwrap_err().to_string();
+            assert!(
+                err.contains("is not a file name in the export's folder"),
+                "{file}: {err}"
+            );
+        }
     }
 
     #[test]

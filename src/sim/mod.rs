@@ -22,7 +22,7 @@ pub mod world;
 pub mod writer;
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use thiserror::Error;
@@ -246,6 +246,7 @@ pub fn simulate(options: &Options, progress: Report) -> Result<Summary, SimError
         name: "",
         total: selected.iter().flatten().map(Vec::len).sum(),
     });
+    refuse_foreign_scans(&options.out, &routes)?;
     record(options, &routes, &selected)?;
     let mut summary = Summary::default();
     for (route, frames) in routes.iter().zip(&selected) {
@@ -281,6 +282,27 @@ fn write_truth(options: &Options, route: &Route, frames: &[Vec<usize>]) -> Resul
     for query in queries {
         let positives = writer::positives(route.protocol, &route.runs, frames, query, stride)?;
         writer::write_ground_truth(&options.out, &route.runs[query].name, radius, &positives)?;
+    }
+    Ok(())
+}
+
+/// Refuses an output folder whose sequences hold scans no simulation wrote (no
+/// `simulation.txt` beside them): the real KITTI folder the twin is built from, or any
+/// other real dataset, which rendering would overwrite.
+fn refuse_foreign_scans(out: &Path, routes: &[Route]) -> Result<(), SimError> {
+    if out.join("simulation.txt").is_file() {
+        return Ok(());
+    }
+    for run in routes.iter().flat_map(|r| &r.runs) {
+        let velodyne = writer::sequence_dir(out, &run.name).join("velodyne");
+        if std::fs::read_dir(&velodyne).is_ok_and(|mut files| files.next().is_some()) {
+            return Err(SimError::Input {
+                path: velodyne,
+                reason: "holds scans that no simulation wrote (no simulation.txt in --out): \
+                         give --out a folder of its own, never a real dataset"
+                    .into(),
+            });
+        }
     }
     Ok(())
 }

@@ -77,9 +77,8 @@ impl IndexSpec {
     /// The lists of an `IVF<lists>,…` factory.
     fn ivf_lists(&self) -> Option<usize> {
         let rest = self.factory.strip_prefix("IVF")?;
-        rest[..rest
-            .find(|c: char| !c.is_ascii_digit())
-            .unwrap_or(rest.len())]
+        rest.split(|c: char| !c.is_ascii_digit())
+            .next()?
             .parse()
             .ok()
     }

@@ -94,7 +94,7 @@ pub fn build_from_kitti(
         .step_by(options.stride.max(1))
         .collect();
     let mut scans = Vec::with_capacity(frames.len());
-    let (mut described, mut report) = (0, AddReport::default());
+    let mut report = AddReport::default();
     progress(Progress::Begin {
         name: "",
         total: frames.len(),
@@ -137,14 +137,13 @@ pub fn build_from_kitti(
             let cloud = options.keep_scans.then(|| Arc::new(cloud));
             scans.push(super::map_scan(place, descriptor, &*describer, cloud));
         }
-        described += chunk.len();
         if options.keep_scans && maps.takes_batches(&options.name)? {
             report += maps.add(&options.name, &scans)?;
             scans.clear();
         }
         progress(Progress::Advance(chunk.len()));
     }
-    let describe_seconds = started.elapsed().as_secs_f64();
+    let (described, describe_seconds) = (frames.len(), started.elapsed().as_secs_f64());
     tracing::info!(
         scans = described,
         seconds = describe_seconds,

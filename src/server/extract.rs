@@ -49,11 +49,26 @@ impl<S: Needs> FromRequestParts<AppState> for Authorized<S> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        // A heavy route's guard checked the key already, for its route's scope.
+        let core = match parts.extensions.get::<Checked>() {
+            Some(checked) if checked.scope == S::SCOPE => checked.core.clone(),
+            _ => authorize(state, &parts.headers, S::SCOPE).await?,
+        };
         Ok(Self {
-            core: authorize(state, &parts.headers, S::SCOPE).await?,
+            core,
             scope: PhantomData,
         })
     }
+}
+
+/// A request extension: the key was checked for `scope` ([`authorize`]), and this is the
+/// server it was checked on.
+#[derive(Clone)]
+pub struct Checked {
+    /// The loaded server.
+    pub core: Arc<Core>,
+    /// The scope the key holds.
+    pub scope: Scope,
 }
 
 /// The loaded server, if the request's key holds `need` (401, 403 or 503 otherwise); the

@@ -199,7 +199,7 @@ async fn guard(
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
     let work = async {
-        extract::authorize(&state, request.headers(), need).await?;
+        let core = extract::authorize(&state, request.headers(), need).await?;
         if let Some(length) = declared.filter(|n| *n > max_body as u64) {
             return Err(ApiError::too_large(format!(
                 "the body declares {length} bytes; this endpoint takes at most {max_body}"
@@ -233,6 +233,9 @@ async fn guard(
         parts
             .extensions
             .insert(request::Inflate { limit: max_body });
+        parts
+            .extensions
+            .insert(extract::Checked { core, scope: need });
         Ok::<_, ApiError>(
             next.run(Request::from_parts(parts, Body::from(bytes)))
                 .await,

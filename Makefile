@@ -20,14 +20,16 @@ QUERY_SCAN := ../shared/data/kitti/sequences/07/velodyne/000000.bin
 # The demo query: a scan the default map holds (the twin's frame 100 of 07, KITTI's 500),
 # under moderate fog.
 FOG_SCAN := $(TWIN)/fog-07-000100.bin
+# Touched once every scan of the twin is written: an interrupted render is done again.
+TWIN_RENDERED := $(TWIN)/.rendered
 ITDNET := ./target/release/itdnet
 
 .PHONY: run test lint system venv client contract-tools build image image-check fixtures bench clean
 
 # Idempotent: the twin and the map are made on the first start only; a second start
 # loads the map's snapshot. Ctrl-C (or SIGTERM) drains and stops the server.
-run: build $(TWIN)/sequences/07/poses.txt $(FOG_SCAN)
-	@test -f $(MODELS)/manifest.json || { echo "no graphs in $(MODELS)/ (manifest.json, ldr.onnx, lpr.onnx): use make run MODELS=DIR, or export untrained ones: cd training && ../$(PYTHON) -m itdnet_training.export --preset small --threshold 1.0 --out ../$(MODELS)"; exit 1; }
+run: build $(TWIN_RENDERED) $(FOG_SCAN)
+	@test -f $(MODELS)/manifest.json || { echo "no graphs in $(MODELS)/ (manifest.json, ldr.onnx, lpr.onnx): use make run MODELS=DIR, or export untrained ones: cd training && ../$(PYTHON) -m itdnet_training.export --preset small --threshold 1.0 --out $(abspath $(MODELS))"; exit 1; }
 	@$(ITDNET) serve --addr $(ADDR) --data $(DATA) --models $(MODELS) --seed-dataset $(TWIN) --seed-seq 07 & pid=$$!; \
 	trap 'kill -TERM $$pid; wait $$pid; exit 0' INT TERM; \
 	until curl -sf http://$(ADDR)/readyz >/dev/null; do kill -0 $$pid 2>/dev/null || exit 1; sleep 0.5; done; \
@@ -45,10 +47,11 @@ run: build $(TWIN)/sequences/07/poses.txt $(FOG_SCAN)
 	echo; echo "(docs/service.md has more; Ctrl-C stops the server.)"; \
 	wait $$pid
 
-$(TWIN)/sequences/07/poses.txt: | build
+$(TWIN_RENDERED): | build
 	$(ITDNET) simulate --world kitti --seq 07 --stride 5 --out $(TWIN)
+	touch $@
 
-$(FOG_SCAN): $(TWIN)/sequences/07/poses.txt
+$(FOG_SCAN): $(TWIN_RENDERED)
 	$(ITDNET) weather $(TWIN)/sequences/07/velodyne/000100.bin --out $(FOG_SCAN) --kind fog --severity moderate
 
 test: lint client contract-tools
@@ -113,7 +116,7 @@ image: build
 	$(SUDO) scripts/image.sh
 
 # Runs the image and asks it make run's demo query (needs no more than make image did).
-image-check: image $(TWIN)/sequences/07/poses.txt $(FOG_SCAN)
+image-check: image $(TWIN_RENDERED) $(FOG_SCAN)
 	$(SUDO) scripts/image_check.sh $(TWIN) $(FOG_SCAN)
 
 # Golden projection fixtures of the real scans (docs/projection.md); only when the spec changes.

@@ -464,8 +464,8 @@ components:
       name: sensor
       in: query
       required: false
-      schema: {type: string, enum: [hdl64, os1-64, vls128], examples: [hdl64]}
-      description: "The sensor that took the scan, when not the map's: another sensor is a 422 (its beams and field are not the map's). A stated sensor brings its intensity scale (1 for hdl64, 255 for os1-64 and vls128) unless intensity_scale is given."
+      schema: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16], examples: [hdl64]}
+      description: "The sensor that took the scan, when not the map's: another sensor is a 422 (its beams and field are not the map's). A stated sensor brings its intensity scale (1 for hdl64, 255 for the 8-bit intensities of os1-64, vls128, hdl32 and vlp16) unless intensity_scale is given."
     IntensityScale:
       name: intensity_scale
       in: query
@@ -488,7 +488,7 @@ components:
       type: object
       required: [code, message]
       properties:
-        code: {type: string, examples: [bad_request, unauthorized, forbidden, not_found, conflict, too_large, unsupported_media_type, invalid, overloaded, unavailable, timeout, internal]}
+        code: {type: string, examples: [bad_request, unauthorized, forbidden, not_found, method_not_allowed, too_slow, conflict, too_large, unsupported_media_type, invalid, overloaded, unavailable, timeout, insufficient_storage, internal]}
         message: {type: string}
         field: {type: string, description: "The request field the error is about, when there is one."}
     Health:
@@ -506,7 +506,7 @@ components:
           description: The graphs served (readyz, on a server with graphs).
           properties:
             preset: {type: string}
-            sensor: {type: string, description: "The sensor the graphs' projection is for (hdl64, os1-64, vls128)."}
+            sensor: {type: string, description: "The sensor the graphs' projection is for (hdl64, os1-64, vls128, hdl32, vlp16)."}
             intensity_scale: {type: number}
             ldr_sha256: {type: string}
             lpr_sha256: {type: string}
@@ -531,8 +531,8 @@ components:
         descriptor: {type: string, enum: [itdnet, scancontext, itdnet-sc], default: itdnet, description: "itdnet and itdnet-sc need the server's graphs (itdnet-sc, graphs with its calibrated threshold: a 409 naming descriptor otherwise)."}
         index: {type: string, pattern: "^(auto|Flat|IDMap2,Flat|HNSW([4-9]|[1-9][0-9]|1[01][0-9]|12[0-8])|IVF([1-9][0-9]{0,3}|[1-5][0-9]{4}|6[0-4][0-9]{3}|65[0-4][0-9]{2}|655[0-2][0-9]|6553[0-6]),Flat)$", description: "faiss index: auto (the default: exact below 20,000 scans, IVF with exact lists above, its lists and nprobe growing with the map, rebuilt as it grows), Flat (exact), HNSW<M> (M 4..=128) or IVF<n>,Flat (n 1..=65536: searched exactly until the map holds n scans, then trained on all of them).", examples: ["auto", "Flat", "HNSW32", "IVF1024,Flat"]}
         keep_scans: {type: boolean, default: false, description: "Keep each uploaded scan's points (zstd, about 1.8 MB a KITTI scan), so that `itdnet map redescribe` can describe the map again when new graphs ship."}
-        sensor: {type: string, enum: [hdl64, os1-64, vls128], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
-        intensity_scale: {type: number, minimum: 0.000001, maximum: 1000000000, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64 and vls128)."}
+        sensor: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16], default: hdl64, description: "The sensor of the map's scans; the learned descriptors project them with its field of view into the graphs' image."}
+        intensity_scale: {type: number, minimum: 0.000001, maximum: 1000000000, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64, vls128, hdl32 and vlp16)."}
     MapInfo:
       type: object
       required: [id, descriptor, dim, index, index_in_use, scans, graphs, keep_scans, sensor, intensity_scale]
@@ -545,7 +545,7 @@ components:
         scans: {type: integer}
         graphs: {type: [string, "null"], description: "the sha256 of the graph (the LPR) that described the map's scans; null for Scan Context, and for a map made before maps recorded it"}
         keep_scans: {type: boolean, description: "whether the map keeps its scans' points"}
-        sensor: {type: string, enum: [hdl64, os1-64, vls128], description: "the sensor of its scans"}
+        sensor: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16], description: "the sensor of its scans"}
         intensity_scale: {type: number, description: "the full scale of its scans' intensities"}
     ScanMeta:
       type: object
@@ -588,7 +588,7 @@ components:
           minItems: 16
           maxItems: 16
         distance: {type: number}
-        yaw_deg: {type: number, description: "Scan Context only: the yaw between query and place."}
+        yaw_deg: {type: number, description: "The rotation about z, degrees counter-clockwise in (-180, 180], that takes the place's scan onto the query's: from Scan Context's column shift (6 deg), or from the learned grid's sector shift (5.625 deg) for graphs with a grid, the shipped ones. Absent where the descriptor cannot tell (graphs without a grid)."}
     ScanPlace:
       type: object
       required: [frame_id, sequence, frame, timestamp, pose]
@@ -611,6 +611,7 @@ components:
           type: array
           items: {$ref: "#/components/schemas/ScanPlace"}
         next: {type: integer, description: "The `after` of the next page; absent on the last page."}
+        last: {type: integer, description: "The `after` that lists only scans added after this page's (absent when the page is empty): a client that keeps it fetches just the new scans later."}
     RecentQuery:
       type: object
       required: [time, map, match, ms]
@@ -638,7 +639,7 @@ components:
           additionalProperties: false
           description: How the scan was read.
           properties:
-            sensor: {type: string, enum: [hdl64, os1-64, vls128]}
+            sensor: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16]}
             intensity_scale: {type: number, description: "the full scale its intensities were read with"}
             rescaled: {type: boolean, description: "whether its intensities were rescaled to the map's scale"}
         places:

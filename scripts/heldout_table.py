@@ -124,12 +124,13 @@ def section(runs: Path) -> list[str]:
     return [*lines, "", *verdicts(results), ""]
 
 
-def replace_section(text: str, new: list[str]) -> str:
-    """`text` with its held-out section (up to the next '## ' heading) replaced by `new`."""
+def replace_section(text: str, new: list[str], heading: str = HEADING) -> str:
+    """`text` with its section `heading` (up to the next '## ' heading) replaced by `new`,
+    or `new` added at its end."""
     lines = text.splitlines()
-    if HEADING not in lines:
+    if heading not in lines:
         return "\n".join([*lines, "", *new]).rstrip() + "\n"
-    start = lines.index(HEADING)
+    start = lines.index(heading)
     end = next(
         (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
         len(lines),

@@ -14,15 +14,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data}
 RUNS=${2:-runs}
-ITDNET=target/release/itdnet
-[ -x "$ITDNET" ] || cargo build --release
+# shellcheck source=scripts/datasets.sh
+source scripts/datasets.sh
 SIM="$DATA/heldout11"
-if [ ! -d "$SIM/sequences/00" ]; then
+if ! simulated "$SIM" 07 00; then
     $ITDNET simulate --world kitti --seed 11 --seq 07 --stride 2 --out "$SIM"
     $ITDNET simulate --world kitti --seed 11 --seq 00 --stride 5 --out "$SIM"
 fi
 for kind in fog snow rain; do
-    [ -d "$DATA/heldout11_weather/${kind}_moderate" ] ||
+    degraded "$DATA/heldout11_weather/${kind}_moderate" ||
         $ITDNET weather "$SIM" --out "$DATA/heldout11_weather" --kind "$kind" --severity moderate --seed 11
 done
 # The graphs shipped before issue 13's training recipe, and those of recipe C (before the

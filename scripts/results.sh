@@ -13,8 +13,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data}
 RUNS=${2:-runs}
-ITDNET=target/release/itdnet
-[ -x "$ITDNET" ] || cargo build --release
+# shellcheck source=scripts/datasets.sh
+source scripts/datasets.sh
 # name, descriptor, mode, models: the paper's rows, training-free first.
 ROWS=(
     "scancontext scancontext direct -"
@@ -66,9 +66,9 @@ done
 
 # Weather-Apollo: run 01 under moderate weather against the clean run 00, with the models
 # trained on the kitti twin, unchanged (the same sensor, as in the paper).
-[ -d "$DATA/apollo/sequences/01" ] || $ITDNET simulate --world apollo --stride 5 --out "$DATA/apollo"
+simulated "$DATA/apollo" 00 01 || $ITDNET simulate --world apollo --stride 5 --out "$DATA/apollo"
 for weather in snow fog rain; do
-    [ -d "$DATA/apollo_weather/${weather}_moderate" ] ||
+    degraded "$DATA/apollo_weather/${weather}_moderate" ||
         $ITDNET weather "$DATA/apollo" --out "$DATA/apollo_weather" --kind "$weather" --sequences 01
     evaluate ROWS "$RUNS/eval/apollo_$weather" --dataset "$DATA/apollo" \
         --weather-root "$DATA/apollo_weather/${weather}_moderate" --protocol apollo --weather "$weather"
@@ -77,8 +77,8 @@ done
 # Boreas: runs 01 (forward) and 02 (reverse) in heavy snow against the clean run 00. Its
 # 128-beam scans go through the kitti models' 64-row projection (no Boreas-trained model),
 # their 8-bit intensities read as reflectance (--intensity-scale 255).
-[ -d "$DATA/boreas/sequences/02" ] || $ITDNET simulate --world boreas --stride 5 --out "$DATA/boreas"
-[ -d "$DATA/boreas_weather/snow_heavy" ] ||
+simulated "$DATA/boreas" 00 01 02 || $ITDNET simulate --world boreas --stride 5 --out "$DATA/boreas"
+degraded "$DATA/boreas_weather/snow_heavy" ||
     $ITDNET weather "$DATA/boreas" --out "$DATA/boreas_weather" --kind snow --severity heavy \
         --sequences 01,02 --sensor vls128
 for level in easy hard; do

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import heldout_table  # beside this script
+import sensors_table
 
 ROWS = {
     "scancontext": "Scan Context (training-free)",
@@ -233,6 +234,9 @@ def main() -> None:
         *heldout_table.section(
             runs.parent / "heldout"
         ),  # scripts/heldout_twin.sh's, when run
+        *sensors_table.section(
+            runs.parent / "sensors"
+        ),  # scripts/sensors.sh's, when run
     ]
     out.write_text("\n".join(lines))
 

@@ -9,21 +9,23 @@
 # epoch, two worlds, and half the clean revisit views cut beyond a random range as fog cuts
 # them; the precision is measured, not assumed.
 # Extra `--key=value` arguments in TRAIN_ARGS go to every training run.
-ITDNET=target/release/itdnet
 PYTHON="$PWD/.venv/bin/python"
 
-[ -x "$ITDNET" ] || cargo build --release
-if [ ! -d "$DATA/kitti/sequences/10" ]; then
+# shellcheck source=scripts/datasets.sh
+source scripts/datasets.sh
+if ! simulated "$DATA/kitti" 03 04 05 06 08 09 10 07 00; then
     $ITDNET simulate --world kitti --seq 03,04,05,06,08,09,10 --stride 4 --out "$DATA/kitti"
     $ITDNET simulate --world kitti --seq 07 --stride 2 --out "$DATA/kitti"
     $ITDNET simulate --world kitti --seq 00 --stride 5 --out "$DATA/kitti"
 fi
 # A second world (seed 1) of the training sequences, clean only: revisits in other
 # surroundings, without another 29 GB of weather twin.
-[ -d "$DATA/kitti_w1/sequences/10" ] ||
+simulated "$DATA/kitti_w1" 03 04 05 06 08 09 10 ||
     $ITDNET simulate --world kitti --seed 1 --seq 03,04,05,06,08,09,10 --stride 4 --out "$DATA/kitti_w1"
-[ -d "$DATA/weather/train/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split train
-[ -d "$DATA/weather/test/rain_mixed" ] || $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split test
+for split in train test; do
+    degraded "$DATA/weather/$split/"{snow,fog,rain}_mixed ||
+        $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split "$split"
+done
 
 W=$(realpath "$DATA/weather")
 COMMON=(

@@ -47,6 +47,15 @@ pub fn create_private_dir(path: &Path) -> std::io::Result<()> {
     builder.create(path)
 }
 
+/// Whether `a` and `b` name one existing file or folder (through links and `..`): a
+/// command that writes `b` from `a` would destroy its own input.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
 fn write_atomic_with_mode(path: &Path, bytes: &[u8], mode: u32) -> std::io::Result<()> {
     let dir = path
         .parent()
@@ -73,6 +82,16 @@ fn write_atomic_with_mode(path: &Path, bytes: &[u8], mode: u32) -> std::io::Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn same_file_sees_through_dot_dot_and_is_false_for_a_missing_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("scan.bin");
+        std::fs::write(&file, b"x").unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        assert!(same_file(&file, &dir.path().join("sub/../scan.bin")));
+        assert!(!same_file(&file, &dir.path().join("other.bin")));
+    }
 
     #[test]
     fn io_error_names_the_path_and_chains_to_the_cause() {

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use cli::{eval, map, project, serve, simulate, weather};
+use cli::{eval, map, project, serve, simulate, truth, weather};
 
 /// LiDAR place recognition that keeps working in snow, fog and rain.
 #[derive(Parser)]
@@ -30,6 +30,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Render a synthetic twin dataset in the KITTI odometry layout (docs/simulator.md).
     Simulate(simulate::SimulateArgs),
+    /// Write the revisit ground truth of a KITTI-layout dataset's sequences (gt/*.txt).
+    GroundTruth(truth::TruthArgs),
     /// Compare twin scans with the real KITTI scans: a markdown report and a PNG.
     Realism(simulate::RealismArgs),
     /// Degrade a scan or a whole dataset by weather or a sensor corruption (docs/weather.md).
@@ -71,6 +73,7 @@ fn main() -> ExitCode {
         Command::Query(args) => map::run_query(args).context("itdnet query"),
         Command::Eval(args) => eval::eval(args).context("itdnet eval"),
         Command::Simulate(args) => simulate::simulate(args).context("itdnet simulate"),
+        Command::GroundTruth(args) => truth::ground_truth(args).context("itdnet ground-truth"),
         Command::Realism(args) => simulate::realism(args).context("itdnet realism"),
         Command::Weather(args) => weather::weather(args).context("itdnet weather"),
         Command::WeatherTwin(args) => weather::weather_twin(args).context("itdnet weather-twin"),

@@ -39,6 +39,79 @@ fn project_writes_the_tensor_as_npy() {
 }
 
 #[test]
+fn project_refuses_to_write_over_its_own_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, scan) = &common::real_scans()[0];
+    let npy = dir.path().join("scan.npy");
+    let cloud = itdnet::lidar::points::read(
+        scan,
+        itdnet::lidar::points::Format::KittiBin,
+        itdnet::lidar::points::Limits::default(),
+    )
+    .unwrap();
+    let rows: Vec<f32> = (cloud.points.iter())
+        .flat_map(|p| [p.x, p.y, p.z, p.intensity])
+        .collect();
+    itdnet::npy::write(&npy, &[cloud.points.len(), 4], &rows).unwrap();
+    let before = std::fs::read(&npy).unwrap();
+    let output = common::itdnet()
+        .arg("project")
+        .arg(&npy)
+        .arg("--out")
+        .arg(&npy)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("is the scan itself"), "{stderr}");
+    assert_eq!(std::fs::read(&npy).unwrap(), before);
+}
+
+#[test]
+fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let shared = common::shared().join("data/kitti/sequences");
+    for seq in ["00", "07"] {
+        std::fs::create_dir_all(dir.path().join("sequences").join(seq)).unwrap();
+        let poses = dir.path().join("sequences").join(seq).join("poses.txt");
+        std::fs::copy(shared.join(seq).join("poses.txt"), poses).unwrap();
+    }
+    let ground_truth = |sequences: &str| {
+        let output = common::itdnet()
+            .arg("ground-truth")
+            .arg(dir.path())
+            .args(["--seq", sequences])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        (output.status.success(), stderr)
+    };
+    let (written, stderr) = ground_truth("00,07");
+    assert!(written, "{stderr}");
+    // 805 revisits of 00 and 121 of 07 within 5 m, 50 frames excluded (the protocol's).
+    for (seq, frames, revisits) in [("00", 4541, 805), ("07", 1101, 121)] {
+        let gt = dir.path().join("sequences").join(seq).join("gt");
+        let read = |name: &str| std::fs::read_to_string(gt.join(name)).unwrap();
+        assert_eq!(read("positives_5m.txt").lines().count(), frames, "{seq}");
+        let listed: Vec<usize> = (read("revisits_5m.txt").lines())
+            .map(|l| l.parse().unwrap())
+            .collect();
+        assert_eq!(listed.len(), revisits, "{seq}");
+        let positives = read("positives_5m.txt");
+        let first: Vec<usize> = (positives.lines().nth(listed[0]).unwrap())
+            .split_whitespace()
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert!(
+            !first.is_empty() && first.iter().all(|&j| j + 50 < listed[0]),
+            "{first:?}"
+        );
+    }
+    let (written, stderr) = ground_truth("05");
+    assert!(!written && stderr.contains("sequence 05"), "{stderr}");
+}
+
+#[test]
 fn an_io_failure_names_the_file_and_says_its_cause_once() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, scan) = &common::real_scans()[0];
@@ -108,11 +181,11 @@ fn unknown_sensor_is_refused_clearly() {
     let output = common::itdnet()
         .arg("project")
         .arg(scan)
-        .args(["--out", "x.png", "--sensor", "hdl32"])
+        .args(["--out", "x.png", "--sensor", "vlp32"])
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&output.stderr).contains("unknown sensor 'hdl32'"));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("unknown sensor 'vlp32'"));
 }
 
 /// `itdnet serve --help`'s options that read an environment variable: (flag, variable, default).
@@ -166,7 +239,10 @@ fn serve_reads_its_options_from_the_environment() {
         .arg("serve")
         .env("ITDNET_ADDR", "127.0.0.1:0")
         .env("ITDNET_DATA", dir.path().join("data"))
-        .env("ITDNET_NO_MODELS", "true")
+        // A switch reads 1 / yes / on as true, and wins over a --models the environment
+        // sets (as the image's does).
+        .env("ITDNET_NO_MODELS", "1")
+        .env("ITDNET_MODELS", dir.path().join("no-such-graphs"))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()

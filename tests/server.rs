@@ -865,6 +865,20 @@ fn scans_are_listed_a_page_at_a_time_read_back_and_deleted_one_by_one() {
     assert_eq!(rest["scans"].as_array().unwrap().len(), 1);
     assert_eq!(rest["scans"][0]["frame_id"], "r2");
     assert!(rest.get("next").is_none(), "{rest}");
+    assert_eq!(
+        first["last"], first["next"],
+        "a full page: last is the next page's after"
+    );
+    // The last page's cursor lists only what is added later: nothing yet.
+    let last = rest["last"].as_i64().expect("a cursor on the last page");
+    let later = server
+        .call(Request::new("GET", &format!("/v1/maps/m/scans?after={last}")).key(&reader))
+        .json();
+    assert_eq!(later["scans"], json!([]));
+    assert!(
+        later.get("last").is_none() && later.get("next").is_none(),
+        "{later}"
+    );
     server
         .call(Request::new("GET", "/v1/maps/m/scans?limit=0").key(&reader))
         .assert_error(422, Some("limit"));
@@ -1254,4 +1268,55 @@ fn an_os1_map_answers_eight_bit_scans_and_an_hdl64_map_refuses_them_unless_told_
         r.json()["scan"],
         json!({"sensor": "hdl64", "intensity_scale": 255.0, "rescaled": true})
     );
+}
+
+/// A KITTI scan's bytes with every point turned by `degrees` about z, counter-clockwise.
+fn turned(scan: &[u8], degrees: f32) -> Vec<u8> {
+    let (sin, cos) = degrees.to_radians().sin_cos();
+    scan.chunks_exact(16)
+        .flat_map(|p| {
+            let f = |i: usize| f32::from_le_bytes(p[4 * i..4 * i + 4].try_into().unwrap());
+            let (x, y) = (f(0), f(1));
+            [cos * x - sin * y, sin * x + cos * y, f(2), f(3)]
+        })
+        .flat_map(f32::to_le_bytes)
+        .collect()
+}
+
+#[test]
+fn a_turned_scan_finds_its_place_with_the_turn_as_yaw_for_both_descriptors() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        Some(&common::root().join("onnx")),
+        &[],
+    );
+    let key = create_key(&server.data, "mapper", "write");
+    // The shipped graphs' grid has 64 sectors (5.625 deg), Scan Context 60 (6 deg): a turn
+    // is told to within one sector of either.
+    for (map, sector) in [("learned", 5.625), ("sc", 6.0)] {
+        create_map(
+            &server,
+            &key,
+            map,
+            if map == "sc" { "scancontext" } else { "itdnet" },
+        );
+        let scans = upload_three_real_scans(&server, &key, map);
+        for degrees in [45.0f32, -90.0, 135.0] {
+            let answer = server
+                .call(
+                    Request::new("POST", &format!("/v1/maps/{map}/query?restore=never"))
+                        .key(&key)
+                        .body(OCTET, turned(&scans[1], degrees)),
+                )
+                .json();
+            let top = &answer["places"][0];
+            assert_eq!(top["frame_id"], "r1", "{map} {degrees}: {answer}");
+            let yaw = top["yaw_deg"].as_f64().expect("a yaw") as f32;
+            assert!(
+                (yaw - degrees).abs() <= sector,
+                "{map} {degrees}: yaw {yaw}"
+            );
+        }
+    }
 }

@@ -180,10 +180,11 @@ fn kitti_ground_truth_equals_the_one_of_the_real_poses() {
         assert_eq!(pose::revisits(&written, 5.0, 50).len(), expected);
         let positives = writer::positives(route.protocol, &route.runs, &[frames], 0, 1).unwrap();
         assert_eq!(positives, pose::positives(&real, 5.0, 50));
-        writer::write_ground_truth(dir.path(), seq, 5.0, &positives).unwrap();
-        let gt = writer::sequence_dir(dir.path(), seq).join("gt");
+        let sequence = writer::sequence_dir(dir.path(), seq);
+        pose::write_ground_truth(&sequence, 5.0, &positives).unwrap();
+        let gt = sequence.join("gt");
         assert_eq!(
-            writer::read_positives(&gt.join("positives_5m.txt")).unwrap(),
+            pose::read_positives(&gt.join("positives_5m.txt")).unwrap(),
             positives
         );
         let revisits = std::fs::read_to_string(gt.join("revisits_5m.txt")).unwrap();
@@ -232,6 +233,23 @@ fn twin_scans_keep_the_realism_bounds() {
             100.0 * p.valid_error()
         );
     }
+}
+
+#[test]
+fn the_record_keeps_every_simulation_into_a_folder_and_ends_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    for sequence in ["07", "00"] {
+        let options = Options {
+            sequences: vec![sequence.into()],
+            ..tiny(WorldKind::Kitti, dir.path(), 0)
+        };
+        sim::simulate(&options, &|_| {}).unwrap();
+    }
+    let record = std::fs::read_to_string(dir.path().join(sim::SIMULATION_RECORD)).unwrap();
+    assert!(record.contains("sequence 07 = 5 of"), "{record}");
+    assert!(record.contains("sequence 00 = 5 of"), "{record}");
+    assert_eq!(record.matches("complete = 5 scans").count(), 2, "{record}");
+    assert_eq!(record.lines().last(), Some("complete = 5 scans"));
 }
 
 fn itdnet(args: &[&str]) -> std::process::Output {
@@ -371,7 +389,7 @@ fn bad_arguments_are_refused_with_a_message() {
             "select nothing",
         ),
         (
-            vec!["simulate", "--seq", "07", "--sensor", "hdl32", "--out", out],
+            vec!["simulate", "--seq", "07", "--sensor", "vlp32", "--out", out],
             "unknown sensor",
         ),
         (
@@ -389,6 +407,24 @@ fn bad_arguments_are_refused_with_a_message() {
         (
             vec!["simulate", "--world", "apollo", "--seq", "07", "--out", out],
             "kitti only",
+        ),
+        (
+            vec![
+                "simulate", "--seq", "07", "--tiny", "--stride", "2", "--out", out,
+            ],
+            "cannot be used with",
+        ),
+        (
+            vec![
+                "simulate",
+                "--seq",
+                "07",
+                "--columns",
+                "100000000",
+                "--out",
+                out,
+            ],
+            "8 to 8192 columns",
         ),
     ];
     for (args, message) in cases {

@@ -96,6 +96,75 @@ fn a_dataset_comes_out_in_the_same_layout_with_labels_and_parameters() {
     assert_eq!(weather["rate_mm_h"], 2.5);
     assert_eq!(record["run"]["sensor"]["r_max"], 120.0);
     assert_eq!(record["summary"]["points_out"], summary.points_out);
+    assert_eq!(record["complete"], true, "the record is completed last");
+}
+
+#[test]
+fn a_run_folder_of_other_parameters_or_the_input_itself_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = tiny_layout(dir.path());
+    let out = dir.path().join("out");
+    let fog = |input: &Path, alpha: &str| {
+        let output = common::itdnet()
+            .args(["weather", "--kind", "fog", "--tiny", "--alpha", alpha])
+            .arg(input)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        (output.status.success(), stderr)
+    };
+    // 0.08: its beta (0.046 / MOR) does not read back from text to the same last bit.
+    assert!(fog(&input, "0.08").0);
+    let scan = out.join("fog_custom/sequences/00/velodyne/000000.bin");
+    let first = std::fs::read(&scan).unwrap();
+    let (taken, stderr) = fog(&input, "0.08");
+    assert!(taken, "the same run again is taken: {stderr}");
+
+    let (taken, stderr) = fog(&input, "0.1");
+    assert!(
+        !taken && stderr.contains("records a run with other parameters"),
+        "{stderr}"
+    );
+    // Another dataset into the same run folder.
+    let moved = dir.path().join("moved");
+    std::fs::rename(&input, &moved).unwrap();
+    let (taken, stderr) = fog(&moved, "0.08");
+    assert!(
+        !taken && stderr.contains("another input dataset"),
+        "{stderr}"
+    );
+    // A dataset whose own folder is where the run would go.
+    let (taken, stderr) = fog(&out.join("fog_custom"), "0.08");
+    assert!(
+        !taken && stderr.contains("is the input dataset itself"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read(&scan).unwrap(),
+        first,
+        "the first run's scans are kept"
+    );
+}
+
+#[test]
+fn a_scan_given_as_its_own_output_is_refused_and_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, real) = &common::real_scans()[0];
+    let scan = dir.path().join("scan.bin");
+    std::fs::copy(real, &scan).unwrap();
+    let output = common::itdnet()
+        .args(["weather", "--kind", "fog"])
+        .arg(&scan)
+        .arg("--out")
+        .arg(&scan)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("is the input scan itself"), "{stderr}");
+    assert_eq!(std::fs::read(&scan).unwrap(), std::fs::read(real).unwrap());
 }
 
 #[test]
@@ -259,4 +328,18 @@ fn weather_figures_command_draws_three_panels_per_kind() {
             .clone();
         assert_eq!((info.width, info.height), (1024, 3 * 512 + 2 * 8), "{kind}");
     }
+}
+
+#[test]
+fn weather_twin_refuses_every_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = common::itdnet()
+        .args(["weather-twin", "--every", "0", "--out"])
+        .arg(dir.path().join("out"))
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("--every"), "{stderr}");
 }

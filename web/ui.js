@@ -10,7 +10,7 @@ const COLOURS = ["#4c78a8", "#f58518", "#54a24b", "#e45756", "#72b7b2", "#b279a2
 const state = {
   key: localStorage.getItem("itdnet-key") || "",
   map: null,
-  trajectory: { map: null, scans: -1, points: [] },
+  trajectory: { map: null, scans: -1, points: [], last: null },
   previous: null, // the last /metrics reading
   samples: { t: [], stages: STAGES.map(() => []), rate: [], ratio: [] },
 };
@@ -92,14 +92,22 @@ async function trajectory(list) {
   if (!map) return;
   const t = state.trajectory;
   if (t.map !== map.id || t.scans !== map.scans) {
-    const points = [];
-    let after = null;
-    do {
-      const page = await json(`/v1/maps/${encodeURIComponent(map.id)}/scans?limit=10000${after === null ? "" : `&after=${after}`}`);
-      for (const s of page.scans) points.push([s.pose[3], s.pose[7]]);
-      after = page.next ?? null;
-    } while (after !== null);
-    Object.assign(t, { map: map.id, scans: map.scans, points });
+    // A map that grew is read from past its last known scan; any other change (another map,
+    // scans deleted) or a count that still disagrees reads the whole trajectory again.
+    const grew = t.map === map.id && map.scans > t.scans && t.last !== null;
+    const read = async (from, points) => {
+      let after = from, last = from;
+      do {
+        const page = await json(`/v1/maps/${encodeURIComponent(map.id)}/scans?limit=10000${after === null ? "" : `&after=${after}`}`);
+        for (const s of page.scans) points.push([s.pose[3], s.pose[7]]);
+        last = page.last ?? last;
+        after = page.next ?? null;
+      } while (after !== null);
+      return { points, last };
+    };
+    let fetched = grew ? await read(t.last, t.points.slice()) : await read(null, []);
+    if (fetched.points.length !== map.scans) fetched = await read(null, []);
+    Object.assign(t, { map: map.id, scans: map.scans, ...fetched });
   }
   const recent = await json(`/v1/queries/recent?map=${encodeURIComponent(map.id)}&limit=50`);
   draw(t.points, recent);
@@ -231,7 +239,22 @@ async function metrics() {
   charts.answers.setData([s.t, s.rate, s.ratio]);
 }
 
+// One refresh at a time: a key typed during one, or the timer, asks for one more after it.
+let refreshing = false, again = false;
 async function refresh() {
+  if (refreshing) {
+    again = true;
+    return;
+  }
+  refreshing = true;
+  do {
+    again = false;
+    await refreshOnce();
+  } while (again);
+  refreshing = false;
+}
+
+async function refreshOnce() {
   try {
     await health();
     await metrics();

@@ -57,8 +57,8 @@ pub struct EvalArgs {
     /// Frames excluded before each query, instead of the protocol's 50 (kitti).
     #[arg(long)]
     exclude_recent: Option<u32>,
-    /// What the dataset's scans are, when not KITTI's (os1-64 or 255 for the 8-bit
-    /// intensities of Ouster scans read by graphs trained on KITTI).
+    /// What the dataset's scans are, when not KITTI's (e.g. vlp16, or 255 for the 8-bit
+    /// intensities of Ouster or Velodyne scans read by graphs trained on KITTI).
     #[command(flatten)]
     source: SourceArgs,
     /// The longest N of the Recall@N curve.

@@ -8,4 +8,5 @@ pub mod project;
 pub mod serve;
 pub mod simulate;
 pub mod source;
+pub mod truth;
 pub mod weather;

@@ -16,7 +16,7 @@ pub struct ProjectArgs {
     /// Output file; .png writes a picture (range above intensity), .npy the tensor.
     #[arg(long)]
     out: PathBuf,
-    /// Sensor preset: hdl64, os1-64 or vls128 (docs/projection.md).
+    /// Sensor preset: hdl64, os1-64, vls128, hdl32 or vlp16 (docs/projection.md).
     #[arg(long, default_value = itdnet::lidar::Sensor::Hdl64.name())]
     sensor: String,
     /// Scan format; by default guessed from the extension (.pcd, .ply, .npy, .cdr, else KITTI
@@ -52,6 +52,12 @@ pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
     let limits = Limits {
         max_points: args.max_points,
     };
+    if itdnet::fsutil::same_file(&args.scan, &args.out) {
+        bail!(
+            "--out {}: is the scan itself; writing it would destroy the input",
+            args.out.display()
+        );
+    }
     let cloud = points::read(&args.scan, format, limits)?;
     let image = projection.project(&cloud);
     match args.out.extension().and_then(|e| e.to_str()) {

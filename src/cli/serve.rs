@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
+use clap::builder::BoolishValueParser;
 use clap::{Subcommand, ValueEnum};
 use itdnet::server::keys::{KeyStore, Scope, unix_now, utc};
 use itdnet::server::limits::Limits;
@@ -22,8 +23,8 @@ pub struct ServeArgs {
     data: PathBuf,
     #[command(flatten)]
     model: ModelArgs,
-    /// Serve Scan Context maps only, without graphs.
-    #[arg(long, env = "ITDNET_NO_MODELS", conflicts_with = "models")]
+    /// Serve Scan Context maps only, without graphs (--models is then not read).
+    #[arg(long, env = "ITDNET_NO_MODELS", value_parser = BoolishValueParser::new())]
     no_models: bool,
     /// On first start, build a map from this KITTI-layout dataset (with --seed-seq).
     #[arg(long, env = "ITDNET_SEED_DATASET", requires = "seed_seq")]
@@ -84,7 +85,7 @@ pub struct ServeArgs {
     #[arg(long, env = "ITDNET_WORKERS", default_value_t = 2)]
     workers: usize,
     /// Let reads (maps, queries) in without a key; writes still need a write key.
-    #[arg(long, env = "ITDNET_OPEN_READS")]
+    #[arg(long, env = "ITDNET_OPEN_READS", value_parser = BoolishValueParser::new())]
     open_reads: bool,
 }
 

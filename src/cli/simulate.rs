@@ -30,7 +30,7 @@ pub struct SimulateArgs {
     /// World seed; the same seed writes byte-identical datasets.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Sensor preset: hdl64, os1-64 or vls128; by default the world's own.
+    /// Sensor preset: hdl64, os1-64, vls128, hdl32 or vlp16; by default the world's own.
     #[arg(long)]
     sensor: Option<String>,
     /// Firings per revolution (azimuth resolution 360 / N degrees); the preset's by default.
@@ -43,7 +43,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     max_range: Option<f64>,
     /// Five frames per run at a quarter of the azimuth resolution: for CI, in seconds.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["frames", "stride"])]
     tiny: bool,
     /// The real KITTI folder with sequences/NN/{poses,calib,times}.txt
     /// ($ITDNET_SHARED/data/kitti, by default ../shared/data/kitti).

@@ -5,12 +5,13 @@ use itdnet::lidar::source::{ScanSource, Stated};
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct SourceArgs {
-    /// The sensor that took the scans (hdl64, os1-64, vls128); its intensity scale unless
-    /// --intensity-scale says otherwise. By default a map's own, or KITTI's (hdl64).
+    /// The sensor that took the scans (hdl64, os1-64, vls128, hdl32, vlp16); its intensity
+    /// scale unless --intensity-scale says otherwise. By default a map's own, or KITTI's
+    /// (hdl64).
     #[arg(long)]
     pub sensor: Option<Sensor>,
     /// The full scale of the scans' intensities: 1 for KITTI's reflectance, 255 for
-    /// 8-bit counts (Ouster, VLS-128).
+    /// 8-bit counts (Ouster, VLS-128, HDL-32E, VLP-16).
     #[arg(long)]
     pub intensity_scale: Option<f64>,
 }

@@ -47,8 +47,9 @@ pub struct WeatherArgs {
     /// Seed; each scan of a dataset derives its own from it, its sequence and frame.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The sensor that recorded the scans: hdl64 (KITTI, reflectance 0-1), os1-64 or vls128
-    /// (8-bit intensities, as Ouster and Boreas store them).
+    /// The sensor that recorded the scans: hdl64 (KITTI, reflectance 0-1), os1-64, vls128,
+    /// hdl32 or vlp16 (8-bit intensities, as Ouster and Velodyne's 32, 16 and 128-beam
+    /// sensors store them).
     #[arg(long, default_value = itdnet::lidar::Sensor::Hdl64.name())]
     sensor: String,
     /// Dataset only: just these sequences, comma-separated.
@@ -73,8 +74,8 @@ pub struct TwinArgs {
     #[arg(long)]
     tiny: bool,
     /// Every N-th frame only (the full training sets need ~90 GB).
-    #[arg(long, default_value_t = 1)]
-    every: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    every: u32,
     /// Seed of every run.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -113,6 +114,12 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
     let weather = Weather::with_overrides(args.kind, args.severity, &overrides)?;
     let sensor = Sensor::preset(&args.sensor)?;
     if args.input.is_file() {
+        if itdnet::fsutil::same_file(&args.input, &args.out) {
+            anyhow::bail!(
+                "--out {}: is the input scan itself; writing it would destroy the input",
+                args.out.display()
+            );
+        }
         let counts = dataset::degrade_file(&args.input, &args.out, &weather, &sensor, args.seed)?;
         tracing::info!(
             scan = %args.input.display(),
@@ -177,7 +184,7 @@ pub fn weather_twin(args: &TwinArgs) -> anyhow::Result<()> {
     let options = TwinOptions {
         splits,
         tiny: args.tiny,
-        every: args.every,
+        every: args.every as usize,
         seed: args.seed,
         sensor: Sensor::hdl64(),
     };

@@ -239,6 +239,51 @@ pub fn positives(
         .collect()
 }
 
+/// Writes the ground truth of the sequence folder `dir`: `gt/positives_<R>m.txt`, line i the
+/// true matches of frame i (space-separated, empty for none), and `gt/revisits_<R>m.txt`,
+/// the frames with at least one, a line each.
+pub fn write_ground_truth(
+    dir: &Path,
+    radius: f64,
+    positives: &[Vec<usize>],
+) -> Result<(), IoError> {
+    let dir = dir.join("gt");
+    std::fs::create_dir_all(&dir).map_err(IoError::at(&dir))?;
+    let (mut lines, mut revisits) = (String::new(), String::new());
+    for (i, p) in positives.iter().enumerate() {
+        let row: Vec<String> = p.iter().map(usize::to_string).collect();
+        lines.push_str(&row.join(" "));
+        lines.push('\n');
+        if !p.is_empty() {
+            revisits.push_str(&format!("{i}\n"));
+        }
+    }
+    for (file, text) in [("positives", lines), ("revisits", revisits)] {
+        let path = dir.join(format!("{file}_{radius}m.txt"));
+        std::fs::write(&path, text).map_err(IoError::at(&path))?;
+    }
+    Ok(())
+}
+
+/// Reads a `gt/positives_<R>m.txt` back (see [`write_ground_truth`]).
+pub fn read_positives(path: &Path) -> Result<Vec<Vec<usize>>, PoseError> {
+    let text = read_text(path)?;
+    text.lines()
+        .enumerate()
+        .map(|(i, line)| {
+            line.split_whitespace()
+                .map(|t| {
+                    t.parse().map_err(|_| PoseError::Parse {
+                        path: path.to_owned(),
+                        line: i + 1,
+                        reason: format!("'{t}' is not a frame index"),
+                    })
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// The query frames that have at least one true match (see [`positives`]).
 pub fn revisits(positions: &[Vector3<f64>], radius: f64, exclude_recent: usize) -> Vec<usize> {
     positives(positions, radius, exclude_recent)

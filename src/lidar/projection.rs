@@ -468,7 +468,7 @@ mod tests {
     #[test]
     fn unknown_sensor_and_bad_parameters_are_refused() {
         assert!(matches!(
-            Projection::preset("hdl32"),
+            Projection::preset("vlp32"),
             Err(ProjectionError::UnknownSensor(_))
         ));
         let mut spec = Projection::hdl64();

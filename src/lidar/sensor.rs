@@ -18,6 +18,10 @@ pub enum Sensor {
     Os1_64,
     /// A 128-beam Velodyne (VLS-128, Alpha Prime), as in Boreas.
     Vls128,
+    /// Velodyne HDL-32E, as in NCLT and nuScenes.
+    Hdl32,
+    /// Velodyne VLP-16 (Puck), the common 16-beam sensor of small robots and shuttles.
+    Vlp16,
 }
 
 /// No sensor has this name.
@@ -30,7 +34,13 @@ pub struct UnknownSensor {
 
 impl Sensor {
     /// Every sensor, in the order the documentation lists them.
-    pub const ALL: [Sensor; 3] = [Sensor::Hdl64, Sensor::Os1_64, Sensor::Vls128];
+    pub const ALL: [Sensor; 5] = [
+        Sensor::Hdl64,
+        Sensor::Os1_64,
+        Sensor::Vls128,
+        Sensor::Hdl32,
+        Sensor::Vlp16,
+    ];
 
     /// What the sensor is, in numbers.
     pub fn description(self) -> &'static Description {
@@ -38,6 +48,8 @@ impl Sensor {
             Sensor::Hdl64 => &HDL64,
             Sensor::Os1_64 => &OS1_64,
             Sensor::Vls128 => &VLS128,
+            Sensor::Hdl32 => &HDL32,
+            Sensor::Vlp16 => &VLP16,
         }
     }
 
@@ -117,7 +129,7 @@ pub struct Description {
     /// Share of beams lost at random.
     pub dropout: f64,
     /// Full scale of the stored intensities: 1 for KITTI's reflectance, 255 for the 8-bit
-    /// counts of Ouster and Boreas scans.
+    /// counts of the others (Ouster, Boreas, HDL-32E, VLP-16).
     pub intensity_scale: f64,
     /// Height of the sensor frame's origin above the road on the dataset's vehicle, metres.
     pub mount_height: f64,
@@ -258,6 +270,68 @@ const VLS128: Description = Description {
     weak_beams: 0.0,
 };
 
+/// Velodyne HDL-32E: 32 beams at 1.33 deg from +10.67 to -30.67 deg; a firing every 46.08
+/// us, 2170 per revolution at 10 Hz (0.17 deg); rated to 100 m, < 2 cm; 8-bit calibrated
+/// reflectivity. The datasheet gives no 10 % target range nor divergence: the HDL-64E's
+/// (50 m, 3 mrad) are assumed. A 32 x 1024 range image.
+const HDL32: Description = Description {
+    name: "hdl32",
+    beam_runs: &[BeamRun {
+        beams: 32,
+        top_deg: 10.67,
+        step_deg: 41.34 / 31.0,
+    }],
+    fov_up_deg: 10.67,
+    fov_down_deg: -30.67,
+    image_columns: 1024,
+    firings: 2170,
+    rate_hz: 10.0,
+    min_range: 1.0,
+    max_range: 100.0,
+    rated_range: 100.0,
+    range_accuracy: 0.02,
+    divergence: 3e-3,
+    noise_floor_ratio: 0.7,
+    detection_range: 50.0,
+    dropout: 0.005,
+    intensity_scale: 255.0,
+    mount_height: 1.8,
+    beam_height: 0.0,
+    gain_spread: 0.1,
+    weak_beams: 0.0,
+};
+
+/// Velodyne VLP-16: 16 beams at 2 deg from +15 to -15 deg; 0.2 deg azimuth steps at 10 Hz
+/// (1800 firings); rated to 100 m, 3 cm; 3 mrad horizontal divergence; 8-bit calibrated
+/// reflectivity. As for the HDL-32E, a 10 % target is assumed seen to 50 m. A 16 x 1024
+/// range image.
+const VLP16: Description = Description {
+    name: "vlp16",
+    beam_runs: &[BeamRun {
+        beams: 16,
+        top_deg: 15.0,
+        step_deg: 2.0,
+    }],
+    fov_up_deg: 15.0,
+    fov_down_deg: -15.0,
+    image_columns: 1024,
+    firings: 1800,
+    rate_hz: 10.0,
+    min_range: 1.0,
+    max_range: 100.0,
+    rated_range: 100.0,
+    range_accuracy: 0.03,
+    divergence: 3e-3,
+    noise_floor_ratio: 0.7,
+    detection_range: 50.0,
+    dropout: 0.005,
+    intensity_scale: 255.0,
+    mount_height: 1.8,
+    beam_height: 0.0,
+    gain_spread: 0.1,
+    weak_beams: 0.0,
+};
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -267,10 +341,10 @@ mod tests {
         for sensor in Sensor::ALL {
             assert_eq!(sensor.name().parse::<Sensor>(), Ok(sensor));
         }
-        let err = "hdl32".parse::<Sensor>().unwrap_err();
+        let err = "vlp32".parse::<Sensor>().unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown sensor 'hdl32': known sensors are hdl64, os1-64, vls128"
+            "unknown sensor 'vlp32': known sensors are hdl64, os1-64, vls128, hdl32, vlp16"
         );
     }
 
@@ -287,5 +361,8 @@ mod tests {
         assert_eq!(hdl64[31], 2.0 - 31.0 * (10.33 / 31.0));
         assert_eq!(hdl64[63], -8.83 - 31.0 * 0.5);
         assert_eq!(Sensor::Vls128.description().beams(), 128);
+        let hdl32 = Sensor::Hdl32.description().elevations_deg();
+        assert!((hdl32[31] + 30.67).abs() < 1e-9, "{}", hdl32[31]);
+        assert_eq!(Sensor::Vlp16.description().elevations_deg()[15], -15.0);
     }
 }

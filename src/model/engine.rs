@@ -33,6 +33,16 @@ pub enum EngineError {
     /// An intensity scale that cannot be.
     #[error("intensity scale {0}: it must be positive and finite")]
     IntensityScale(f64),
+    /// A graph answered a batch with a tensor of another shape.
+    #[error("{graph} answered a batch with shape {got:?}, expected {expected:?}")]
+    Output {
+        /// The graph file's name.
+        graph: String,
+        /// The shape it returned.
+        got: Vec<usize>,
+        /// One output per image of the batch.
+        expected: Vec<usize>,
+    },
     /// An input image does not have the manifest's size.
     #[error("range image is {got}, the graphs take {expected}")]
     ImageSize {
@@ -54,6 +64,45 @@ pub struct Engine {
 /// Whether a declared dimension (-1 = dynamic) accepts `size`.
 fn accepts(declared: i64, size: usize) -> bool {
     declared == -1 || declared == size as i64
+}
+
+/// Why a graph's declared shapes break the contract, if they do: a dynamic batch,
+/// `[batch, 2, height, width]` in and `[batch, output_dims..]` out (-1: dynamic).
+fn shape_contract(
+    input: &[i64],
+    output: &[i64],
+    height: usize,
+    width: usize,
+    output_dims: &[usize],
+) -> Result<(), String> {
+    // Batches of any size go through one run: a fixed batch would fail at the first batch
+    // of another size, long after the service started.
+    if input.first() != Some(&-1) || output.first() != Some(&-1) {
+        return Err(format!(
+            "the batch dimension is fixed (input {input:?}, output {output:?}): export the \
+             graph with a dynamic batch, as training/itdnet_training/export.py does"
+        ));
+    }
+    let input_ok = input.len() == 4
+        && accepts(input[1], 2)
+        && accepts(input[2], height)
+        && accepts(input[3], width);
+    if !input_ok {
+        return Err(format!(
+            "input shape {input:?} does not take [batch, 2, {height}, {width}]"
+        ));
+    }
+    let output_ok = output.len() == output_dims.len() + 1
+        && output[1..]
+            .iter()
+            .zip(output_dims)
+            .all(|(&d, &s)| accepts(d, s));
+    if !output_ok {
+        return Err(format!(
+            "output shape {output:?} is not [batch, {output_dims:?}]"
+        ));
+    }
+    Ok(())
 }
 
 fn load_graph(
@@ -80,34 +129,54 @@ fn load_graph(
             spec.output.name
         )));
     }
-    let input = graph.input_shape();
-    let input_ok = input.len() == 4
-        && accepts(input[1], 2)
-        && accepts(input[2], height)
-        && accepts(input[3], width);
-    if !input_ok {
-        return Err(contract(format!(
-            "input shape {input:?} does not take [batch, 2, {height}, {width}]"
-        )));
-    }
-    let output = graph.output_shape();
-    let output_ok = output.len() == output_dims.len() + 1
-        && output[1..]
-            .iter()
-            .zip(output_dims)
-            .all(|(&d, &s)| accepts(d, s));
-    if !output_ok {
-        return Err(contract(format!(
-            "output shape {output:?} is not [batch, {output_dims:?}]"
-        )));
-    }
+    shape_contract(
+        graph.input_shape(),
+        graph.output_shape(),
+        height,
+        width,
+        output_dims,
+    )
+    .map_err(contract)?;
     Ok(graph)
+}
+
+/// Runs `graph` on a batch of `shape`, checking it answered one `item`-shaped output per
+/// image: a graph that returned fewer would otherwise shift every answer after the gap.
+fn run_batch(
+    graph: &mut Graph,
+    shape: &[usize],
+    data: &[f32],
+    item: &[usize],
+) -> Result<Vec<f32>, EngineError> {
+    let (got, values) = graph.run(shape, data)?;
+    check_output(graph.name(), got, shape[0], item)?;
+    Ok(values)
+}
+
+/// Refuses an output of shape `got` that is not one `item` per image of a batch of `images`.
+fn check_output(
+    graph: &str,
+    got: Vec<usize>,
+    images: usize,
+    item: &[usize],
+) -> Result<(), EngineError> {
+    let expected: Vec<usize> = std::iter::once(images)
+        .chain(item.iter().copied())
+        .collect();
+    if got != expected {
+        return Err(EngineError::Output {
+            graph: graph.to_owned(),
+            got,
+            expected,
+        });
+    }
+    Ok(())
 }
 
 impl Engine {
     /// Loads `manifest.json`, `ldr.onnx` (unless the manifest has none: a direct-mode
     /// export) and `lpr.onnx` from `dir`, checks them against one another, and warms the
-    /// graphs up with one empty image.
+    /// graphs up with batches of one and two empty images.
     pub fn load(dir: &Path, config: &SessionConfig) -> Result<Self, EngineError> {
         let manifest = Manifest::read(&dir.join("manifest.json"))?;
         let projection = manifest.projection();
@@ -130,15 +199,20 @@ impl Engine {
             ldr,
             lpr,
         };
+        // One image (a query's batch) and two: a graph that declares a dynamic batch but
+        // cannot run one is refused here, not at the service's first batch.
         let empty = RangeImage {
             height: h,
             width: w,
             data: vec![crate::lidar::projection::EMPTY; 2 * h * w],
         };
-        if engine.has_ldr() {
-            engine.restore(std::slice::from_ref(&empty))?;
+        let pair = [empty.clone(), empty];
+        for batch in [&pair[..1], &pair[..]] {
+            if engine.has_ldr() {
+                engine.restore(batch)?;
+            }
+            engine.describe(batch)?;
         }
-        engine.describe(std::slice::from_ref(&empty))?;
         Ok(engine)
     }
 
@@ -197,9 +271,9 @@ impl Engine {
             return Ok(Vec::new());
         }
         let (shape, data) = self.batch(images)?;
-        let ldr = self.ldr.as_mut().ok_or(EngineError::NoLdr)?;
-        let (_, restored) = ldr.run(&shape, &data)?;
         let (h, w) = (self.projection.height, self.projection.width);
+        let ldr = self.ldr.as_mut().ok_or(EngineError::NoLdr)?;
+        let restored = run_batch(ldr, &shape, &data, &[2, h, w])?;
         Ok(restored
             .chunks_exact(2 * h * w)
             .map(|c| RangeImage {
@@ -216,10 +290,55 @@ impl Engine {
             return Ok(Vec::new());
         }
         let (shape, data) = self.batch(images)?;
-        let (_, descriptors) = self.lpr.run(&shape, &data)?;
+        let size = self.manifest.descriptor_size;
+        let descriptors = run_batch(&mut self.lpr, &shape, &data, &[size])?;
         Ok(descriptors
-            .chunks_exact(self.manifest.descriptor_size)
+            .chunks_exact(size)
             .map(<[f32]>::to_vec)
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes_of_a_dynamic_batch_and_the_manifest_sizes_are_taken() {
+        assert_eq!(
+            shape_contract(&[-1, 2, 64, 256], &[-1, 256], 64, 256, &[256]),
+            Ok(())
+        );
+        assert_eq!(
+            shape_contract(&[-1, 2, -1, -1], &[-1, -1], 64, 256, &[256]),
+            Ok(())
+        );
+    }
+
+    #[test]
+    fn a_fixed_batch_is_refused_saying_how_to_export() {
+        for (input, output) in [([1, 2, 64, 256], [-1, 256]), ([-1, 2, 64, 256], [1, 256])] {
+            let why = shape_contract(&input, &output, 64, 256, &[256]).unwrap_err();
+            assert!(why.contains("batch dimension is fixed"), "{why}");
+            assert!(why.contains("dynamic batch"), "{why}");
+        }
+    }
+
+    #[test]
+    fn another_image_size_or_descriptor_length_is_refused() {
+        let why = shape_contract(&[-1, 2, 32, 256], &[-1, 256], 64, 256, &[256]).unwrap_err();
+        assert!(why.contains("does not take [batch, 2, 64, 256]"), "{why}");
+        let why = shape_contract(&[-1, 2, 64, 256], &[-1, 128], 64, 256, &[256]).unwrap_err();
+        assert!(why.contains("is not [batch, [256]]"), "{why}");
+    }
+
+    #[test]
+    fn an_output_that_is_not_one_item_per_image_is_refused() {
+        assert!(check_output("lpr.onnx", vec![3, 256], 3, &[256]).is_ok());
+        let err = check_output("lpr.onnx", vec![1, 256], 3, &[256]).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "lpr.onnx answered a batch with shape [1, 256], expected [3, 256]"
+        );
     }
 }

@@ -346,6 +346,11 @@ impl Graph {
         self.provider
     }
 
+    /// The graph file's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
     /// The input tensor's name.
     pub fn input_name(&self) -> &str {
         &self.input

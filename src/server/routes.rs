@@ -264,6 +264,10 @@ pub struct ScanPage {
     /// The `after` of the next page; absent on the last.
     #[serde(skip_serializing_if = "Option::is_none")]
     next: Option<i64>,
+    /// The `after` past this page's last place, on every page that has one: kept by a
+    /// client, it lists only the scans added since.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    last: Option<i64>,
 }
 
 /// `GET /v1/maps/{id}/scans`: the map's places (frame id, sequence, frame, timestamp,
@@ -286,12 +290,12 @@ pub async fn list_scans(
         .maps
         .with(move |maps| maps.places(&id, after, limit))
         .await??;
-    let next = (page.len() == limit)
-        .then(|| page.last().map(|(row, _)| *row))
-        .flatten();
+    let last = page.last().map(|(row, _)| *row);
+    let next = last.filter(|_| page.len() == limit);
     Ok(Json(ScanPage {
         scans: page.into_iter().map(|(_, place)| place).collect(),
         next,
+        last,
     }))
 }
 

@@ -247,7 +247,7 @@ pub fn simulate(options: &Options, progress: Report) -> Result<Summary, SimError
         total: selected.iter().flatten().map(Vec::len).sum(),
     });
     refuse_foreign_scans(&options.out, &routes)?;
-    record(options, &routes, &selected)?;
+    let record = record(options, &routes, &selected)?;
     let mut summary = Summary::default();
     for (route, frames) in routes.iter().zip(&selected) {
         let world = world(options.seed, route);
@@ -270,6 +270,10 @@ pub fn simulate(options: &Options, progress: Report) -> Result<Summary, SimError
         }
         write_truth(options, route, frames)?;
     }
+    // Written last: a dataset whose record lacks it is one whose rendering was interrupted.
+    let path = options.out.join(SIMULATION_RECORD);
+    let done = format!("{record}complete = {} scans\n", summary.scans);
+    crate::fsutil::write_atomic(&path, done.as_bytes()).map_err(IoError::at(path))?;
     Ok(summary)
 }
 
@@ -281,16 +285,21 @@ fn write_truth(options: &Options, route: &Route, frames: &[Vec<usize>]) -> Resul
     };
     for query in queries {
         let positives = writer::positives(route.protocol, &route.runs, frames, query, stride)?;
-        writer::write_ground_truth(&options.out, &route.runs[query].name, radius, &positives)?;
+        let dir = writer::sequence_dir(&options.out, &route.runs[query].name);
+        lidar::pose::write_ground_truth(&dir, radius, &positives)?;
     }
     Ok(())
 }
+
+/// The record a simulation writes in its output folder: its options first, and a last line
+/// `complete = N scans` once every scan is written.
+pub const SIMULATION_RECORD: &str = "simulation.txt";
 
 /// Refuses an output folder whose sequences hold scans no simulation wrote (no
 /// `simulation.txt` beside them): the real KITTI folder the twin is built from, or any
 /// other real dataset, which rendering would overwrite.
 fn refuse_foreign_scans(out: &Path, routes: &[Route]) -> Result<(), SimError> {
-    if out.join("simulation.txt").is_file() {
+    if out.join(SIMULATION_RECORD).is_file() {
         return Ok(());
     }
     for run in routes.iter().flat_map(|r| &r.runs) {
@@ -307,10 +316,22 @@ fn refuse_foreign_scans(out: &Path, routes: &[Route]) -> Result<(), SimError> {
     Ok(())
 }
 
-/// Writes `simulation.txt`: the resolved options, so that a dataset says how it was made.
-fn record(options: &Options, routes: &[Route], frames: &[Vec<Vec<usize>>]) -> Result<(), SimError> {
+/// Adds this simulation's resolved options to `simulation.txt`, after those of earlier
+/// simulations into the same folder (other sequences, other strides), so that a dataset says
+/// how it was made; returns the text, which `simulate` completes with a last line once every
+/// scan is written.
+fn record(
+    options: &Options,
+    routes: &[Route],
+    frames: &[Vec<Vec<usize>>],
+) -> Result<String, SimError> {
     let s = &options.sensor;
-    let mut text = String::new();
+    let path = options.out.join(SIMULATION_RECORD);
+    let mut text = match std::fs::read_to_string(&path) {
+        Ok(earlier) => earlier + "\n",
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(IoError::at(path)(e).into()),
+    };
     let _ = writeln!(text, "world = {}", options.world.name());
     let _ = writeln!(text, "seed = {}", options.seed);
     let _ = writeln!(
@@ -347,8 +368,8 @@ fn record(options: &Options, routes: &[Route], frames: &[Vec<Vec<usize>>]) -> Re
     }
     let _ = writeln!(text, "version = {}", env!("CARGO_PKG_VERSION"));
     std::fs::create_dir_all(&options.out).map_err(IoError::at(&options.out))?;
-    let path = options.out.join("simulation.txt");
-    Ok(std::fs::write(&path, text).map_err(IoError::at(path))?)
+    crate::fsutil::write_atomic(&path, text.as_bytes()).map_err(IoError::at(path))?;
+    Ok(text)
 }
 
 /// The real KITTI material: `$ITDNET_SHARED/data/kitti`, by default

@@ -20,6 +20,10 @@ use super::rng::{Rng, Stream, hash, hash_str, unit};
 use super::scene::{Label, Medium, Primitive, Reflection, Surface};
 use super::world::World;
 
+/// The most firings per revolution a sensor may have: four times the densest spinning
+/// LiDAR's (Ouster's 2048), so a typo cannot ask for a scan of billions of rays.
+pub const MAX_COLUMNS: usize = 8192;
+
 /// A sensor's geometry and radiometry.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sensor {
@@ -96,8 +100,11 @@ impl Sensor {
     /// Refuses a geometry the scanner cannot cast.
     pub fn validate(&self) -> Result<(), SimError> {
         let invalid = |why: &str| Err(SimError::InvalidSensor(format!("{}: {why}", self.name)));
-        if self.elevations_deg.is_empty() || self.columns < 8 {
-            return invalid("needs at least one beam and 8 columns");
+        if self.elevations_deg.is_empty() || !(8..=MAX_COLUMNS).contains(&self.columns) {
+            return invalid(&format!(
+                "needs at least one beam and 8 to {MAX_COLUMNS} columns, got {}",
+                self.columns
+            ));
         }
         if !self.elevations_deg.windows(2).all(|w| w[0] > w[1])
             || self.elevations_deg.iter().any(|e| e.abs() >= 80.0)
@@ -615,7 +622,7 @@ mod tests {
             128
         );
         assert!(matches!(
-            Sensor::preset("hdl32"),
+            Sensor::preset("vlp32"),
             Err(SimError::UnknownSensor(_))
         ));
         let bad = Sensor {

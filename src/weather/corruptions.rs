@@ -11,11 +11,11 @@ use super::rings::rings;
 use super::{LABEL_SCENE, LABEL_WEATHER, Output, Rng, Sensor, Severity, WeatherError, require};
 use crate::lidar::points::{Point, PointCloud};
 
-/// Whole rings missing: k of the sensor's rings, drawn at random, return nothing.
+/// Whole rings missing: a share of the sensor's rings, drawn at random, return nothing.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct BeamMissing {
-    /// Rings deleted.
-    pub rings: usize,
+    /// Share of the sensor's rings deleted, in [0, 1].
+    pub share: f64,
 }
 
 /// Crosstalk: a share of the points are echoes of another sensor's pulses, displaced by
@@ -40,27 +40,37 @@ pub struct MotionBlur {
 /// resolution would see it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct CrossSensor {
-    /// Rings kept, spread evenly over the sensor's.
-    pub rings_kept: usize,
+    /// Share of the sensor's rings kept, spread evenly over them, in (0, 1].
+    pub share_kept: f64,
     /// Every `point_step`-th point of a kept ring is kept.
     pub point_step: usize,
 }
 
+/// `share` of `rings`, to the nearest ring.
+fn rings_of(share: f64, rings: usize) -> usize {
+    (share * rings as f64).round() as usize
+}
+
 impl BeamMissing {
-    /// 16 / 32 / 48 of 64 rings.
+    /// A quarter, half, three quarters of the rings (Robo3D's 16 / 32 / 48 of 64).
     pub fn preset(severity: Severity) -> Self {
         Self {
-            rings: severity.pick(16, 32, 48),
+            share: severity.pick(0.25, 0.5, 0.75),
         }
     }
 
     pub(crate) fn validate(&self) -> Result<(), WeatherError> {
         require(
-            self.rings <= 1024,
-            "rings deleted",
-            self.rings as f64,
-            "at most 1024",
+            (0.0..=1.0).contains(&self.share),
+            "share of rings deleted",
+            self.share,
+            "in [0, 1]",
         )
+    }
+
+    /// Rings deleted of a sensor of `rings`.
+    pub fn deleted(&self, rings: usize) -> usize {
+        rings_of(self.share, rings)
     }
 
     pub(crate) fn apply(
@@ -70,15 +80,9 @@ impl BeamMissing {
         rng: &mut Rng,
         out: &mut Output,
     ) -> Result<(), WeatherError> {
-        require(
-            self.rings <= sensor.rings,
-            "rings deleted",
-            self.rings as f64,
-            "at most the sensor's rings",
-        )?;
         let ring_of = rings(cloud, sensor.rings)?;
         let mut missing = vec![false; sensor.rings];
-        for ring in index::sample(rng, sensor.rings, self.rings) {
+        for ring in index::sample(rng, sensor.rings, self.deleted(sensor.rings)) {
             missing[ring] = true;
         }
         for (i, (p, &ring)) in cloud.points.iter().zip(&ring_of).enumerate() {
@@ -161,21 +165,21 @@ impl MotionBlur {
 }
 
 impl CrossSensor {
-    /// 48 / 32 / 16 of 64 rings (every 4th ring dropped, every 2nd, all but every 4th),
-    /// then every other point.
+    /// Three quarters, half, a quarter of the rings (of 64: every 4th ring dropped, every
+    /// 2nd, all but every 4th; Robo3D's 48 / 32 / 16), then every other point.
     pub fn preset(severity: Severity) -> Self {
         Self {
-            rings_kept: severity.pick(48, 32, 16),
+            share_kept: severity.pick(0.75, 0.5, 0.25),
             point_step: 2,
         }
     }
 
     pub(crate) fn validate(&self) -> Result<(), WeatherError> {
         require(
-            self.rings_kept >= 1,
-            "rings kept",
-            self.rings_kept as f64,
-            "at least one",
+            self.share_kept > 0.0 && self.share_kept <= 1.0,
+            "share of rings kept",
+            self.share_kept,
+            "in (0, 1]",
         )?;
         require(
             (1..=64).contains(&self.point_step),
@@ -185,10 +189,15 @@ impl CrossSensor {
         )
     }
 
-    /// Ring `ring` of `lasers` is kept when the even spread of `rings_kept` over them
+    /// Rings kept of a sensor of `rings`: at least one.
+    pub fn kept(&self, rings: usize) -> usize {
+        rings_of(self.share_kept, rings).max(1)
+    }
+
+    /// Ring `ring` of `lasers` is kept when the even spread of `kept` rings over them
     /// steps past it: 48 of 64 drops every 4th, 32 every 2nd, 16 keeps every 4th.
-    fn keeps(&self, ring: usize, lasers: usize) -> bool {
-        (ring + 1) * self.rings_kept / lasers > ring * self.rings_kept / lasers
+    fn keeps(ring: usize, lasers: usize, kept: usize) -> bool {
+        (ring + 1) * kept / lasers > ring * kept / lasers
     }
 
     pub(crate) fn apply(
@@ -197,17 +206,12 @@ impl CrossSensor {
         sensor: &Sensor,
         out: &mut Output,
     ) -> Result<(), WeatherError> {
-        require(
-            self.rings_kept <= sensor.rings,
-            "rings kept",
-            self.rings_kept as f64,
-            "at most the sensor's rings",
-        )?;
         let ring_of = rings(cloud, sensor.rings)?;
+        let kept = self.kept(sensor.rings);
         let mut kept_in_ring = vec![0usize; sensor.rings];
         for (i, (p, &ring)) in cloud.points.iter().zip(&ring_of).enumerate() {
             let ring = ring as usize;
-            if self.keeps(ring, sensor.rings) {
+            if Self::keeps(ring, sensor.rings, kept) {
                 if kept_in_ring[ring].is_multiple_of(self.point_step) {
                     out.push(*p, LABEL_SCENE, i);
                 }
@@ -249,7 +253,7 @@ mod tests {
         for severity in Severity::ALL {
             let p = BeamMissing::preset(severity);
             let out = run(Weather::BeamMissing(p), &cloud);
-            assert_eq!(out.cloud.points.len(), (64 - p.rings) * 100);
+            assert_eq!(out.cloud.points.len(), (64 - p.deleted(64)) * 100);
             let mut per_ring = [0; 64];
             for &s in &out.source {
                 per_ring[s as usize / 100] += 1;
@@ -259,11 +263,38 @@ mod tests {
     }
 
     #[test]
+    fn ring_presets_take_their_share_of_every_sensors_rings() {
+        for lidar_sensor in crate::lidar::Sensor::ALL {
+            let sensor = Sensor::from(lidar_sensor);
+            let cloud = ordered_scan(sensor.rings, 100, 0.0);
+            for (quarters, severity) in (1..).zip(Severity::ALL) {
+                let quarter = sensor.rings / 4;
+                let missing = Weather::BeamMissing(BeamMissing::preset(severity));
+                let out = degrade(&cloud, &missing, &sensor, 21).unwrap();
+                let left = sensor.rings - quarters * quarter;
+                assert_eq!(
+                    out.cloud.points.len(),
+                    left * 100,
+                    "{lidar_sensor} {severity:?}"
+                );
+                let cross = Weather::CrossSensor(CrossSensor::preset(severity));
+                let out = degrade(&cloud, &cross, &sensor, 21).unwrap();
+                let kept = (4 - quarters) * quarter;
+                assert_eq!(
+                    out.cloud.points.len(),
+                    kept * 50,
+                    "{lidar_sensor} {severity:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn cross_sensor_keeps_evenly_spread_rings_and_every_other_point() {
         let cloud = ordered_scan(64, 100, 0.0);
         let kept_rings = |p: CrossSensor| -> Vec<usize> {
             let out = run(Weather::CrossSensor(p), &cloud);
-            assert_eq!(out.cloud.points.len(), p.rings_kept * 50);
+            assert_eq!(out.cloud.points.len(), p.kept(64) * 50);
             let mut rings: Vec<usize> = out.source.iter().map(|&s| s as usize / 100).collect();
             rings.dedup();
             rings

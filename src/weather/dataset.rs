@@ -3,7 +3,9 @@
 //! In: `ROOT/sequences/NN/velodyne/FRAME.bin` (any sequence names, any number of frames).
 //! Out: `OUT/NAME/sequences/NN/velodyne/FRAME.bin` and `labels/FRAME.label` (one
 //! little-endian u32 per point, SemanticKITTI style), the sequence's `poses.txt`,
-//! `calib.txt` and `times.txt` copied, and `OUT/NAME/weather.json` with every parameter.
+//! `calib.txt` and `times.txt` copied, and `OUT/NAME/weather.json` with every parameter,
+//! written first with `"complete": false` and last with `true` and the counts: a folder
+//! whose record is not complete is a run that was interrupted.
 //! A run is one weather for every scan, or a mix: each scan then draws one of its levels,
 //! listed per sequence in `severity.txt`. Each scan's seed derives from the run's seed and
 //! the scan's sequence and frame ([`scan_seed`]), so a scan is degraded the same way
@@ -54,6 +56,14 @@ pub enum DatasetError {
     /// A figure could not be written.
     #[error(transparent)]
     Figure(#[from] FigureError),
+    /// The output folder cannot take this run.
+    #[error("{path}: {reason}")]
+    Refused {
+        /// The run's folder.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
 }
 
 /// One scan of a dataset.
@@ -249,7 +259,7 @@ pub fn write_labels(path: &Path, labels: &[u32]) -> Result<(), DatasetError> {
 
 fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), DatasetError> {
     let text = serde_json::to_string_pretty(value).expect("a JSON value always serialises");
-    Ok(std::fs::write(path, text + "\n").map_err(IoError::at(path))?)
+    Ok(crate::fsutil::write_atomic(path, (text + "\n").as_bytes()).map_err(IoError::at(path))?)
 }
 
 /// What every `weather.json` says about its conventions.
@@ -311,6 +321,23 @@ pub fn degrade_dataset(
     progress: Report,
 ) -> Result<Summary, DatasetError> {
     let root = output.join(&run.name);
+    if crate::fsutil::same_file(input, &root) {
+        return Err(DatasetError::Refused {
+            path: root,
+            reason: "is the input dataset itself; degrading it would overwrite its scans".into(),
+        });
+    }
+    let record_path = root.join("weather.json");
+    let mut record = conventions();
+    record["run"] = serde_json::to_value(run).expect("parameters serialise");
+    let canonical = input.canonicalize().map_err(IoError::at(input))?;
+    record["input"] = canonical.display().to_string().into();
+    refuse_other_run(&record_path, &record)?;
+    record["seeding"] =
+        "each scan's seed is scan_seed(seed, sequence, frame) (src/weather/dataset.rs)".into();
+    record["complete"] = false.into();
+    std::fs::create_dir_all(&root).map_err(IoError::at(&root))?;
+    write_json(&record_path, &record)?;
     let mut sequences: Vec<&str> = scans.iter().map(|s| s.sequence.as_str()).collect();
     sequences.dedup();
     for sequence in &sequences {
@@ -360,14 +387,39 @@ pub fn degrade_dataset(
             std::fs::write(&path, lines).map_err(IoError::at(&path))?;
         }
     }
-    let mut record = conventions();
-    record["run"] = serde_json::to_value(run).expect("parameters serialise");
-    record["input"] = input.display().to_string().into();
-    record["seeding"] =
-        "each scan's seed is scan_seed(seed, sequence, frame) (src/weather/dataset.rs)".into();
     record["summary"] = serde_json::to_value(&summary).expect("counts serialise");
-    write_json(&root.join("weather.json"), &record)?;
+    record["complete"] = true.into();
+    write_json(&record_path, &record)?;
     Ok(summary)
+}
+
+/// Refuses a run folder that holds another run's scans (its `weather.json` records other
+/// parameters or another input): two weathers, or two datasets, in one folder could no
+/// longer be told apart.
+fn refuse_other_run(record_path: &Path, record: &serde_json::Value) -> Result<(), DatasetError> {
+    let text = match std::fs::read_to_string(record_path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(IoError::at(record_path)(e).into()),
+    };
+    let refused = |reason: &str| DatasetError::Refused {
+        path: record_path.to_owned(),
+        reason: format!("{reason}; give --out another folder, or remove this run's folder"),
+    };
+    let recorded: serde_json::Value =
+        serde_json::from_str(&text).map_err(|_| refused("is not a weather record"))?;
+    // Both sides through the same parser: a float read back from text may differ from the
+    // one written in its last bit, and the same parameters must compare equal.
+    let reread = |value: &serde_json::Value| -> serde_json::Value {
+        serde_json::from_str(&value.to_string()).expect("a JSON value parses back")
+    };
+    if recorded["run"] != reread(&record["run"]) {
+        return Err(refused("records a run with other parameters"));
+    }
+    if recorded["input"] != record["input"] {
+        return Err(refused("records a run of another input dataset"));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -205,6 +205,6 @@ mod tests {
                 scale: 255.0
             })
         );
-        assert!(Sensor::preset("hdl32").is_err());
+        assert!(Sensor::preset("vlp32").is_err());
     }
 }

@@ -22,7 +22,8 @@ pub struct Sensor {
     /// Detection threshold over floor power (Hahner's noise-floor ratio).
     pub noise_floor_ratio: f64,
     /// Full scale of the stored intensities: 1 for KITTI's reflectance, 255 for the 8-bit
-    /// counts of Ouster and Boreas scans. The models work in reflectance [0, 1].
+    /// counts of the others (Ouster, Boreas, HDL-32E, VLP-16). The models work in
+    /// reflectance [0, 1].
     pub intensity_scale: f64,
 }
 

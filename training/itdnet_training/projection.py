@@ -81,7 +81,7 @@ class Projection:
 
     @staticmethod
     def preset(name: str) -> "Projection":
-        """The preset called `name`: hdl64, os1-64 or vls128."""
+        """The preset called `name`: hdl64, os1-64, vls128, hdl32 or vlp16."""
         if name not in PRESETS:
             raise ProjectionError(f"unknown sensor '{name}': known sensors are {', '.join(PRESETS)}")
         return PRESETS[name]
@@ -163,4 +163,8 @@ PRESETS = {
     "os1-64": Projection("os1-64", 16.6, -16.6, 64, 1024, 1.0, 120.0, 255.0),
     # A 128-beam sensor (Velodyne VLS-128, as Boreas): +15 to -25 deg, 128 x 2048.
     "vls128": Projection("vls128", 15.0, -25.0, 128, 2048, 2.0, 200.0, 255.0),
+    # Velodyne HDL-32E (NCLT, nuScenes): +10.67 to -30.67 deg, 32 x 1024.
+    "hdl32": Projection("hdl32", 10.67, -30.67, 32, 1024, 1.0, 100.0, 255.0),
+    # Velodyne VLP-16: +15 to -15 deg, 16 x 1024.
+    "vlp16": Projection("vlp16", 15.0, -15.0, 16, 1024, 1.0, 100.0, 255.0),
 }

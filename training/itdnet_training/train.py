@@ -88,7 +88,7 @@ CHOICES = {
 # What a resumed run takes from its checkpoint: the networks' architecture, the images
 # they take, and which module each epoch trains.
 RESUMED = ("mode", "ldr_from", "preset", "lpr_model", "ablate", "sensor", "rows", "columns")
-RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid", "ldr_removal")
+RESUMED += ("bev_span", "bev_rings", "bev_frequencies", "bev_grid", "bev_phase", "ldr_removal")
 
 # Options that count something there must be at least one of.
 COUNTS = ("stride", "val_stride", "epochs", "steps", "batch")
@@ -502,10 +502,12 @@ def run(config: TrainConfig) -> list[dict]:
     checkpoint = torch.load(out / "ckpt.pt", map_location=config.device) if config.resume else None
     if checkpoint:
         for key in RESUMED:
-            if getattr(config, key) != checkpoint["config"][key]:
+            # An option newer than the checkpoint was trained at its default.
+            saved = checkpoint["config"].get(key, TrainConfig.__dataclass_fields__[key].default)
+            if getattr(config, key) != saved:
                 raise ConfigError(
                     f"--{key}={getattr(config, key)}: the checkpoint {out / 'ckpt.pt'} was trained "
-                    f"with {key}={checkpoint['config'][key]} (resume it without --{key})"
+                    f"with {key}={saved} (resume it without --{key})"
                 )
     given = None
     graphs = load_graphs(config.graphs_from) if config.graphs_from and not checkpoint else None

@@ -161,8 +161,11 @@ def test_presets_match_the_rust_numbers_and_bad_parameters_are_refused():
         255.0,
     )
     assert dataclasses.astuple(HDL64) == ("hdl64", 3.0, -25.0, 64, 1024, 2.0, 80.0, 1.0)
-    with pytest.raises(ProjectionError, match="unknown sensor 'hdl32'"):
-        Projection.preset("hdl32")
+    hdl32, vlp16 = Projection.preset("hdl32"), Projection.preset("vlp16")
+    assert dataclasses.astuple(hdl32) == ("hdl32", 10.67, -30.67, 32, 1024, 1.0, 100.0, 255.0)
+    assert dataclasses.astuple(vlp16) == ("vlp16", 15.0, -15.0, 16, 1024, 1.0, 100.0, 255.0)
+    with pytest.raises(ProjectionError, match="unknown sensor 'vlp32'"):
+        Projection.preset("vlp32")
     with pytest.raises(ProjectionError, match="fov_down_deg < fov_up_deg"):
         dataclasses.replace(HDL64, fov_up_deg=-30.0)
     with pytest.raises(ProjectionError, match="r_min < r_max"):

@@ -295,7 +295,9 @@ def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_tho
         f"--{f.name}={getattr(config, f.name)}" for f in dataclasses.fields(config) if f.name not in RESUMED
     ]
     resume = [*common, "--epochs=2", "--resume=True"]
-    for key, value, saved in [("mode", "union", "direct"), ("lpr_model", "ot", "itdnet"), ("rows", 64, 16)]:
+    refused = [("mode", "union", "direct"), ("lpr_model", "ot", "itdnet"), ("rows", 64, 16)]
+    refused += [("bev_phase", True, False)]
+    for key, value, saved in refused:
         monkeypatch.setattr(sys, "argv", ["train", *resume, f"--{key}={value}"])
         checkpoint = tmp_path / "ckpt.pt"
         message = f"train: --{key}={value}: the checkpoint {checkpoint} was trained with {key}={saved}"

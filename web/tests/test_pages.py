@@ -12,8 +12,9 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
-from itdnet_client import Client, ItdnetError
+from itdnet_client import Client, ItdnetError, Scan
 from playwright.sync_api import sync_playwright
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,6 +44,26 @@ def itdnet() -> Path:
     pytest.fail("no itdnet binary: cargo build (or set ITDNET_BIN)")
 
 
+def new_key(data: Path, scope: str) -> str:
+    """A new API key of `scope` in the server's data folder."""
+    return subprocess.run(
+        [
+            itdnet(),
+            "keys",
+            "create",
+            "--data",
+            data,
+            "--name",
+            f"browser-{scope}",
+            "--scope",
+            scope,
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+
+
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """A client (with a read key) of a server whose map kitti-07 holds the twin, and the twin's sequence folder."""
@@ -55,22 +76,7 @@ def served(tmp_path_factory):
         cwd=ROOT,  # the real KITTI poses are found from there
     )
     data = tmp_path_factory.mktemp("serve")
-    key = subprocess.run(
-        [
-            itdnet(),
-            "keys",
-            "create",
-            "--data",
-            data,
-            "--name",
-            "browser",
-            "--scope",
-            "read",
-        ],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+    key = new_key(data, "read")
     with open(data / "server.log", "w") as log:
         server = subprocess.Popen(
             [
@@ -96,6 +102,7 @@ def served(tmp_path_factory):
                 break
             except (ItdnetError, OSError):
                 time.sleep(0.5)
+        client.data = data  # for a test that needs a write key
         yield client, twin / "sequences" / "07"
         server.terminate()
         server.wait(30)
@@ -185,4 +192,28 @@ def test_the_api_reference_renders_the_contract(served, browser):
     page.wait_for_selector("text=Where a scan was taken", timeout=30_000)
     assert page.get_by_text("/v1/maps/{id}/query", exact=True).count() > 0
     page.screenshot(path=screenshots() / "api-reference.png")
+    assert errors == []
+
+
+def test_a_map_that_grows_is_read_from_past_its_last_scan(served, browser):
+    client, twin = served
+    page, errors = opened(browser, f"{client.url}/ui")
+    listed = []
+    page.on("request", lambda r: "/scans" in r.url and listed.append(r.url))
+    page.fill("#key", client.key)
+    page.click("#key-form button")
+    scans = client.map("kitti-07")["scans"]
+    page.wait_for_selector(f'body[data-trajectory-points="{scans}"]', timeout=30_000)
+    first = len(listed)
+    writer = Client(client.url, new_key(client.data, "write"))
+    pose = np.eye(4)
+    pose[:3, 3] = [5000.0, 5000.0, 0.0]
+    writer.upload(
+        "kitti-07", Scan("grown/000000", pose, twin / "velodyne" / "000000.bin")
+    )
+    page.wait_for_selector(
+        f'body[data-trajectory-points="{scans + 1}"]', timeout=30_000
+    )
+    later = listed[first:]
+    assert later and all("after=" in url for url in later), later
     assert errors == []

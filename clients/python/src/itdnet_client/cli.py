@@ -43,7 +43,7 @@ def map_options(args: argparse.Namespace) -> dict:
 
 
 def add_source_options(c: argparse.ArgumentParser, whose: str, default: str) -> None:
-    sensors = ["hdl64", "os1-64", "vls128"]
+    sensors = ["hdl64", "os1-64", "vls128", "hdl32", "vlp16"]
     c.add_argument("--sensor", choices=sensors, help=f"{whose} sensor ({default} by default)")
     scale = f"the full scale of {whose} intensities (by default the sensor's)"
     c.add_argument("--intensity-scale", type=float, help=scale)

@@ -1,0 +1,48 @@
+//! `itdnet ground-truth`: the revisit ground truth of a KITTI-layout dataset's sequences,
+//! as the twin writes it, for tools that read it from files.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use itdnet::lidar::pose;
+
+#[derive(clap::Args)]
+pub struct TruthArgs {
+    /// The dataset root: DIR/sequences/NN/poses.txt (KITTI's layout).
+    dataset: PathBuf,
+    /// Sequences, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    seq: Vec<String>,
+    /// A frame's true matches lie within this many metres (the protocol's 5).
+    #[arg(long, default_value_t = 5.0)]
+    radius: f64,
+    /// The frames just before a query are not its matches: this many (the protocol's 50).
+    #[arg(long, default_value_t = 50)]
+    exclude_recent: usize,
+}
+
+pub fn ground_truth(args: &TruthArgs) -> anyhow::Result<()> {
+    if !(args.radius > 0.0 && args.radius.is_finite()) {
+        bail!(
+            "--radius {}: it must be a positive distance in metres",
+            args.radius
+        );
+    }
+    for sequence in &args.seq {
+        let dir = args.dataset.join("sequences").join(sequence);
+        // The protocol's positions: the camera's, as poses.txt stores them (KITTI's
+        // published revisit counts come from these).
+        let positions = pose::read_kitti_protocol_positions(&dir)
+            .with_context(|| format!("sequence {sequence}"))?;
+        let positives = pose::positives(&positions, args.radius, args.exclude_recent);
+        pose::write_ground_truth(&dir, args.radius, &positives)?;
+        tracing::info!(
+            sequence,
+            frames = positions.len(),
+            revisits = positives.iter().filter(|p| !p.is_empty()).count(),
+            out = %dir.join("gt").display(),
+            "ground truth written"
+        );
+    }
+    Ok(())
+}

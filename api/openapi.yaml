@@ -221,7 +221,7 @@ paths:
       tags: [scans]
       summary: The map's scans' places, in the order they were added, a page at a time.
       parameters:
-        - {name: after, in: query, schema: {type: integer, minimum: -9223372036854775808, maximum: 9223372036854775807}, description: "The previous page's `next` (absent: from the first scan)."}
+        - {name: after, in: query, schema: {type: integer, minimum: -9223372036854775808, maximum: 9223372036854775807}, description: "The previous page's `next`, or a kept `last` (absent: from the first scan)."}
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 10000, default: 1000}}
       responses:
         "200":

@@ -68,7 +68,7 @@ fn project_refuses_to_write_over_its_own_scan() {
 }
 
 #[test]
-fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts() {
+fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts_and_is_kept() {
     let dir = tempfile::tempdir().unwrap();
     let shared = common::shared().join("data/kitti/sequences");
     for seq in ["00", "07"] {
@@ -80,7 +80,8 @@ fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts() {
         let output = common::itdnet()
             .arg("ground-truth")
             .arg(dir.path())
-            .args(["--seq", sequences])
+            .arg("--seq")
+            .args(sequences.split(' '))
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
@@ -107,6 +108,13 @@ fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts() {
             "{first:?}"
         );
     }
+    let (written, stderr) = ground_truth("07");
+    assert!(
+        !written && stderr.contains("already has its ground truth"),
+        "a sequence's ground truth is kept: {stderr}"
+    );
+    let (written, stderr) = ground_truth("07 --force");
+    assert!(written, "--force replaces it: {stderr}");
     let (written, stderr) = ground_truth("05");
     assert!(!written && stderr.contains("sequence 05"), "{stderr}");
 }

@@ -62,12 +62,13 @@ fn a_dataset_comes_out_in_the_same_layout_with_labels_and_parameters() {
     let summary = dataset::degrade_dataset(
         &input,
         &scans,
+        &Selection::default(),
         &out,
         &run("snow_heavy", vec![level(Kind::Snow, Severity::Heavy)]),
         &|_| {},
     )
     .unwrap();
-    assert!(summary.weather_points > 0);
+    assert!(summary.total().weather_points > 0);
     let root = out.join("snow_heavy");
     for scan in &scans {
         let seq = root.join("sequences").join(&scan.sequence);
@@ -95,8 +96,45 @@ fn a_dataset_comes_out_in_the_same_layout_with_labels_and_parameters() {
     assert_eq!(weather["kind"], "snow");
     assert_eq!(weather["rate_mm_h"], 2.5);
     assert_eq!(record["run"]["sensor"]["r_max"], 120.0);
-    assert_eq!(record["summary"]["points_out"], summary.points_out);
+    assert_eq!(
+        record["summary"]["total"]["points_out"],
+        summary.total().points_out
+    );
     assert_eq!(record["complete"], true, "the record is completed last");
+}
+
+#[test]
+fn a_rerun_of_one_sequence_keeps_the_counts_of_the_others() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = tiny_layout(dir.path());
+    let scans = dataset::find_scans(&input, &Selection::default()).unwrap();
+    let out = dir.path().join("out");
+    let fog = run("fog_moderate", vec![level(Kind::Fog, Severity::Moderate)]);
+    let every = Selection::default();
+    let all = dataset::degrade_dataset(&input, &scans, &every, &out, &fog, &|_| {}).unwrap();
+    assert!(all.sequences.len() > 1, "the real scans span sequences");
+    let first = &scans[0].sequence;
+    let some: Vec<_> = scans
+        .iter()
+        .filter(|s| &s.sequence == first)
+        .cloned()
+        .collect();
+    let rerun = dataset::degrade_dataset(&input, &some, &every, &out, &fog, &|_| {}).unwrap();
+    assert_eq!(rerun.sequences.len(), 1);
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("fog_moderate/weather.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        record["summary"]["sequences"],
+        serde_json::to_value(&all.sequences).unwrap(),
+        "the record still counts every sequence"
+    );
+    assert_eq!(
+        record["summary"]["total"]["scans"],
+        scans.len(),
+        "and their total"
+    );
 }
 
 #[test]
@@ -104,9 +142,9 @@ fn a_run_folder_of_other_parameters_or_the_input_itself_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let input = tiny_layout(dir.path());
     let out = dir.path().join("out");
-    let fog = |input: &Path, alpha: &str| {
+    let fog_of = |input: &Path, alpha: &str, frames: &str| {
         let output = common::itdnet()
-            .args(["weather", "--kind", "fog", "--tiny", "--alpha", alpha])
+            .args(["weather", "--kind", "fog", frames, "--alpha", alpha])
             .arg(input)
             .arg("--out")
             .arg(&out)
@@ -115,6 +153,7 @@ fn a_run_folder_of_other_parameters_or_the_input_itself_is_refused() {
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
         (output.status.success(), stderr)
     };
+    let fog = |input: &Path, alpha: &str| fog_of(input, alpha, "--tiny");
     // 0.08: its beta (0.046 / MOR) does not read back from text to the same last bit.
     assert!(fog(&input, "0.08").0);
     let scan = out.join("fog_custom/sequences/00/velodyne/000000.bin");
@@ -122,6 +161,12 @@ fn a_run_folder_of_other_parameters_or_the_input_itself_is_refused() {
     let (taken, stderr) = fog(&input, "0.08");
     assert!(taken, "the same run again is taken: {stderr}");
 
+    // Every frame into the folder of a run of 3 a sequence.
+    let (taken, stderr) = fog_of(&input, "0.08", "--seed=0");
+    assert!(
+        !taken && stderr.contains("records a run of other frames"),
+        "{stderr}"
+    );
     let (taken, stderr) = fog(&input, "0.1");
     assert!(
         !taken && stderr.contains("records a run with other parameters"),
@@ -180,8 +225,8 @@ fn a_scan_is_degraded_the_same_whatever_is_processed_with_it() {
     assert_eq!(some.len(), 1);
     let r = run("rain", vec![level(Kind::Rain, Severity::Heavy)]);
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    dataset::degrade_dataset(&input, &all, &a, &r, &|_| {}).unwrap();
-    dataset::degrade_dataset(&input, &some, &b, &r, &|_| {}).unwrap();
+    dataset::degrade_dataset(&input, &all, &Selection::default(), &a, &r, &|_| {}).unwrap();
+    dataset::degrade_dataset(&input, &some, &only_07, &b, &r, &|_| {}).unwrap();
     let file = "rain/sequences/07/velodyne/000000.bin";
     assert_eq!(
         std::fs::read(a.join(file)).unwrap(),

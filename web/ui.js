@@ -23,9 +23,21 @@ function showError(message) {
   box.hidden = !message;
 }
 
+// Refreshes run one at a time, so a request that never settled would stop them all: each
+// gives up after three periods.
+const TIMEOUT_MS = 3 * PERIOD_MS;
+async function request(path, options = {}) {
+  try {
+    return await fetch(path, { ...options, signal: AbortSignal.timeout(TIMEOUT_MS) });
+  } catch (e) {
+    if (e.name === "TimeoutError") throw new Error(`${path}: no answer in ${TIMEOUT_MS / 1000} s`);
+    throw e;
+  }
+}
+
 async function api(path) {
   const headers = state.key ? { Authorization: `Bearer ${state.key}` } : {};
-  const response = await fetch(path, { headers });
+  const response = await request(path, { headers });
   if (response.status === 401 || response.status === 403) {
     throw new Error(`${path}: ${response.status}: this server needs a read key (the field above)`);
   }
@@ -49,9 +61,9 @@ function badge(element, label, ok) {
 let mayRead = false;
 
 async function health() {
-  const healthz = await fetch("/healthz");
+  const healthz = await request("/healthz");
   badge($("health"), healthz.ok ? "alive" : `health ${healthz.status}`, healthz.ok);
-  const readyz = await fetch("/readyz");
+  const readyz = await request("/readyz");
   const ready = await readyz.json();
   badge($("ready"), readyz.ok ? ready.status : `not ready: ${ready.message || readyz.status}`, readyz.ok);
   mayRead = readyz.ok && (Boolean(state.key) || ready.open_reads === true);
@@ -231,7 +243,7 @@ function makeCharts() {
 }
 
 async function metrics() {
-  const text = await (await fetch("/metrics")).text();
+  const text = await (await request("/metrics")).text();
   sample(reading(parseMetrics(text)));
   charts ||= makeCharts();
   const s = state.samples;

@@ -1,5 +1,5 @@
 //! `itdnet ground-truth`: the revisit ground truth of a KITTI-layout dataset's sequences,
-//! as the twin writes it, for tools that read it from files.
+//! in the files the twin writes, for tools that read it from files.
 
 use std::path::PathBuf;
 
@@ -19,6 +19,9 @@ pub struct TruthArgs {
     /// The frames just before a query are not its matches: this many (the protocol's 50).
     #[arg(long, default_value_t = 50)]
     exclude_recent: usize,
+    /// Replace ground truth a sequence already has (a twin's own, say).
+    #[arg(long)]
+    force: bool,
 }
 
 pub fn ground_truth(args: &TruthArgs) -> anyhow::Result<()> {
@@ -30,6 +33,17 @@ pub fn ground_truth(args: &TruthArgs) -> anyhow::Result<()> {
     }
     for sequence in &args.seq {
         let dir = args.dataset.join("sequences").join(sequence);
+        // A twin writes its own, with the exclusion counted in source frames (50 of them are
+        // 10 of a stride-5 twin's): replaced only when asked.
+        let existing = dir
+            .join("gt")
+            .join(format!("positives_{}m.txt", args.radius));
+        if existing.exists() && !args.force {
+            bail!(
+                "{}: this sequence already has its ground truth; --force replaces it",
+                existing.display()
+            );
+        }
         // The protocol's positions: the camera's, as poses.txt stores them (KITTI's
         // published revisit counts come from these).
         let positions = pose::read_kitti_protocol_positions(&dir)

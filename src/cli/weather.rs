@@ -163,12 +163,12 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
         );
     }
     let summary = with_bar("scans", |progress| {
-        dataset::degrade_dataset(&args.input, &scans, &args.out, &run, progress)
+        dataset::degrade_dataset(&args.input, &scans, &selection, &args.out, &run, progress)
     })?;
     tracing::info!(
         run = run.name,
         scans = scans.len(),
-        weather_points = summary.weather_points,
+        weather_points = summary.total().weather_points,
         out = %args.out.join(&run.name).display(),
         "degraded dataset"
     );
@@ -194,8 +194,8 @@ pub fn weather_twin(args: &TwinArgs) -> anyhow::Result<()> {
     for (name, summary) in done {
         tracing::info!(
             run = name,
-            scans = summary.sequences.values().sum::<usize>(),
-            weather_points = summary.weather_points,
+            scans = summary.total().scans,
+            weather_points = summary.total().weather_points,
             "written"
         );
     }

@@ -15,6 +15,9 @@ use crate::lidar::cloud::PointCloud;
 
 const STORE: &str = "store.sqlite";
 const LOCK: &str = "lock";
+/// How long a held lock is waited for before the directory counts as in use: a process the
+/// holder spawns shares the lock's descriptor for an instant, until it execs.
+const LOCK_PATIENCE: std::time::Duration = std::time::Duration::from_millis(500);
 const SNAPSHOTS: &str = "snapshots";
 
 /// What an add did.
@@ -82,11 +85,19 @@ impl Maps {
             .write(true)
             .open(&lock_path)
             .map_err(IoError::at(&lock_path))?;
-        match lock.try_lock() {
-            Ok(()) => {}
-            Err(TryLockError::WouldBlock) => return Err(MapError::Locked { path: lock_path }),
-            Err(TryLockError::Error(source)) => {
-                return Err(IoError::at(lock_path)(source).into());
+        let asked = std::time::Instant::now();
+        loop {
+            match lock.try_lock() {
+                Ok(()) => break,
+                Err(TryLockError::WouldBlock) if asked.elapsed() < LOCK_PATIENCE => {
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+                Err(TryLockError::WouldBlock) => {
+                    return Err(MapError::Locked { path: lock_path });
+                }
+                Err(TryLockError::Error(source)) => {
+                    return Err(IoError::at(lock_path)(source).into());
+                }
             }
         }
         let store_path = dir.join(STORE);

@@ -75,14 +75,6 @@ fn shape_contract(
     width: usize,
     output_dims: &[usize],
 ) -> Result<(), String> {
-    // Batches of any size go through one run: a fixed batch would fail at the first batch
-    // of another size, long after the service started.
-    if input.first() != Some(&-1) || output.first() != Some(&-1) {
-        return Err(format!(
-            "the batch dimension is fixed (input {input:?}, output {output:?}): export the \
-             graph with a dynamic batch, as training/itdnet_training/export.py does"
-        ));
-    }
     let input_ok = input.len() == 4
         && accepts(input[1], 2)
         && accepts(input[2], height)
@@ -100,6 +92,14 @@ fn shape_contract(
     if !output_ok {
         return Err(format!(
             "output shape {output:?} is not [batch, {output_dims:?}]"
+        ));
+    }
+    // Batches of any size go through one run: a fixed batch would fail at the first batch
+    // of another size, long after the service started.
+    if input[0] != -1 || output[0] != -1 {
+        return Err(format!(
+            "the batch dimension is fixed (input {input:?}, output {output:?}): export the \
+             graph with a dynamic batch, as training/itdnet_training/export.py does"
         ));
     }
     Ok(())
@@ -328,6 +328,10 @@ mod tests {
     fn another_image_size_or_descriptor_length_is_refused() {
         let why = shape_contract(&[-1, 2, 32, 256], &[-1, 256], 64, 256, &[256]).unwrap_err();
         assert!(why.contains("does not take [batch, 2, 64, 256]"), "{why}");
+        let why = shape_contract(&[], &[-1, 256], 64, 256, &[256]).unwrap_err();
+        assert!(why.contains("input shape [] does not take"), "{why}");
+        let why = shape_contract(&[-1, 2, 64, 256], &[], 64, 256, &[256]).unwrap_err();
+        assert!(why.contains("output shape [] is not"), "{why}");
         let why = shape_contract(&[-1, 2, 64, 256], &[-1, 128], 64, 256, &[256]).unwrap_err();
         assert!(why.contains("is not [batch, [256]]"), "{why}");
     }

@@ -4,8 +4,9 @@
 //! Out: `OUT/NAME/sequences/NN/velodyne/FRAME.bin` and `labels/FRAME.label` (one
 //! little-endian u32 per point, SemanticKITTI style), the sequence's `poses.txt`,
 //! `calib.txt` and `times.txt` copied, and `OUT/NAME/weather.json` with every parameter,
-//! written first with `"complete": false` and last with `true` and the counts: a folder
-//! whose record is not complete is a run that was interrupted.
+//! written first with `"complete": false` and last with `true` and the counts per
+//! sequence: a folder whose record is not complete is a run that was interrupted. A run of
+//! some sequences into a completed folder keeps the counts of the others.
 //! A run is one weather for every scan, or a mix: each scan then draws one of its levels,
 //! listed per sequence in `severity.txt`. Each scan's seed derives from the run's seed and
 //! the scan's sequence and frame ([`scan_seed`]), so a scan is degraded the same way
@@ -15,7 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::{Degraded, LABEL_WEATHER, Sensor, Weather, WeatherError, apply};
@@ -204,22 +205,18 @@ impl Run {
     }
 }
 
-/// What a run wrote, also recorded in its `weather.json`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+/// What a run wrote, per sequence, also recorded in its `weather.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
-    /// Scans per sequence.
-    pub sequences: BTreeMap<String, usize>,
-    /// Points read.
-    pub points_in: usize,
-    /// Points written.
-    pub points_out: usize,
-    /// Points written with [`LABEL_WEATHER`].
-    pub weather_points: usize,
+    /// Counts per sequence.
+    pub sequences: BTreeMap<String, Counts>,
 }
 
-/// Point counts of one degraded scan.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Point counts of degraded scans.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counts {
+    /// Scans written.
+    pub scans: usize,
     /// Points read.
     pub points_in: usize,
     /// Points written.
@@ -231,6 +228,7 @@ pub struct Counts {
 impl Counts {
     fn of(clean: usize, degraded: &Degraded) -> Self {
         Self {
+            scans: 1,
             points_in: clean,
             points_out: degraded.labels.len(),
             weather_points: degraded
@@ -240,14 +238,33 @@ impl Counts {
                 .count(),
         }
     }
+
+    fn add(&mut self, other: Counts) {
+        self.scans += other.scans;
+        self.points_in += other.points_in;
+        self.points_out += other.points_out;
+        self.weather_points += other.weather_points;
+    }
 }
 
 impl Summary {
-    fn add(&mut self, sequence: &str, counts: Counts) {
-        *self.sequences.entry(sequence.to_owned()).or_default() += 1;
-        self.points_in += counts.points_in;
-        self.points_out += counts.points_out;
-        self.weather_points += counts.weather_points;
+    /// The counts of every sequence together.
+    pub fn total(&self) -> Counts {
+        let mut total = Counts::default();
+        for &counts in self.sequences.values() {
+            total.add(counts);
+        }
+        total
+    }
+
+    /// This summary with `newer`'s sequences in place of its own.
+    fn updated_by(mut self, newer: &Summary) -> Summary {
+        self.sequences.extend(newer.sequences.clone());
+        self
+    }
+
+    fn record(&self) -> serde_json::Value {
+        serde_json::json!({"sequences": self.sequences, "total": self.total()})
     }
 }
 
@@ -311,11 +328,12 @@ pub fn degrade_file(
     Ok(counts)
 }
 
-/// Degrades `scans` of the dataset at `input` into `output/run.name`, in parallel,
-/// reporting one step per scan.
+/// Degrades `scans` of the dataset at `input`, those `selection` picked, into
+/// `output/run.name`, in parallel, reporting one step per scan.
 pub fn degrade_dataset(
     input: &Path,
     scans: &[Scan],
+    selection: &Selection,
     output: &Path,
     run: &Run,
     progress: Report,
@@ -332,7 +350,10 @@ pub fn degrade_dataset(
     record["run"] = serde_json::to_value(run).expect("parameters serialise");
     let canonical = input.canonicalize().map_err(IoError::at(input))?;
     record["input"] = canonical.display().to_string().into();
-    refuse_other_run(&record_path, &record)?;
+    // Which frames of a sequence: the same in every run into this folder, so that a run of
+    // some sequences writes exactly the scans an earlier run of them wrote.
+    record["frames"] = serde_json::json!({"every": selection.every, "limit": selection.limit});
+    let earlier = refuse_other_run(&record_path, &record)?;
     record["seeding"] =
         "each scan's seed is scan_seed(seed, sequence, frame) (src/weather/dataset.rs)".into();
     record["complete"] = false.into();
@@ -377,7 +398,7 @@ pub fn degrade_dataset(
     let mut summary = Summary::default();
     let mut levels_by_sequence: BTreeMap<&str, String> = BTreeMap::new();
     for (scan, &(counts, level)) in scans.iter().zip(&results) {
-        summary.add(&scan.sequence, counts);
+        (summary.sequences.entry(scan.sequence.clone()).or_default()).add(counts);
         let lines = levels_by_sequence.entry(&scan.sequence).or_default();
         lines.push_str(&format!("{} {}\n", scan.frame, run.levels[level].name));
     }
@@ -387,7 +408,7 @@ pub fn degrade_dataset(
             std::fs::write(&path, lines).map_err(IoError::at(&path))?;
         }
     }
-    record["summary"] = serde_json::to_value(&summary).expect("counts serialise");
+    record["summary"] = earlier.updated_by(&summary).record();
     record["complete"] = true.into();
     write_json(&record_path, &record)?;
     Ok(summary)
@@ -395,11 +416,15 @@ pub fn degrade_dataset(
 
 /// Refuses a run folder that holds another run's scans (its `weather.json` records other
 /// parameters or another input): two weathers, or two datasets, in one folder could no
-/// longer be told apart.
-fn refuse_other_run(record_path: &Path, record: &serde_json::Value) -> Result<(), DatasetError> {
+/// longer be told apart. Returns what the folder's completed record counted, which a run
+/// of some of its sequences keeps for the others.
+fn refuse_other_run(
+    record_path: &Path,
+    record: &serde_json::Value,
+) -> Result<Summary, DatasetError> {
     let text = match std::fs::read_to_string(record_path) {
         Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Summary::default()),
         Err(e) => return Err(IoError::at(record_path)(e).into()),
     };
     let refused = |reason: &str| DatasetError::Refused {
@@ -419,7 +444,17 @@ fn refuse_other_run(record_path: &Path, record: &serde_json::Value) -> Result<()
     if recorded["input"] != record["input"] {
         return Err(refused("records a run of another input dataset"));
     }
-    Ok(())
+    if recorded["frames"] != record["frames"] {
+        return Err(refused(&format!(
+            "records a run of other frames ({}, this run {})",
+            recorded["frames"], record["frames"]
+        )));
+    }
+    if recorded["complete"] != true {
+        return Ok(Summary::default());
+    }
+    serde_json::from_value(recorded["summary"].clone())
+        .map_err(|_| refused("is complete but its summary cannot be read"))
 }
 
 #[cfg(test)]

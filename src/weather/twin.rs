@@ -121,7 +121,8 @@ pub fn generate(
                 sensor: options.sensor.clone(),
                 seed: options.seed,
             };
-            let summary = dataset::degrade_dataset(input, &scans, output, &run, progress)?;
+            let summary =
+                dataset::degrade_dataset(input, &scans, &selection, output, &run, progress)?;
             done.push((run.name, summary));
         }
     }

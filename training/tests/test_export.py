@@ -1,22 +1,47 @@
 import dataclasses
 import hashlib
 import json
+import shutil
 
 import numpy as np
 import onnx
+import pytest
 import torch
 
 from itdnet_training.export import INPUT, export, latency, session
+from itdnet_training.models import LDR, LPR, PRESETS
 from itdnet_training.projection import Projection
 
+PROJECTION = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
+TRAINING = {"mode": "union", "steps": 6, "batch": 2, "lpr_loss": "ms", "degraded": "a,b,c"}
+VALIDATION = {
+    "recall@1": 0.5,
+    "recall@1%": 0.75,
+    "f1max": 0.4,
+    "participation_ratio": 7.5,
+    "queries_counted": 4,
+}
 
-def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(tmp_path, tiny_ldr, tiny_lpr):
-    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
-    manifest = export(tiny_ldr, tiny_lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
 
-    assert manifest == json.loads((tmp_path / "manifest.json").read_text())
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """The tiny networks (the conftest's seeds) exported once for the tests that read an
+    export: each export takes tens of seconds. (ldr, lpr, folder, manifest)."""
+    torch.manual_seed(0)
+    ldr = LDR(PRESETS["tiny"].ldr)
+    torch.manual_seed(0)
+    lpr = LPR(PRESETS["tiny"].lpr)
+    out = tmp_path_factory.mktemp("export")
+    manifest = export(ldr, lpr, out, PROJECTION, 0.31, "tiny", TRAINING, VALIDATION, 0.95)
+    return ldr, lpr, out, manifest
+
+
+def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(exported):
+    tiny_ldr, tiny_lpr, folder, manifest = exported
+
+    assert manifest == json.loads((folder / "manifest.json").read_text())
     assert manifest["projection"]["height"] == 16 and manifest["projection"]["sensor"] == "hdl64"
-    assert manifest["descriptor_size"] == 16 and manifest["match_threshold"] == 0.7
+    assert manifest["descriptor_size"] == 16 and manifest["match_threshold"] == 0.31
     assert manifest["grid"] is None
     assert manifest["config"]["lpr"]["height"] == 16
     assert manifest["parity"]["descriptor_through_both"] <= 1e-4
@@ -25,7 +50,7 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(tmp_path, tiny_l
         ("lpr", "descriptor", ["batch", 16]),
     ]:
         graph = manifest["graphs"][name]
-        path = tmp_path / graph["file"]
+        path = folder / graph["file"]
         assert graph["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
         assert graph["input"]["name"] == INPUT and graph["output"] == {
             "name": output,
@@ -42,37 +67,28 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(tmp_path, tiny_l
     with torch.no_grad():
         restored = tiny_ldr(images)
         descriptors = tiny_lpr(restored)
-    ort_restored = session(tmp_path / "ldr.onnx").run(None, {INPUT: images.numpy()})[0]
-    ort_descriptors = session(tmp_path / "lpr.onnx").run(None, {INPUT: ort_restored})[0]
+    ort_restored = session(folder / "ldr.onnx").run(None, {INPUT: images.numpy()})[0]
+    ort_descriptors = session(folder / "lpr.onnx").run(None, {INPUT: ort_restored})[0]
     assert np.abs(ort_restored - restored.numpy()).max() <= 1e-4
     assert np.abs(ort_descriptors - descriptors.numpy()).max() <= 1e-4
 
-    timing = latency(tmp_path / "lpr.onnx", images[:1].numpy(), "cpu", runs=3)
+    timing = latency(folder / "lpr.onnx", images[:1].numpy(), "cpu", runs=3)
     assert timing["provider"] == "CPUExecutionProvider" and 0 < timing["min_ms"] <= timing["median_ms"]
 
 
-def test_a_direct_run_exports_its_lpr_alone_and_no_stale_ldr_stays(tmp_path, tiny_ldr, tiny_lpr):
-    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
-    export(tiny_ldr, tiny_lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
-    manifest = export(None, tiny_lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
+def test_a_direct_run_exports_its_lpr_alone_and_no_stale_ldr_stays(tmp_path, exported):
+    _, tiny_lpr, union, _ = exported
+    shutil.copytree(union, tmp_path, dirs_exist_ok=True)
+    manifest = export(None, tiny_lpr, tmp_path, PROJECTION, threshold=0.7, preset_name="tiny")
     assert list(manifest["graphs"]) == ["lpr"] and list(manifest["config"]) == ["lpr"]
     assert list(manifest["parity"]) == ["descriptor"] and manifest["parity"]["descriptor"] <= 1e-4
     assert not (tmp_path / "ldr.onnx").exists()
 
 
-def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp_path, tiny_ldr, tiny_lpr):
+def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp_path, exported):
     from itdnet_training.model_card import card
 
-    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
-    training = {"mode": "union", "steps": 6, "batch": 2, "lpr_loss": "ms", "degraded": "a,b,c"}
-    validation = {
-        "recall@1": 0.5,
-        "recall@1%": 0.75,
-        "f1max": 0.4,
-        "participation_ratio": 7.5,
-        "queries_counted": 4,
-    }
-    manifest = export(tiny_ldr, tiny_lpr, tmp_path, projection, 0.31, "tiny", training, validation, 0.95)
+    manifest = exported[3]
     history = [{"trained": "ldr", "seconds": 60.0, "precision": "fp32"}, {"trained": "lpr", "seconds": 60.0}]
     results = tmp_path / "results.md"
     results.write_text("# Results\n\n## Held-out world (issue 13): R@1 / R@1%\n\n| a | b |\n\n## Next\n")
@@ -85,14 +101,12 @@ def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp
 
 
 def test_an_lpr_with_a_grid_exports_the_descriptor_followed_by_its_grid(tmp_path):
-    from itdnet_training.models import LPR, PRESETS
     from itdnet_training.models.bev import BEVConfig
 
     torch.manual_seed(0)
     tiny = PRESETS["tiny"].lpr
     lpr = LPR(dataclasses.replace(tiny, bev_config=dataclasses.replace(tiny.bev_config, grid=3))).eval()
-    projection = dataclasses.replace(Projection.preset("hdl64"), height=16, width=64)
-    manifest = export(None, lpr, tmp_path, projection, threshold=0.7, preset_name="tiny")
+    manifest = export(None, lpr, tmp_path, PROJECTION, threshold=0.7, preset_name="tiny")
     sectors = 64 // BEVConfig().sector_pool
     assert manifest["grid"] == {"features": 3, "sectors": sectors}
     assert manifest["descriptor_size"] == 16 + 3 * sectors

@@ -117,6 +117,22 @@ fn ground_truth_of_the_real_kitti_poses_has_the_published_revisit_counts_and_is_
     assert!(written, "--force replaces it: {stderr}");
     let (written, stderr) = ground_truth("05");
     assert!(!written && stderr.contains("sequence 05"), "{stderr}");
+    // One sequence refused: none is written.
+    let gt_00 = dir.path().join("sequences/00/gt");
+    std::fs::remove_dir_all(&gt_00).unwrap();
+    let (written, stderr) = ground_truth("00,05");
+    assert!(
+        !written && stderr.contains("nothing was written"),
+        "{stderr}"
+    );
+    assert!(!gt_00.exists(), "00 was not written");
+    // A blank line amid the poses would shift every later frame's row: refused, naming it.
+    let poses = dir.path().join("sequences/00/poses.txt");
+    let text = std::fs::read_to_string(&poses).unwrap();
+    let (first, rest) = text.split_once('\n').unwrap();
+    std::fs::write(&poses, format!("{first}\n\n{rest}")).unwrap();
+    let (written, stderr) = ground_truth("00");
+    assert!(!written && stderr.contains("line 2"), "{stderr}");
 }
 
 #[test]

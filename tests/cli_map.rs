@@ -72,6 +72,49 @@ fn query_of_a_missing_map_directory_is_refused_clearly() {
 }
 
 #[test]
+fn a_build_of_a_missing_sequence_says_so_and_makes_no_map_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    let output = common::itdnet()
+        .args(["map", "build", "--seq", "09", "--descriptor", "scancontext"])
+        .arg("--dataset")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&maps)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("sequences/09: no such sequence"),
+        "{stderr}"
+    );
+    assert!(!maps.exists(), "no empty store is left behind");
+}
+
+#[test]
+fn query_refuses_a_k_or_threshold_the_service_would_refuse() {
+    let (_, _, scan) = &common::real_scans()[0];
+    for (flag, value, says) in [
+        ("--k", "0", "0 is not in 1..=100"),
+        ("--k", "101", "101 is not in 1..=100"),
+        ("--threshold", "nan", "not a finite distance"),
+        ("--threshold", "inf", "not a finite distance"),
+        ("--threshold=-1", "", "not a finite distance"),
+    ] {
+        let output = common::itdnet()
+            .args(["query", "--map", "nowhere", flag])
+            .args((!value.is_empty()).then_some(value))
+            .arg(scan)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{flag} {value}: {stderr}");
+        assert!(stderr.contains(says), "{flag} {value}: {stderr}");
+    }
+}
+
+#[test]
 fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resumes() {
     // 71 frames of 00 (a thousandth of a real scan each, shifted per frame), the last
     // one damaged: the build stops there with the first 64 (one chunk) in the map.

@@ -371,3 +371,24 @@ fn eval_runs_on_the_tiny_twin_and_agrees_with_python() {
         "{answer}"
     );
 }
+
+#[test]
+fn clean_queries_with_a_weather_root_are_refused_before_anything_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = common::itdnet()
+        .args(["eval", "--descriptor", "scancontext", "--weather", "clean"])
+        .args(["--protocol", "kitti", "--seq", "00", "--dataset"])
+        .arg(dir.path().join("nowhere"))
+        .arg("--weather-root")
+        .arg(dir.path().join("fog"))
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("--weather-root would not be read"),
+        "{stderr}"
+    );
+}

@@ -425,6 +425,10 @@ fn map_of_another_spec_under_the_same_name_is_refused() {
         .ensure_map("m", &MapSpec::exact("test", DIM + 1))
         .unwrap_err();
     assert!(matches!(err, MapError::SpecMismatch { .. }), "{err}");
+    assert_eq!(
+        err.to_string(),
+        format!("map 'm' exists with key length {DIM}, not {}", DIM + 1)
+    );
     let err = maps.ensure_map("../m", &exact()).unwrap_err();
     assert!(matches!(err, MapError::BadSpec { .. }), "{err}");
     let bad = MapSpec {

@@ -371,6 +371,24 @@ fn simulate_refuses_to_render_over_a_real_dataset_and_leaves_it_as_it_was() {
         );
     }
     assert!(!dir.path().join("simulation.txt").exists());
+    // Nor beside it: the record of another sequence's simulation would seem to vouch for 00.
+    let real = kitti();
+    let output = itdnet(&[
+        "simulate",
+        "--seq",
+        "07",
+        "--tiny",
+        "--kitti",
+        real.to_str().unwrap(),
+        "--out",
+        folder,
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("does not name sequence 00"),
+        "{stderr}"
+    );
+    assert!(!dir.path().join("simulation.txt").exists());
 }
 
 #[test]

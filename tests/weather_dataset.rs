@@ -194,22 +194,31 @@ fn a_run_folder_of_other_parameters_or_the_input_itself_is_refused() {
 }
 
 #[test]
-fn a_scan_given_as_its_own_output_is_refused_and_kept() {
+fn a_scan_given_as_its_own_output_or_beside_it_is_refused_and_kept() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, real) = &common::real_scans()[0];
     let scan = dir.path().join("scan.bin");
     std::fs::copy(real, &scan).unwrap();
-    let output = common::itdnet()
-        .args(["weather", "--kind", "fog"])
-        .arg(&scan)
-        .arg("--out")
-        .arg(&scan)
-        .output()
-        .unwrap();
-    assert!(!output.status.success());
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("is the input scan itself"), "{stderr}");
-    assert_eq!(std::fs::read(&scan).unwrap(), std::fs::read(real).unwrap());
+    // The labels copy stands for a scan someone named .label: OUT.bin's labels go there.
+    let labelled = dir.path().join("other.label");
+    std::fs::copy(real, &labelled).unwrap();
+    for (input, out, says) in [
+        (&scan, "scan.bin", "the input scan itself"),
+        (&scan, "scan.label", "a scan's output is a .bin file"),
+        (&labelled, "other.bin", "the input scan itself"),
+    ] {
+        let output = common::itdnet()
+            .args(["weather", "--kind", "fog"])
+            .arg(input)
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap();
+        assert!(!output.status.success());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(says), "{out}: {stderr}");
+        assert_eq!(std::fs::read(input).unwrap(), std::fs::read(real).unwrap());
+    }
 }
 
 #[test]

@@ -88,12 +88,12 @@ pub struct QueryArgs {
     /// The map's name, if the directory holds more than one.
     #[arg(long)]
     name: Option<String>,
-    /// Places to return.
-    #[arg(long, default_value_t = 5)]
-    k: usize,
-    /// Match threshold on the top distance; by default the descriptor's (Scan Context 0.13,
-    /// ITDNet the manifest's).
-    #[arg(long)]
+    /// Places to return (1 to 100, as the service's).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=100))]
+    k: u32,
+    /// Match threshold on the top distance, a finite distance >= 0; by default the
+    /// descriptor's (Scan Context 0.13, ITDNet the manifest's).
+    #[arg(long, value_parser = distance)]
     threshold: Option<f32>,
     /// With an "itdnet" map: describe the scan by the LPR alone, without restoring it
     /// (LDR) first; restoring is the default, as a query may come in any weather.
@@ -108,6 +108,12 @@ pub struct QueryArgs {
 }
 
 pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
+    if args.restore && args.descriptor == scancontext::NAME {
+        anyhow::bail!(
+            "--restore: Scan Context reads scans as they are; only the learned descriptors \
+             restore them (their LDR)"
+        );
+    }
     let options = BuildOptions {
         name: args.name.clone().unwrap_or_else(|| args.seq.clone()),
         stride: args.stride as usize,
@@ -144,13 +150,21 @@ pub fn map_redescribe(args: &RedescribeArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A distance flag: a finite number >= 0.
+fn distance(text: &str) -> Result<f32, String> {
+    match text.parse::<f32>() {
+        Ok(d) if d.is_finite() && d >= 0.0 => Ok(d),
+        _ => Err(format!("{text} is not a finite distance >= 0")),
+    }
+}
+
 pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
     let answer = query::query_dir(
         &args.map,
         args.name.as_deref(),
         &args.scan,
         &args.source.stated(),
-        args.k,
+        args.k as usize,
         args.threshold,
         &args.model.descriptor_options(!args.no_restore),
     )?;

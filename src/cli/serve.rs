@@ -220,6 +220,13 @@ pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
             println!("{key}");
         }
         KeysCommand::List(DataArg { data }) => {
+            // A mistyped folder would otherwise list as a server without keys.
+            if !data.is_dir() {
+                anyhow::bail!(
+                    "--data {}: no such data folder (`itdnet keys create` makes one)",
+                    data.display()
+                );
+            }
             let store = KeyStore::read(&data.join("keys.json"))?;
             let now = unix_now();
             println!("name\tscopes\tcreated\texpires\tstate");

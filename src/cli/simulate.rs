@@ -59,7 +59,8 @@ pub struct RealismArgs {
     /// World seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The real KITTI folder with sequences/NN/velodyne/*.bin
+    /// The real KITTI folder holding the four real scans (00/000000, 00/000005, 05/000000,
+    /// 07/000000 under sequences/NN/velodyne/) and their sequences' poses, calib and times
     /// ($ITDNET_SHARED/data/kitti, by default ../shared/data/kitti).
     #[arg(long, default_value_os_t = sim::default_kitti_dir())]
     kitti: PathBuf,
@@ -147,8 +148,9 @@ pub fn parse_frames(text: Option<&str>) -> anyhow::Result<Selection> {
 }
 
 pub fn realism(args: &RealismArgs) -> anyhow::Result<()> {
-    let pairs = sim::realism::compare(&args.kitti, args.seed)?;
+    // Made first: an --out that cannot be made fails before the rendering.
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    let pairs = sim::realism::compare(&args.kitti, args.seed)?;
     let md = args.out.join("realism.md");
     std::fs::write(&md, sim::realism::markdown(&pairs, args.seed))
         .with_context(|| md.display().to_string())?;

@@ -31,6 +31,9 @@ pub fn ground_truth(args: &TruthArgs) -> anyhow::Result<()> {
             args.radius
         );
     }
+    // Every sequence read and checked before any is written: nothing is replaced when one
+    // of them is refused.
+    let mut read = Vec::new();
     for sequence in &args.seq {
         let dir = args.dataset.join("sequences").join(sequence);
         // A twin writes its own, with the exclusion counted in source frames (50 of them are
@@ -40,14 +43,18 @@ pub fn ground_truth(args: &TruthArgs) -> anyhow::Result<()> {
             .join(format!("positives_{}m.txt", args.radius));
         if existing.exists() && !args.force {
             bail!(
-                "{}: this sequence already has its ground truth; --force replaces it",
+                "{}: this sequence already has its ground truth; --force replaces it \
+                 (nothing was written)",
                 existing.display()
             );
         }
         // The protocol's positions: the camera's, as poses.txt stores them (KITTI's
         // published revisit counts come from these).
         let positions = pose::read_kitti_protocol_positions(&dir)
-            .with_context(|| format!("sequence {sequence}"))?;
+            .with_context(|| format!("sequence {sequence} (nothing was written)"))?;
+        read.push((sequence, dir, positions));
+    }
+    for (sequence, dir, positions) in read {
         let positives = pose::positives(&positions, args.radius, args.exclude_recent);
         pose::write_ground_truth(&dir, args.radius, &positives)?;
         tracing::info!(

@@ -113,12 +113,36 @@ pub fn weather(args: &WeatherArgs) -> anyhow::Result<()> {
     };
     let weather = Weather::with_overrides(args.kind, args.severity, &overrides)?;
     let sensor = Sensor::preset(&args.sensor)?;
+    if !args.input.exists() {
+        anyhow::bail!(
+            "{}: no such scan (.bin) or dataset folder",
+            args.input.display()
+        );
+    }
     if args.input.is_file() {
-        if itdnet::fsutil::same_file(&args.input, &args.out) {
+        if args.tiny || args.sequences.is_some() {
             anyhow::bail!(
-                "--out {}: is the input scan itself; writing it would destroy the input",
+                "{}: --tiny and --sequences choose scans of a dataset folder, not of one scan",
+                args.input.display()
+            );
+        }
+        // The scan, its labels and its parameters go beside one another: OUT.bin,
+        // OUT.label, OUT.json.
+        if args.out.extension().is_none_or(|e| e != "bin") {
+            anyhow::bail!(
+                "--out {}: a scan's output is a .bin file (its labels and parameters are \
+                 written beside it as .label and .json)",
                 args.out.display()
             );
+        }
+        for written in ["bin", "label", "json"].map(|e| args.out.with_extension(e)) {
+            if itdnet::fsutil::same_file(&args.input, &written) {
+                anyhow::bail!(
+                    "--out {}: writes {}, the input scan itself; that would destroy the input",
+                    args.out.display(),
+                    written.display()
+                );
+            }
         }
         let counts = dataset::degrade_file(&args.input, &args.out, &weather, &sensor, args.seed)?;
         tracing::info!(

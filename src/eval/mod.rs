@@ -57,6 +57,18 @@ pub enum EvalError {
         /// The weather asked for.
         weather: String,
     },
+    /// The weather run's record names another weather than the one asked for.
+    #[error(
+        "{path} records a run of {recorded}, not of --weather {asked}: give --weather-root that weather's run"
+    )]
+    OtherWeather {
+        /// The run's `weather.json`.
+        path: PathBuf,
+        /// The kinds it records.
+        recorded: String,
+        /// The weather asked for.
+        asked: String,
+    },
     /// No query scan was found.
     #[error("no query scans in sequences {seqs} (stride, or the weather tree, left none)")]
     NoQueries {

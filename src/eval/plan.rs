@@ -210,7 +210,8 @@ pub struct Plan {
 
 /// The folder of a weather run holding `sequences/`: `root` itself when it holds one,
 /// else `root/test/KIND_mixed` (what `itdnet weather-twin --out root` writes), else
-/// `root/KIND_mixed`.
+/// `root/KIND_mixed`. A run whose `weather.json` records another weather is refused (real
+/// weather scans, with no record, are taken as they are).
 pub fn weather_tree(root: &Path, weather: QueryWeather) -> Result<PathBuf, EvalError> {
     let mixed = format!("{}_mixed", weather.name());
     let candidates = [
@@ -218,7 +219,7 @@ pub fn weather_tree(root: &Path, weather: QueryWeather) -> Result<PathBuf, EvalE
         root.join("test").join(&mixed),
         root.join(&mixed),
     ];
-    candidates
+    let tree = candidates
         .iter()
         .find(|c| c.join("sequences").is_dir())
         .cloned()
@@ -228,7 +229,28 @@ pub fn weather_tree(root: &Path, weather: QueryWeather) -> Result<PathBuf, EvalE
                 .map(|c| c.join("sequences").display().to_string())
                 .collect::<Vec<_>>()
                 .join(", "),
-        })
+        })?;
+    refuse_other_weather(&tree.join("weather.json"), weather)?;
+    Ok(tree)
+}
+
+fn refuse_other_weather(record: &Path, weather: QueryWeather) -> Result<(), EvalError> {
+    let Ok(text) = std::fs::read_to_string(record) else {
+        return Ok(());
+    };
+    let parsed: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let mut kinds: Vec<&str> = (parsed["run"]["levels"].as_array().into_iter().flatten())
+        .filter_map(|level| level["weather"]["kind"].as_str())
+        .collect();
+    kinds.dedup();
+    if kinds.is_empty() || kinds == [weather.name()] {
+        return Ok(());
+    }
+    Err(EvalError::OtherWeather {
+        path: record.to_owned(),
+        recorded: kinds.join(", "),
+        asked: weather.name().into(),
+    })
 }
 
 /// The frames of a sequence with their protocol positions, every `stride`-th.
@@ -384,6 +406,19 @@ mod tests {
         assert_eq!(weather_tree(root.path(), QueryWeather::Snow).unwrap(), run);
         // A run folder given directly is taken as it is.
         assert_eq!(weather_tree(&run, QueryWeather::Fog).unwrap(), run);
+        // Unless its record says it is another weather's.
+        std::fs::write(
+            run.join("weather.json"),
+            r#"{"run": {"levels": [{"weather": {"kind": "snow"}}]}}"#,
+        )
+        .unwrap();
+        assert_eq!(weather_tree(&run, QueryWeather::Snow).unwrap(), run);
+        let err = weather_tree(&run, QueryWeather::Fog).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("records a run of snow, not of --weather fog"),
+            "{err}"
+        );
         let err = weather_tree(root.path(), QueryWeather::Fog).unwrap_err();
         assert!(
             err.to_string().contains("test/fog_mixed/sequences"),

@@ -338,7 +338,14 @@ fn with_scan_context(
 /// Runs an evaluation, reporting one step per scan described (database, then queries).
 pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, EvalError> {
     let weather_tree = match (options.weather, &options.weather_root) {
-        (QueryWeather::Clean, _) => None,
+        (QueryWeather::Clean, None) => None,
+        (QueryWeather::Clean, Some(_)) => {
+            return Err(EvalError::Options(
+                "--weather clean scores the clean scans themselves: --weather-root would not \
+                 be read; leave it out, or name the weather of its scans"
+                    .into(),
+            ));
+        }
         (w, None) => {
             return Err(EvalError::WeatherRootRequired {
                 weather: w.name().into(),

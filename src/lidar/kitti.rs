@@ -48,6 +48,14 @@ pub enum KittiError {
         /// The frame both name.
         frame: u32,
     },
+    /// The dataset has no such sequence.
+    #[error(
+        "{path}: no such sequence (a KITTI-layout dataset holds sequences/NN/ with velodyne/, poses.txt, calib.txt and times.txt)"
+    )]
+    NoSequence {
+        /// The sequence folder looked for.
+        path: PathBuf,
+    },
     /// The folder holds no scan.
     #[error("{path}: no scans (expected velodyne/*.bin)")]
     NoScans {
@@ -88,6 +96,9 @@ impl KittiSequence {
     /// Opens `root/sequences/seq`: lists its scans and reads every pose and time.
     pub fn open(root: &Path, seq: &str) -> Result<Self, KittiError> {
         let dir = root.join("sequences").join(seq);
+        if !dir.is_dir() {
+            return Err(KittiError::NoSequence { path: dir });
+        }
         let poses = pose::read_kitti_sequence(&dir)?;
         let times = pose::read_kitti_times(&dir.join("times.txt"))?;
         let velodyne = dir.join("velodyne");
@@ -173,6 +184,16 @@ mod tests {
         assert_eq!(pose::translation(&seq.frames[1].pose).x, 2.0);
         let cloud = seq.read(&seq.frames[0], Limits::default()).unwrap();
         assert_eq!(cloud.points.len(), 1);
+    }
+
+    #[test]
+    fn a_missing_sequence_is_named_as_such() {
+        let root = sequence(&["000000.bin"]);
+        let err = KittiSequence::open(root.path(), "07").unwrap_err();
+        assert!(
+            err.to_string().contains("sequences/07: no such sequence"),
+            "{err}"
+        );
     }
 
     #[test]

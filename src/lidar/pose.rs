@@ -207,9 +207,7 @@ pub fn distance(a: &Pose, b: &Pose) -> f64 {
 pub fn read_kitti_protocol_positions(dir: &Path) -> Result<Vec<Vector3<f64>>, PoseError> {
     let path = dir.join("poses.txt");
     let text = read_text(&path)?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
+    let positions = frame_lines(&text)
         .map(|(i, line)| {
             let tokens: Vec<&str> = line.split_whitespace().collect();
             Ok(translation(&from_3x4(&parse_numbers(
@@ -219,7 +217,15 @@ pub fn read_kitti_protocol_positions(dir: &Path) -> Result<Vec<Vector3<f64>>, Po
                 12,
             )?)))
         })
-        .collect()
+        .collect::<Result<Vec<_>, PoseError>>()?;
+    if positions.is_empty() {
+        return Err(PoseError::Parse {
+            path,
+            line: 1,
+            reason: "no poses (one line of 12 numbers a frame)".into(),
+        });
+    }
+    Ok(positions)
 }
 
 /// For each query frame i, the earlier frames j < i - exclude_recent within `radius`

@@ -92,6 +92,32 @@ pub struct MapSpec {
     pub source: ScanSource,
 }
 
+/// What differs between a map's spec and one asked for, field by field.
+fn spec_differences(existing: &MapSpec, requested: &MapSpec) -> String {
+    let both = |field: fn(&MapSpec) -> String| [field(existing), field(requested)];
+    let fields = [
+        ("descriptor", both(|s| s.descriptor.clone())),
+        ("key length", both(|s| s.dim.to_string())),
+        ("index", both(|s| s.index.to_string())),
+        ("keep_scans", both(|s| s.keeps_scans.to_string())),
+        (
+            "sensor",
+            both(|s| {
+                format!(
+                    "{} (intensity scale {})",
+                    s.source.sensor.name(),
+                    s.source.intensity_scale
+                )
+            }),
+        ),
+    ];
+    (fields.into_iter())
+        .filter(|(_, [has, asked])| has != asked)
+        .map(|(field, [has, asked])| format!("{field} {has}, not {asked}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 impl MapSpec {
     /// A map searched exactly (faiss `IDMap2,Flat`), of a training-free descriptor, that
     /// keeps no scans, of KITTI's scans.
@@ -240,7 +266,7 @@ pub enum MapError {
         map: String,
     },
     /// A map of this name exists with another spec.
-    #[error("map '{name}' exists with {existing:?}, not {requested:?}")]
+    #[error("map '{name}' exists with {}", spec_differences(.existing, .requested))]
     SpecMismatch {
         /// The map.
         name: String,

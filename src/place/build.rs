@@ -72,13 +72,11 @@ pub const CHUNK: usize = 64;
 /// per scan described.
 pub fn build_from_kitti(
     maps: &mut Maps,
-    dataset: &Path,
-    seq: &str,
+    sequence: &KittiSequence,
     describer: &mut dyn Describe,
     options: &BuildOptions,
     progress: Report,
 ) -> Result<BuildReport, PlaceError> {
-    let sequence = KittiSequence::open(dataset, seq)?;
     let spec = MapSpec {
         descriptor: describer.name().to_owned(),
         dim: describer.key_dim(),
@@ -128,8 +126,8 @@ pub fn build_from_kitti(
                 })?;
         for ((frame, descriptor), cloud) in chunk.iter().zip(descriptors).zip(clouds) {
             let place = Place {
-                frame_id: format!("{seq}/{:06}", frame.index),
-                sequence: seq.to_owned(),
+                frame_id: format!("{}/{:06}", sequence.name, frame.index),
+                sequence: sequence.name.clone(),
                 frame: frame.index,
                 timestamp: frame.timestamp,
                 pose: std::array::from_fn(|k| frame.pose[(k / 4, k % 4)]),
@@ -181,15 +179,10 @@ pub fn build_dir(
         ..models.clone()
     };
     let mut describer = descriptor::by_name(descriptor, &models)?;
+    // Read before the map directory is made: a missing dataset leaves no empty store.
+    let sequence = KittiSequence::open(dataset, seq)?;
     let mut maps = Maps::create_or_open(out)?;
-    let report = build_from_kitti(
-        &mut maps,
-        dataset,
-        seq,
-        describer.as_mut(),
-        options,
-        progress,
-    )?;
+    let report = build_from_kitti(&mut maps, &sequence, describer.as_mut(), options, progress)?;
     maps.close()?;
     Ok(report)
 }

@@ -128,6 +128,9 @@ pub enum KeyError {
     },
 }
 
+/// The longest key name, in characters.
+const MAX_NAME: usize = 64;
+
 /// The keys a server accepts (`keys.json` in its data folder).
 #[derive(Clone, Debug, Default)]
 pub struct KeyStore {
@@ -166,6 +169,17 @@ impl KeyStore {
         scopes: &[Scope],
         expires: Option<u64>,
     ) -> Result<String, KeyError> {
+        // Names are listed one a line, tab-separated (`itdnet keys list`).
+        if name.is_empty() || name.chars().count() > MAX_NAME || name.chars().any(char::is_control)
+        {
+            return Err(invalid(
+                path,
+                format!(
+                    "key name {name:?}: 1 to {MAX_NAME} characters, none of them a control \
+                     character (tab, newline)"
+                ),
+            ));
+        }
         if let Some(old) = self.keys.iter().find(|k| k.name == name) {
             let state = match old.state(unix_now()) {
                 KeyState::Active => String::new(),
@@ -329,6 +343,18 @@ mod tests {
         let store = KeyStore::read(&path).unwrap();
         assert_eq!(store.records().len(), 41);
         assert!(store.records()[0].revoked.is_some());
+    }
+
+    #[test]
+    fn an_empty_long_or_control_character_name_is_refused_and_nothing_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("keys.json");
+        for name in ["", "x\ty", "x\ny", &"k".repeat(65)] {
+            let err = KeyStore::create(&path, name, &[Scope::Read], None).unwrap_err();
+            assert!(err.to_string().contains("1 to 64 characters"), "{err}");
+        }
+        assert!(KeyStore::read(&path).unwrap().records().is_empty());
+        KeyStore::create(&path, &"k".repeat(64), &[Scope::Read], None).unwrap();
     }
 
     #[test]

@@ -246,7 +246,7 @@ pub fn simulate(options: &Options, progress: Report) -> Result<Summary, SimError
         name: "",
         total: selected.iter().flatten().map(Vec::len).sum(),
     });
-    refuse_foreign_scans(&options.out, &routes)?;
+    refuse_foreign_scans(&options.out)?;
     let record = record(options, &routes, &selected)?;
     let mut summary = Summary::default();
     for (route, frames) in routes.iter().zip(&selected) {
@@ -295,21 +295,35 @@ fn write_truth(options: &Options, route: &Route, frames: &[Vec<usize>]) -> Resul
 /// `complete = N scans` once every scan is written.
 pub const SIMULATION_RECORD: &str = "simulation.txt";
 
-/// Refuses an output folder whose sequences hold scans no simulation wrote (no
-/// `simulation.txt` beside them): the real KITTI folder the twin is built from, or any
-/// other real dataset, which rendering would overwrite.
-fn refuse_foreign_scans(out: &Path, routes: &[Route]) -> Result<(), SimError> {
-    if out.join(SIMULATION_RECORD).is_file() {
+/// Refuses an output folder with a sequence of scans that no simulation into it wrote (one
+/// `simulation.txt` does not name): the real KITTI folder the twin is built from, or any
+/// other real dataset, which rendering would overwrite, or a record that a simulation of
+/// another sequence would make seem to vouch for it.
+fn refuse_foreign_scans(out: &Path) -> Result<(), SimError> {
+    let path = out.join(SIMULATION_RECORD);
+    let record = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(IoError::at(path)(e).into()),
+    };
+    let simulated: Vec<&str> = (record.lines())
+        .filter_map(|line| Some(line.strip_prefix("sequence ")?.split_once(" = ")?.0))
+        .collect();
+    let Ok(sequences) = std::fs::read_dir(out.join("sequences")) else {
         return Ok(());
-    }
-    for run in routes.iter().flat_map(|r| &r.runs) {
-        let velodyne = writer::sequence_dir(out, &run.name).join("velodyne");
-        if std::fs::read_dir(&velodyne).is_ok_and(|mut files| files.next().is_some()) {
+    };
+    for sequence in sequences.flatten() {
+        let name = sequence.file_name().to_string_lossy().into_owned();
+        let velodyne = sequence.path().join("velodyne");
+        let has_scans = std::fs::read_dir(&velodyne).is_ok_and(|mut files| files.next().is_some());
+        if has_scans && !simulated.contains(&name.as_str()) {
             return Err(SimError::Input {
                 path: velodyne,
-                reason: "holds scans that no simulation wrote (no simulation.txt in --out): \
-                         give --out a folder of its own, never a real dataset"
-                    .into(),
+                reason: format!(
+                    "holds scans that no simulation wrote ({SIMULATION_RECORD} in --out does \
+                     not name sequence {name}): give --out a folder of its own, never a real \
+                     dataset"
+                ),
             });
         }
     }

@@ -111,7 +111,8 @@ impl Pair {
 pub fn compare(kitti: &Path, seed: u64) -> Result<Vec<Pair>, SimError> {
     let projection = Projection::hdl64();
     let scanner = Scanner::new(Sensor::hdl64())?;
-    let mut pairs = Vec::new();
+    // Every real scan and its route read first: a missing one fails before any rendering.
+    let mut inputs = Vec::new();
     for (seq, frame) in REAL_SCANS {
         let path = kitti
             .join("sequences")
@@ -119,7 +120,10 @@ pub fn compare(kitti: &Path, seed: u64) -> Result<Vec<Pair>, SimError> {
             .join("velodyne")
             .join(format!("{frame:06}.bin"));
         let real = points::read(&path, Format::KittiBin, Limits::default())?;
-        let route = routes::kitti(kitti, seq)?;
+        inputs.push((seq, frame, real, routes::kitti(kitti, seq)?));
+    }
+    let mut pairs = Vec::new();
+    for (seq, frame, real, route) in inputs {
         let world = super::world(seed, &route);
         let run = &route.runs[0];
         let twin = super::render(&scanner, &world, &Actors::new(&world, run), run, frame).cloud;

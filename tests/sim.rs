@@ -222,7 +222,7 @@ fn strided_ground_truth_skips_the_same_time_span() {
 
 #[test]
 fn twin_scans_keep_the_realism_bounds() {
-    let pairs = realism::compare(&kitti(), 0).unwrap();
+    let pairs = realism::compare(&realism::read_real(&kitti()).unwrap(), 0).unwrap();
     assert_eq!(pairs.len(), 4);
     for p in &pairs {
         assert!(
@@ -389,6 +389,27 @@ fn simulate_refuses_to_render_over_a_real_dataset_and_leaves_it_as_it_was() {
         "{stderr}"
     );
     assert!(!dir.path().join("simulation.txt").exists());
+}
+
+#[test]
+fn a_twin_of_an_older_itdnet_is_rendered_again() {
+    // Its record named only the last simulation's sequences and had no `complete` line.
+    let dir = tempfile::tempdir().unwrap();
+    let velodyne = dir.path().join("sequences/07/velodyne");
+    std::fs::create_dir_all(&velodyne).unwrap();
+    std::fs::write(velodyne.join("000000.bin"), [0u8; 16]).unwrap();
+    std::fs::write(
+        dir.path().join("simulation.txt"),
+        "world = kitti\nsequence 03 = 5 of 801 frames, protocol Revisits\n",
+    )
+    .unwrap();
+    let folder = dir.path().to_str().unwrap();
+    let output = itdnet(&["simulate", "--seq", "07", "--tiny", "--out", folder]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
 }
 
 #[test]

@@ -104,37 +104,54 @@ fn a_dataset_comes_out_in_the_same_layout_with_labels_and_parameters() {
 }
 
 #[test]
-fn a_rerun_of_one_sequence_keeps_the_counts_of_the_others() {
+fn a_rerun_of_one_sequence_keeps_the_counts_of_the_others_and_an_interrupted_one_stays_pending() {
     let dir = tempfile::tempdir().unwrap();
     let input = tiny_layout(dir.path());
     let scans = dataset::find_scans(&input, &Selection::default()).unwrap();
     let out = dir.path().join("out");
+    let record_path = out.join("fog_moderate/weather.json");
+    let record = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&record_path).unwrap()).unwrap()
+    };
     let fog = run("fog_moderate", vec![level(Kind::Fog, Severity::Moderate)]);
     let every = Selection::default();
-    let all = dataset::degrade_dataset(&input, &scans, &every, &out, &fog, &|_| {}).unwrap();
+    let degrade = |scans: &[dataset::Scan]| {
+        dataset::degrade_dataset(&input, scans, &every, &out, &fog, &|_| {}).unwrap()
+    };
+    let all = degrade(&scans);
     assert!(all.sequences.len() > 1, "the real scans span sequences");
-    let first = &scans[0].sequence;
-    let some: Vec<_> = scans
-        .iter()
-        .filter(|s| &s.sequence == first)
-        .cloned()
-        .collect();
-    let rerun = dataset::degrade_dataset(&input, &some, &every, &out, &fog, &|_| {}).unwrap();
-    assert_eq!(rerun.sequences.len(), 1);
-    let record: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("fog_moderate/weather.json")).unwrap(),
-    )
-    .unwrap();
+    let of = |sequence: &str| -> Vec<dataset::Scan> {
+        (scans.iter())
+            .filter(|s| s.sequence == sequence)
+            .cloned()
+            .collect()
+    };
+    let (first, last) = (&scans[0].sequence, &scans[scans.len() - 1].sequence);
+    assert_eq!(degrade(&of(first)).sequences.len(), 1);
+    let counted = serde_json::to_value(&all.sequences).unwrap();
     assert_eq!(
-        record["summary"]["sequences"],
-        serde_json::to_value(&all.sequences).unwrap(),
+        record()["summary"]["sequences"],
+        counted,
         "the record still counts every sequence"
     );
-    assert_eq!(
-        record["summary"]["total"]["scans"],
-        scans.len(),
-        "and their total"
-    );
+    assert_eq!(record()["summary"]["total"]["scans"], scans.len());
+    assert_eq!(record()["complete"], true);
+
+    // A run of the first sequence interrupted: its record as that run wrote it first.
+    let mut interrupted = record();
+    interrupted["summary"]["sequences"]
+        .as_object_mut()
+        .unwrap()
+        .remove(first.as_str());
+    interrupted["pending"] = serde_json::json!([first]);
+    interrupted["complete"] = false.into();
+    std::fs::write(&record_path, interrupted.to_string()).unwrap();
+    degrade(&of(last));
+    assert_eq!(record()["complete"], false, "{first} is still pending");
+    assert_eq!(record()["pending"], serde_json::json!([first]));
+    degrade(&of(first));
+    assert_eq!(record()["complete"], true);
+    assert_eq!(record()["summary"]["sequences"], counted);
 }
 
 #[test]

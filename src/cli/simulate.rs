@@ -148,9 +148,10 @@ pub fn parse_frames(text: Option<&str>) -> anyhow::Result<Selection> {
 }
 
 pub fn realism(args: &RealismArgs) -> anyhow::Result<()> {
-    // Made first: an --out that cannot be made fails before the rendering.
+    // The inputs read and --out made before the rendering, which takes a while.
+    let real = sim::realism::read_real(&args.kitti)?;
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
-    let pairs = sim::realism::compare(&args.kitti, args.seed)?;
+    let pairs = sim::realism::compare(&real, args.seed)?;
     let md = args.out.join("realism.md");
     std::fs::write(&md, sim::realism::markdown(&pairs, args.seed))
         .with_context(|| md.display().to_string())?;

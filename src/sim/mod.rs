@@ -306,6 +306,11 @@ fn refuse_foreign_scans(out: &Path) -> Result<(), SimError> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
         Err(e) => return Err(IoError::at(path)(e).into()),
     };
+    // A record without any `complete` line is an older itdnet's, which kept only the last
+    // simulation's options: it vouches for the whole folder, as it did then.
+    if !record.is_empty() && !record.lines().any(|line| line.starts_with("complete = ")) {
+        return Ok(());
+    }
     let simulated: Vec<&str> = (record.lines())
         .filter_map(|line| Some(line.strip_prefix("sequence ")?.split_once(" = ")?.0))
         .collect();

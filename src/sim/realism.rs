@@ -106,32 +106,51 @@ impl Pair {
     }
 }
 
-/// Renders the twin of every real scan under `kitti` (`sequences/NN/velodyne/*.bin`)
-/// with the `hdl64` sensor and the world of `seed`, and compares.
-pub fn compare(kitti: &Path, seed: u64) -> Result<Vec<Pair>, SimError> {
+/// One of [`REAL_SCANS`], read, with the route it was recorded on.
+pub struct RealScan {
+    seq: &'static str,
+    frame: usize,
+    cloud: PointCloud,
+    route: routes::Route,
+}
+
+/// Reads every real scan under `kitti` (`sequences/NN/velodyne/*.bin`) and its route: a
+/// missing one fails before any rendering.
+pub fn read_real(kitti: &Path) -> Result<Vec<RealScan>, SimError> {
+    REAL_SCANS
+        .iter()
+        .map(|&(seq, frame)| {
+            let path = kitti
+                .join("sequences")
+                .join(seq)
+                .join("velodyne")
+                .join(format!("{frame:06}.bin"));
+            Ok(RealScan {
+                seq,
+                frame,
+                cloud: points::read(&path, Format::KittiBin, Limits::default())?,
+                route: routes::kitti(kitti, seq)?,
+            })
+        })
+        .collect()
+}
+
+/// Renders the twin of every real scan with the `hdl64` sensor and the world of `seed`,
+/// and compares.
+pub fn compare(real: &[RealScan], seed: u64) -> Result<Vec<Pair>, SimError> {
     let projection = Projection::hdl64();
     let scanner = Scanner::new(Sensor::hdl64())?;
-    // Every real scan and its route read first: a missing one fails before any rendering.
-    let mut inputs = Vec::new();
-    for (seq, frame) in REAL_SCANS {
-        let path = kitti
-            .join("sequences")
-            .join(seq)
-            .join("velodyne")
-            .join(format!("{frame:06}.bin"));
-        let real = points::read(&path, Format::KittiBin, Limits::default())?;
-        inputs.push((seq, frame, real, routes::kitti(kitti, seq)?));
-    }
     let mut pairs = Vec::new();
-    for (seq, frame, real, route) in inputs {
-        let world = super::world(seed, &route);
-        let run = &route.runs[0];
-        let twin = super::render(&scanner, &world, &Actors::new(&world, run), run, frame).cloud;
+    for scan in real {
+        let world = super::world(seed, &scan.route);
+        let run = &scan.route.runs[0];
+        let actors = Actors::new(&world, run);
+        let twin = super::render(&scanner, &world, &actors, run, scan.frame).cloud;
         pairs.push(Pair {
-            name: format!("{seq}/{frame:06}"),
-            real: stats(&real, &projection),
+            name: format!("{}/{:06}", scan.seq, scan.frame),
+            real: stats(&scan.cloud, &projection),
             twin: stats(&twin, &projection),
-            real_image: projection.project(&real),
+            real_image: projection.project(&scan.cloud),
             twin_image: projection.project(&twin),
         });
     }

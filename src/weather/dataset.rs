@@ -4,15 +4,15 @@
 //! Out: `OUT/NAME/sequences/NN/velodyne/FRAME.bin` and `labels/FRAME.label` (one
 //! little-endian u32 per point, SemanticKITTI style), the sequence's `poses.txt`,
 //! `calib.txt` and `times.txt` copied, and `OUT/NAME/weather.json` with every parameter,
-//! written first with `"complete": false` and last with `true` and the counts per
-//! sequence: a folder whose record is not complete is a run that was interrupted. A run of
-//! some sequences into a completed folder keeps the counts of the others.
+//! written first with `"complete": false` and last with the counts per sequence: its
+//! `pending` lists the sequences a run began and did not finish, and it is complete when
+//! none is (an interrupted run). A run of some sequences keeps the counts of the others.
 //! A run is one weather for every scan, or a mix: each scan then draws one of its levels,
 //! listed per sequence in `severity.txt`. Each scan's seed derives from the run's seed and
 //! the scan's sequence and frame ([`scan_seed`]), so a scan is degraded the same way
 //! whatever else is processed with it and in whatever order; scans run in parallel.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
@@ -356,11 +356,22 @@ pub fn degrade_dataset(
     let earlier = refuse_other_run(&record_path, &record)?;
     record["seeding"] =
         "each scan's seed is scan_seed(seed, sequence, frame) (src/weather/dataset.rs)".into();
+    let mut sequences: Vec<&str> = scans.iter().map(|s| s.sequence.as_str()).collect();
+    sequences.dedup();
+    // Until it finishes, this run's sequences are pending and only the others are counted:
+    // an interrupted run leaves a record that says which sequences to do again.
+    let kept = Summary {
+        sequences: (earlier.summary.sequences.into_iter())
+            .filter(|(sequence, _)| !sequences.contains(&sequence.as_str()))
+            .collect(),
+    };
+    let mut pending = earlier.pending.clone();
+    pending.extend(sequences.iter().map(|s| s.to_string()));
+    record["summary"] = kept.record();
+    record["pending"] = serde_json::to_value(&pending).expect("names serialise");
     record["complete"] = false.into();
     std::fs::create_dir_all(&root).map_err(IoError::at(&root))?;
     write_json(&record_path, &record)?;
-    let mut sequences: Vec<&str> = scans.iter().map(|s| s.sequence.as_str()).collect();
-    sequences.dedup();
     for sequence in &sequences {
         let from = input.join("sequences").join(sequence);
         let to = root.join("sequences").join(sequence);
@@ -408,23 +419,35 @@ pub fn degrade_dataset(
             std::fs::write(&path, lines).map_err(IoError::at(&path))?;
         }
     }
-    record["summary"] = earlier.updated_by(&summary).record();
-    record["complete"] = true.into();
+    let pending: BTreeSet<&String> = (earlier.pending.iter())
+        .filter(|sequence| !sequences.contains(&sequence.as_str()))
+        .collect();
+    record["summary"] = kept.updated_by(&summary).record();
+    record["pending"] = serde_json::to_value(&pending).expect("names serialise");
+    record["complete"] = pending.is_empty().into();
     write_json(&record_path, &record)?;
     Ok(summary)
 }
 
+/// What a run folder's record says it holds: the sequences written through, counted, and
+/// those a run began and did not finish.
+#[derive(Default)]
+struct Written {
+    summary: Summary,
+    pending: BTreeSet<String>,
+}
+
 /// Refuses a run folder that holds another run's scans (its `weather.json` records other
 /// parameters or another input): two weathers, or two datasets, in one folder could no
-/// longer be told apart. Returns what the folder's completed record counted, which a run
-/// of some of its sequences keeps for the others.
+/// longer be told apart. Returns what the record says the folder holds, which a run of some
+/// of its sequences keeps for the others.
 fn refuse_other_run(
     record_path: &Path,
     record: &serde_json::Value,
-) -> Result<Summary, DatasetError> {
+) -> Result<Written, DatasetError> {
     let text = match std::fs::read_to_string(record_path) {
         Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Summary::default()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Written::default()),
         Err(e) => return Err(IoError::at(record_path)(e).into()),
     };
     let refused = |reason: &str| DatasetError::Refused {
@@ -444,17 +467,22 @@ fn refuse_other_run(
     if recorded["input"] != record["input"] {
         return Err(refused("records a run of another input dataset"));
     }
+    // An older itdnet recorded no frames, nor which sequences were done: this run starts the
+    // count afresh (it rewrites every scan it selects).
+    if recorded.get("frames").is_none() {
+        return Ok(Written::default());
+    }
     if recorded["frames"] != record["frames"] {
         return Err(refused(&format!(
             "records a run of other frames ({}, this run {})",
             recorded["frames"], record["frames"]
         )));
     }
-    if recorded["complete"] != true {
-        return Ok(Summary::default());
-    }
-    serde_json::from_value(recorded["summary"].clone())
-        .map_err(|_| refused("is complete but its summary cannot be read"))
+    let unreadable = |_| refused("holds a summary or pending list that cannot be read");
+    Ok(Written {
+        summary: serde_json::from_value(recorded["summary"].clone()).map_err(unreadable)?,
+        pending: serde_json::from_value(recorded["pending"].clone()).map_err(unreadable)?,
+    })
 }
 
 #[cfg(test)]

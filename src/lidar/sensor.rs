@@ -303,7 +303,7 @@ const HDL32: Description = Description {
 
 /// Velodyne VLP-16: 16 beams at 2 deg from +15 to -15 deg; 0.2 deg azimuth steps at 10 Hz
 /// (1800 firings); rated to 100 m, 3 cm; 3 mrad horizontal divergence; 8-bit calibrated
-/// reflectivity. As for the HDL-32E, a 10 % target is assumed seen to 50 m. A 16 x 1024
+/// reflectivity. The rest as the HDL-32E's (a 10 % target assumed seen to 50 m). A 16 x 1024
 /// range image.
 const VLP16: Description = Description {
     name: "vlp16",
@@ -314,22 +314,9 @@ const VLP16: Description = Description {
     }],
     fov_up_deg: 15.0,
     fov_down_deg: -15.0,
-    image_columns: 1024,
     firings: 1800,
-    rate_hz: 10.0,
-    min_range: 1.0,
-    max_range: 100.0,
-    rated_range: 100.0,
     range_accuracy: 0.03,
-    divergence: 3e-3,
-    noise_floor_ratio: 0.7,
-    detection_range: 50.0,
-    dropout: 0.005,
-    intensity_scale: 255.0,
-    mount_height: 1.8,
-    beam_height: 0.0,
-    gain_spread: 0.1,
-    weak_beams: 0.0,
+    ..HDL32
 };
 
 #[cfg(test)]

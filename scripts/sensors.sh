@@ -7,14 +7,15 @@
 #   scripts/sensors.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
 #
 # Each step is skipped when done: DATA/sensors/SENSOR (the twin), DATA/sensors/SENSOR_weather
-# (its weather), RUNS/sensors/SENSOR_WEATHER_ROW (the evaluations).
+# (its weather), RUNS/sensors/SENSOR_WEATHER_ROW (the evaluations): remove RUNS/sensors after
+# a change to the graphs, whose evaluations would otherwise be kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data}
 RUNS=${2:-runs}
 # shellcheck source=scripts/datasets.sh
 source scripts/datasets.sh
-for sensor in hdl64 hdl32 vlp16; do
+for sensor in hdl64 hdl32 vlp16 os1-64 vls128; do
     twin="$DATA/sensors/$sensor" weather="$DATA/sensors/${sensor}_weather"
     simulated "$twin" 00 ||
         $ITDNET simulate --world kitti --seed 11 --seq 00 --stride 5 --sensor "$sensor" --out "$twin"

@@ -1,7 +1,6 @@
 //! Figures a person looks at, as PNG: range images, and the evaluator's charts (line
 //! charts, heatmaps) drawn with a built-in bitmap font, so no plotting or font crate.
 
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
@@ -86,21 +85,23 @@ pub fn stack(panels: &[(usize, usize, Vec<u8>)], gap: usize) -> (usize, usize, V
     (width, rgb.len() / (3 * width.max(1)), rgb)
 }
 
-/// Writes `rgb` (8-bit, row-major) as a PNG file.
+/// Writes `rgb` (8-bit, row-major) as a PNG file, atomically: an interrupted write leaves
+/// the old figure, not half a new one.
 pub fn write_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), FigureError> {
     let fail = |reason: String| FigureError::Write {
         path: path.to_owned(),
         reason,
     };
-    let file = std::fs::File::create(path).map_err(|e| fail(e.to_string()))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width as u32, height as u32);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
     let mut writer = encoder.write_header().map_err(|e| fail(e.to_string()))?;
     writer
         .write_image_data(rgb)
         .map_err(|e| fail(e.to_string()))?;
-    writer.finish().map_err(|e| fail(e.to_string()))
+    writer.finish().map_err(|e| fail(e.to_string()))?;
+    crate::fsutil::write_atomic(path, &bytes).map_err(|e| fail(e.to_string()))
 }
 
 /// Writes a range image as a PNG a person can look at (see [`render_range_image`]).

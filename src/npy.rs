@@ -33,9 +33,9 @@ pub struct Array {
     pub data: Vec<f32>,
 }
 
-/// Writes `data` with `shape` as a `.npy` file.
+/// Writes `data` with `shape` as a `.npy` file, atomically ([`crate::fsutil::write_atomic`]).
 pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError> {
-    std::fs::write(path, encode(shape, data)).map_err(IoError::at(path))?;
+    crate::fsutil::write_atomic(path, &encode(shape, data)).map_err(IoError::at(path))?;
     Ok(())
 }
 

@@ -10,6 +10,7 @@ use std::sync::OnceLock;
 use itdnet::descriptor::itdnet::Itdnet;
 use itdnet::descriptor::{self, Describe, DescriptorOptions};
 use itdnet::lidar::points::{self, Format, Limits, PointCloud};
+use itdnet::lidar::sensor::Sensor;
 use itdnet::lidar::source::ScanSource;
 use itdnet::model::engine::{Engine, EngineError};
 use itdnet::model::manifest::ManifestError;
@@ -263,5 +264,62 @@ fn an_intensity_scale_reads_eight_bit_scans_as_the_graphs_read_reflectance() {
             engine.set_source(&scale(bad)),
             Err(EngineError::IntensityScale(_))
         ));
+    }
+}
+
+#[test]
+fn the_birds_eye_branch_reads_another_sensors_rows_at_their_own_elevations() {
+    let mut engine =
+        Engine::load(exported(), &SessionConfig::with_provider(Provider::Cpu)).unwrap();
+    assert!(engine.manifest().graphs.lpr.row_elevation.is_some());
+    let image = engine.projection().project(&real_clouds(1)[0]);
+    let hdl64 = engine.describe(std::slice::from_ref(&image)).unwrap();
+    // An HDL-32E's beams fill the same 64 rows over its own +10.67 to -30.67 deg: the same
+    // pixels are other directions, so the same image is another place.
+    engine.set_source(&ScanSource::of(Sensor::Hdl32)).unwrap();
+    let rows = engine.projection().row_elevations();
+    assert_eq!(rows.len(), 64);
+    assert!((rows[0] - (10.67f32 - 0.5 * 41.34 / 64.0).to_radians()).abs() < 1e-6);
+    let hdl32 = engine.describe(std::slice::from_ref(&image)).unwrap();
+    assert!(
+        cosine(&hdl64[0], &hdl32[0]) < 0.999,
+        "the elevations were not fed"
+    );
+    engine.set_source(&ScanSource::default()).unwrap();
+    assert_eq!(engine.describe(&[image]).unwrap(), hdl64);
+}
+
+#[test]
+fn the_inference_queue_describes_each_sensors_images_at_that_sensors_elevations() {
+    use itdnet::server::infer::{Graphs, InferenceQueue, Work};
+    let cpu = SessionConfig::with_provider(Provider::Cpu);
+    let mut engine = Engine::load(exported(), &cpu).unwrap();
+    let image = engine.projection().project(&real_clouds(1)[0]);
+    let sources = [ScanSource::default(), ScanSource::of(Sensor::Vlp16)];
+    let expected: Vec<Vec<f32>> = sources
+        .iter()
+        .map(|source| {
+            engine.set_source(source).unwrap();
+            engine
+                .describe(std::slice::from_ref(&image))
+                .unwrap()
+                .remove(0)
+        })
+        .collect();
+    assert!(cosine(&expected[0], &expected[1]) < 0.999);
+    let metrics = std::sync::Arc::new(itdnet::server::metrics::Metrics::default());
+    let queue = InferenceQueue::start(vec![engine], 8, 8, metrics).unwrap();
+    // Both jobs wait together and run in one batch, or one after the other: either way each
+    // is described at its own sensor's rows.
+    let work = Work::Describe { restore: false };
+    let pending: Vec<_> = (sources.iter())
+        .map(|&source| queue.submit(vec![image.clone()], source, work).unwrap())
+        .collect();
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    for (pending, expected) in pending.into_iter().zip(&expected) {
+        let output = runtime.block_on(pending.output()).unwrap();
+        assert_eq!(&output.descriptors[0], expected);
     }
 }

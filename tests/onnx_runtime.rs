@@ -23,10 +23,11 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
     // fp32 parity: the CPU provider (the default, OpenVINO in bf16, is ~1e-3 off).
     let cpu = SessionConfig::with_provider(Provider::Cpu);
     let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &cpu).unwrap();
-    assert_eq!(graph.input_name(), "range_image");
-    assert_eq!(graph.output_name(), "descriptor");
+    assert_eq!(graph.input().name, "range_image");
+    assert_eq!(graph.output().name, "descriptor");
+    assert!(graph.second_input().is_none());
 
-    let (shape, output) = graph.run(&input.shape, &input.data).unwrap();
+    let (shape, output) = graph.run(&input.shape, &input.data, &[]).unwrap();
     assert_eq!(shape, expected.shape);
     let worst = common::max_abs_difference(&output, &expected.data);
     assert!(worst <= 1e-5, "max abs difference {worst}");
@@ -34,7 +35,7 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
     // The batch is dynamic: one image alone gives the first row of the batch result.
     let one = input.data.len() / input.shape[0];
     let single_shape = [1, input.shape[1], input.shape[2], input.shape[3]];
-    let (shape, single) = graph.run(&single_shape, &input.data[..one]).unwrap();
+    let (shape, single) = graph.run(&single_shape, &input.data[..one], &[]).unwrap();
     assert_eq!(shape, vec![1, expected.shape[1]]);
     let worst = common::max_abs_difference(&single, &expected.data);
     assert!(worst <= 1e-5, "batch of one differs by {worst}");

@@ -16,6 +16,7 @@ use serde_json::json;
 use tower::ServiceExt;
 
 use itdnet::lidar::projection::{Projection, RangeImage};
+use itdnet::lidar::source::ScanSource;
 use itdnet::model::manifest::Manifest;
 use itdnet::server::auth::Keys;
 use itdnet::server::error::ApiError;
@@ -589,7 +590,12 @@ impl Graphs for FakeGraphs {
         &self.projection
     }
 
-    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError> {
+    fn submit(
+        &self,
+        images: Vec<RangeImage>,
+        _source: ScanSource,
+        work: Work,
+    ) -> Result<Pending, ApiError> {
         let mut output = Output {
             batch: images.len(),
             ..Output::default()

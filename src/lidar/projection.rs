@@ -107,6 +107,20 @@ impl Projection {
         (self.fov_up_deg - self.fov_down_deg) * PI / 180.0
     }
 
+    /// The elevation of row `row`'s centre, radians: the direction [`Projection::unproject`]
+    /// gives its pixels.
+    pub fn row_elevation(&self, row: usize) -> f64 {
+        self.fov_up() - (row as f64 + 0.5) / self.height as f64 * self.fov()
+    }
+
+    /// Every row's elevation, top row first, in f32: the LPR graph's `row_elevation` input,
+    /// by which its bird's-eye branch recovers heights over this projection's own field.
+    pub fn row_elevations(&self) -> Vec<f32> {
+        (0..self.height)
+            .map(|row| self.row_elevation(row) as f32)
+            .collect()
+    }
+
     /// The pixel (row, column) a point falls into and its range, or `None` when its range
     /// is outside [r_min, r_max]. Rows outside the vertical field are clamped to the edge
     /// rows, as OverlapTransformer does (KITTI has returns up to ~5 deg above +3 deg).
@@ -164,7 +178,7 @@ impl Projection {
         let (h, w) = (image.height, image.width);
         let mut points = Vec::new();
         for row in 0..h {
-            let pitch = self.fov_up() - (row as f64 + 0.5) / h as f64 * self.fov();
+            let pitch = self.row_elevation(row);
             for col in 0..w {
                 let r = image.range(row, col) as f64 * self.r_max;
                 if !(r >= self.r_min && r <= self.r_max) {

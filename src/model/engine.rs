@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
-use super::manifest::{GraphSpec, Manifest, ManifestError};
-use super::runtime::{Graph, Provider, RuntimeError, SessionConfig};
+use super::manifest::{GraphSpec, Manifest, ManifestError, TensorSpec};
+use super::runtime::{Graph, Inlet, Provider, RuntimeError, SessionConfig};
 use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::ScanSource;
 
@@ -57,6 +57,8 @@ pub enum EngineError {
 pub struct Engine {
     manifest: Manifest,
     projection: Projection,
+    /// The projection's row elevations, for the graphs that take them.
+    row_elevation: Vec<f32>,
     ldr: Option<Graph>,
     lpr: Graph,
 }
@@ -105,6 +107,40 @@ fn shape_contract(
     Ok(())
 }
 
+/// Why a graph's second input breaks the contract, if it does: it is the manifest's
+/// `row_elevation`, `[height]`, or neither has one.
+fn second_input_contract(
+    second: Option<&Inlet>,
+    spec: Option<&TensorSpec>,
+    height: usize,
+) -> Result<(), String> {
+    match (second, spec) {
+        (None, None) => Ok(()),
+        (Some(inlet), Some(spec)) if inlet.name == spec.name => {
+            if inlet.shape.len() == 1 && accepts(inlet.shape[0], height) {
+                Ok(())
+            } else {
+                Err(format!(
+                    "row elevation input '{}' is {:?}, not [{height}] (one per row)",
+                    inlet.name, inlet.shape
+                ))
+            }
+        }
+        (Some(inlet), Some(spec)) => Err(format!(
+            "the second input is '{}', the manifest's row_elevation says '{}'",
+            inlet.name, spec.name
+        )),
+        (Some(inlet), None) => Err(format!(
+            "the graph takes a second input '{}' that the manifest does not name",
+            inlet.name
+        )),
+        (None, Some(spec)) => Err(format!(
+            "the manifest's row_elevation '{}' is not an input of the graph",
+            spec.name
+        )),
+    }
+}
+
 fn load_graph(
     dir: &Path,
     spec: &GraphSpec,
@@ -120,35 +156,30 @@ fn load_graph(
         path: path.clone(),
         reason,
     };
-    if graph.input_name() != spec.input.name || graph.output_name() != spec.output.name {
+    let (input, output) = (graph.input(), graph.output());
+    if input.name != spec.input.name || output.name != spec.output.name {
         return Err(contract(format!(
             "tensors are '{}' -> '{}', the manifest says '{}' -> '{}'",
-            graph.input_name(),
-            graph.output_name(),
-            spec.input.name,
-            spec.output.name
+            input.name, output.name, spec.input.name, spec.output.name
         )));
     }
-    shape_contract(
-        graph.input_shape(),
-        graph.output_shape(),
-        height,
-        width,
-        output_dims,
-    )
-    .map_err(contract)?;
+    shape_contract(&input.shape, &output.shape, height, width, output_dims).map_err(contract)?;
+    second_input_contract(graph.second_input(), spec.row_elevation.as_ref(), height)
+        .map_err(contract)?;
     Ok(graph)
 }
 
-/// Runs `graph` on a batch of `shape`, checking it answered one `item`-shaped output per
-/// image: a graph that returned fewer would otherwise shift every answer after the gap.
+/// Runs `graph` on a batch of `shape` (and the rows' elevations, where it takes them),
+/// checking it answered one `item`-shaped output per image: a graph that returned fewer
+/// would otherwise shift every answer after the gap.
 fn run_batch(
     graph: &mut Graph,
     shape: &[usize],
     data: &[f32],
+    row_elevation: &[f32],
     item: &[usize],
 ) -> Result<Vec<f32>, EngineError> {
-    let (got, values) = graph.run(shape, data)?;
+    let (got, values) = graph.run(shape, data, row_elevation)?;
     check_output(graph.name(), got, shape[0], item)?;
     Ok(values)
 }
@@ -195,6 +226,7 @@ impl Engine {
         )?;
         let mut engine = Self {
             manifest,
+            row_elevation: projection.row_elevations(),
             projection,
             ldr,
             lpr,
@@ -239,13 +271,14 @@ impl Engine {
     /// Reads scans of `source` instead of the manifest's: intensities of its full scale (255
     /// for the 8-bit intensities of Ouster or Boreas scans) keep the [0, 1] channel the
     /// graphs were trained on, and another sensor's beams fill the image's rows
-    /// ([`ScanSource::projection`]).
+    /// ([`ScanSource::projection`]), the graphs told those rows' elevations.
     pub fn set_source(&mut self, source: &ScanSource) -> Result<(), EngineError> {
         let scale = source.intensity_scale;
         if !(scale > 0.0 && scale.is_finite()) {
             return Err(EngineError::IntensityScale(scale));
         }
         self.projection = source.projection(&self.manifest.projection());
+        self.row_elevation = self.projection.row_elevations();
         Ok(())
     }
 
@@ -273,7 +306,7 @@ impl Engine {
         let (shape, data) = self.batch(images)?;
         let (h, w) = (self.projection.height, self.projection.width);
         let ldr = self.ldr.as_mut().ok_or(EngineError::NoLdr)?;
-        let restored = run_batch(ldr, &shape, &data, &[2, h, w])?;
+        let restored = run_batch(ldr, &shape, &data, &self.row_elevation, &[2, h, w])?;
         Ok(restored
             .chunks_exact(2 * h * w)
             .map(|c| RangeImage {
@@ -291,7 +324,7 @@ impl Engine {
         }
         let (shape, data) = self.batch(images)?;
         let size = self.manifest.descriptor_size;
-        let descriptors = run_batch(&mut self.lpr, &shape, &data, &[size])?;
+        let descriptors = run_batch(&mut self.lpr, &shape, &data, &self.row_elevation, &[size])?;
         Ok(descriptors
             .chunks_exact(size)
             .map(<[f32]>::to_vec)
@@ -334,6 +367,45 @@ mod tests {
         assert!(why.contains("output shape [] is not"), "{why}");
         let why = shape_contract(&[-1, 2, 64, 256], &[-1, 128], 64, 256, &[256]).unwrap_err();
         assert!(why.contains("is not [batch, [256]]"), "{why}");
+    }
+
+    #[test]
+    fn a_second_input_is_the_manifests_row_elevation_of_one_value_per_row() {
+        let inlet = |name: &str, shape: Vec<i64>| Inlet {
+            name: name.into(),
+            shape,
+        };
+        let spec = TensorSpec {
+            name: "row_elevation".into(),
+            shape: vec![crate::model::manifest::Dim::Fixed(64)],
+            dtype: "float32".into(),
+        };
+        let rows = inlet("row_elevation", vec![64]);
+        assert_eq!(second_input_contract(None, None, 64), Ok(()));
+        assert_eq!(second_input_contract(Some(&rows), Some(&spec), 64), Ok(()));
+        let dynamic = inlet("row_elevation", vec![-1]);
+        assert_eq!(
+            second_input_contract(Some(&dynamic), Some(&spec), 64),
+            Ok(())
+        );
+        let refused = [
+            (
+                Some(inlet("row_elevation", vec![32])),
+                Some(&spec),
+                "not [64]",
+            ),
+            (
+                Some(inlet("pitch", vec![64])),
+                Some(&spec),
+                "second input is 'pitch'",
+            ),
+            (Some(rows.clone()), None, "manifest does not name"),
+            (None, Some(&spec), "not an input of the graph"),
+        ];
+        for (second, spec, why) in refused {
+            let err = second_input_contract(second.as_ref(), spec, 64).unwrap_err();
+            assert!(err.contains(why), "{err}");
+        }
     }
 
     #[test]

@@ -48,6 +48,11 @@ pub struct GraphSpec {
     pub input: TensorSpec,
     /// The output tensor.
     pub output: TensorSpec,
+    /// A second input, `[H]`: the elevation in radians of each image row's centre, which
+    /// the engine fills from the scans' projection (another sensor's rows span another
+    /// field). An LPR with a bird's-eye branch takes it; exports older than it have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub row_elevation: Option<TensorSpec>,
 }
 
 /// The graphs of an export.
@@ -57,7 +62,8 @@ pub struct Graphs {
     /// direct-mode run, which trains the LPR alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ldr: Option<GraphSpec>,
-    /// The recognition network: [batch, 2, H, W] in, [batch, D] L2-normalised out.
+    /// The recognition network: [batch, 2, H, W] (and, with a bird's-eye branch, the rows'
+    /// elevations) in, [batch, D] L2-normalised out.
     pub lpr: GraphSpec,
 }
 
@@ -216,6 +222,18 @@ impl Manifest {
                 )));
             }
         }
+        let ldr = manifest.graphs.ldr.iter().map(|graph| ("ldr", graph));
+        for (what, graph) in ldr.chain([("lpr", &manifest.graphs.lpr)]) {
+            let Some(rows) = &graph.row_elevation else {
+                continue;
+            };
+            if rows.shape != [Dim::Fixed(h)] || rows.dtype != "float32" {
+                return Err(mismatch(format!(
+                    "{what} row_elevation '{}' is {:?} {}, not [{h}] float32 (one per row)",
+                    rows.name, rows.shape, rows.dtype
+                )));
+            }
+        }
         Ok(manifest)
     }
 
@@ -316,6 +334,32 @@ mod tests {
     }
 
     #[test]
+    fn a_row_elevation_input_holds_one_float_per_row() {
+        let mut json: serde_json::Value = serde_json::from_str(&manifest_json(1, 64)).unwrap();
+        let rows = |shape: serde_json::Value, dtype: &str| serde_json::json!({"name": "row_elevation", "shape": shape, "dtype": dtype});
+        json["graphs"]["lpr"]["row_elevation"] = rows(serde_json::json!([64]), "float32");
+        let (_dir, path) = write(&json.to_string());
+        let manifest = Manifest::read(&path).unwrap();
+        assert_eq!(
+            manifest.graphs.lpr.row_elevation.unwrap().name,
+            "row_elevation"
+        );
+        for (shape, dtype) in [
+            (serde_json::json!([32]), "float32"),
+            (serde_json::json!(["batch", 64]), "float32"),
+            (serde_json::json!([64]), "float64"),
+        ] {
+            json["graphs"]["lpr"]["row_elevation"] = rows(shape, dtype);
+            let (_dir, path) = write(&json.to_string());
+            let err = Manifest::read(&path).unwrap_err().to_string();
+            assert!(
+                err.contains("lpr row_elevation") && err.contains("not [64] float32"),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
     fn valid_manifest_gives_its_projection() {
         let (_dir, path) = write(&manifest_json(1, 64));
         let manifest = Manifest::read(&path).unwrap();
@@ -378,6 +422,7 @@ mod tests {
             sha256: sha256_hex(b"the exported graph"),
             input: tensor("range_image"),
             output: tensor("descriptor"),
+            row_elevation: None,
         };
         let err = Manifest::verify_graph_file(&spec, &graph)
             .unwrap_err()

@@ -1,5 +1,6 @@
-//! ONNX Runtime: finding its shared library, one process-wide environment, and
-//! single-input single-output graphs (the LDR and LPR networks both have that shape).
+//! ONNX Runtime: finding its shared library, one process-wide environment, and graphs of
+//! a batch input, an optional second input that does not depend on the batch (the LPR's
+//! row elevations) and one output.
 //!
 //! The library is loaded at run time (`ort`'s `load-dynamic`): from `ORT_DYLIB_PATH`, or
 //! from the `onnxruntime` wheel inside a `.venv` in the current directory or one above it.
@@ -240,15 +241,32 @@ fn openvino(threads: usize) -> ort::ep::ExecutionProviderDispatch {
         .error_on_failure()
 }
 
-/// A graph with one f32 input and one f32 output.
+/// A graph with an f32 batch input, optionally a second f32 input, and an f32 output.
 pub struct Graph {
     session: Session,
     provider: Provider,
     name: String,
-    input: String,
-    output: String,
-    input_shape: Vec<i64>,
-    output_shape: Vec<i64>,
+    input: Inlet,
+    second: Option<Inlet>,
+    output: Inlet,
+}
+
+/// A tensor of a graph: its name and declared shape (-1 for a dynamic dimension).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Inlet {
+    /// The tensor's name.
+    pub name: String,
+    /// Its declared shape.
+    pub shape: Vec<i64>,
+}
+
+impl Inlet {
+    fn of(outlet: &ort::value::Outlet) -> Result<Self, String> {
+        Ok(Self {
+            name: outlet.name().to_owned(),
+            shape: f32_shape(outlet)?,
+        })
+    }
 }
 
 /// The declared shape of an f32 tensor (-1 for a dynamic dimension), or why it is not one.
@@ -261,7 +279,7 @@ fn f32_shape(outlet: &ort::value::Outlet) -> Result<Vec<i64>, String> {
 }
 
 impl Graph {
-    /// Loads a graph file, checking that it has one input and at least one output.
+    /// Loads a graph file, checking that it has one or two inputs and at least one output.
     ///
     /// With [`Provider::OpenVino`] asked for, a provider that does not register, or a
     /// session it cannot build, is logged and the graph loads on the CPU provider instead:
@@ -318,11 +336,15 @@ impl Graph {
             threads = config.intra_threads,
             "graph loaded"
         );
-        let [input] = session.inputs() else {
-            return Err(fail(format!(
-                "{} inputs where one is expected",
-                session.inputs().len()
-            )));
+        let (input, second) = match session.inputs() {
+            [input] => (input, None),
+            [input, second] => (input, Some(Inlet::of(second).map_err(fail)?)),
+            inputs => {
+                return Err(fail(format!(
+                    "{} inputs where one or two are expected",
+                    inputs.len()
+                )));
+            }
         };
         let Some(output) = session.outputs().first() else {
             return Err(fail("no output".into()));
@@ -332,10 +354,9 @@ impl Graph {
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default(),
-            input: input.name().to_owned(),
-            output: output.name().to_owned(),
-            input_shape: f32_shape(input).map_err(fail)?,
-            output_shape: f32_shape(output).map_err(fail)?,
+            input: Inlet::of(input).map_err(fail)?,
+            second,
+            output: Inlet::of(output).map_err(fail)?,
             session,
             provider,
         })
@@ -351,31 +372,28 @@ impl Graph {
         &self.name
     }
 
-    /// The input tensor's name.
-    pub fn input_name(&self) -> &str {
+    /// The batch input.
+    pub fn input(&self) -> &Inlet {
         &self.input
     }
 
-    /// The output tensor's name.
-    pub fn output_name(&self) -> &str {
+    /// The second input, where the graph has one.
+    pub fn second_input(&self) -> Option<&Inlet> {
+        self.second.as_ref()
+    }
+
+    /// The output.
+    pub fn output(&self) -> &Inlet {
         &self.output
     }
 
-    /// The input's declared shape; -1 marks a dynamic dimension.
-    pub fn input_shape(&self) -> &[i64] {
-        &self.input_shape
-    }
-
-    /// The output's declared shape; -1 marks a dynamic dimension.
-    pub fn output_shape(&self) -> &[i64] {
-        &self.output_shape
-    }
-
-    /// Runs the graph on one tensor of `shape`; returns the output's shape and values.
+    /// Runs the graph on one batch of `shape`, and `second` as its second input (a vector)
+    /// where it has one; returns the output's shape and values.
     pub fn run(
         &mut self,
         shape: &[usize],
         data: &[f32],
+        second: &[f32],
     ) -> Result<(Vec<usize>, Vec<f32>), RuntimeError> {
         let fail = |reason: String| RuntimeError::Inference {
             graph: self.name.clone(),
@@ -383,11 +401,21 @@ impl Graph {
         };
         let tensor =
             TensorRef::from_array_view((shape.to_vec(), data)).map_err(|e| fail(e.to_string()))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![self.input.as_str() => tensor])
-            .map_err(|e| fail(e.to_string()))?;
-        let (out_shape, values) = outputs[self.output.as_str()]
+        let outputs = match &self.second {
+            None => self
+                .session
+                .run(ort::inputs![self.input.name.as_str() => tensor]),
+            Some(inlet) => {
+                let vector = TensorRef::from_array_view((vec![second.len()], second))
+                    .map_err(|e| fail(e.to_string()))?;
+                self.session.run(ort::inputs![
+                    self.input.name.as_str() => tensor,
+                    inlet.name.as_str() => vector,
+                ])
+            }
+        }
+        .map_err(|e| fail(e.to_string()))?;
+        let (out_shape, values) = outputs[self.output.name.as_str()]
             .try_extract_tensor::<f32>()
             .map_err(|e| fail(e.to_string()))?;
         let out_shape = out_shape.iter().map(|&d| d as usize).collect();

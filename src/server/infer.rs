@@ -17,6 +17,7 @@ use tokio::sync::{mpsc, oneshot};
 use super::error::ApiError;
 use super::metrics::{Metrics, Stage};
 use crate::lidar::projection::{Projection, RangeImage};
+use crate::lidar::source::ScanSource;
 use crate::model::engine::{Engine, EngineError};
 use crate::model::manifest::Manifest;
 
@@ -34,6 +35,8 @@ pub enum Work {
 
 struct Job {
     images: Vec<RangeImage>,
+    /// The scans' sensor: its field sets the rows' elevations the LPR is given.
+    source: ScanSource,
     work: Work,
     reply: oneshot::Sender<Result<Output, String>>,
 }
@@ -62,17 +65,28 @@ pub trait Graphs: Send + Sync {
     /// The projection the graphs take their images from.
     fn projection(&self) -> &Projection;
 
-    /// Queues `work` on `images`: 503 at once when the queue is full.
-    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError>;
+    /// Queues `work` on `images`, projected from scans of `source`
+    /// ([`ScanSource::projection`]): 503 at once when the queue is full.
+    fn submit(
+        &self,
+        images: Vec<RangeImage>,
+        source: ScanSource,
+        work: Work,
+    ) -> Result<Pending, ApiError>;
 
     /// Jobs waiting now.
     fn depth(&self) -> usize;
 }
 
 impl dyn Graphs {
-    /// Runs `work` on `images` and waits for the answer.
-    pub async fn run(&self, images: Vec<RangeImage>, work: Work) -> Result<Output, ApiError> {
-        self.submit(images, work)?.output().await
+    /// Runs `work` on `images` of scans of `source` and waits for the answer.
+    pub async fn run(
+        &self,
+        images: Vec<RangeImage>,
+        source: ScanSource,
+        work: Work,
+    ) -> Result<Output, ApiError> {
+        self.submit(images, source, work)?.output().await
     }
 }
 
@@ -145,11 +159,17 @@ impl Graphs for InferenceQueue {
         &self.projection
     }
 
-    fn submit(&self, images: Vec<RangeImage>, work: Work) -> Result<Pending, ApiError> {
+    fn submit(
+        &self,
+        images: Vec<RangeImage>,
+        source: ScanSource,
+        work: Work,
+    ) -> Result<Pending, ApiError> {
         let (reply, answer) = oneshot::channel();
         self.sender
             .try_send(Job {
                 images,
+                source,
                 work,
                 reply,
             })
@@ -222,9 +242,31 @@ fn next_batch(receiver: &Mutex<mpsc::Receiver<Job>>, max_batch: usize) -> Option
     Some(jobs)
 }
 
+/// Runs a batch: the jobs of each sensor together, the engine set to that sensor's rows.
 fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {
+    let mut sources: Vec<ScanSource> = Vec::new();
+    for job in jobs {
+        if !sources.contains(&job.source) {
+            sources.push(job.source);
+        }
+    }
+    let mut outputs: Vec<Option<Output>> = vec![None; jobs.len()];
+    for source in sources {
+        engine.set_source(&source).map_err(|e| e.to_string())?;
+        let (indices, group): (Vec<usize>, Vec<&Job>) = (jobs.iter().enumerate())
+            .filter(|(_, job)| job.source == source)
+            .unzip();
+        for (i, output) in indices.into_iter().zip(run_group(engine, &group)?) {
+            outputs[i] = Some(output);
+        }
+    }
+    Ok(outputs.into_iter().flatten().collect())
+}
+
+/// Runs jobs of one sensor as one batch.
+fn run_group(engine: &mut Engine, jobs: &[&Job]) -> Result<Vec<Output>, String> {
     let fail = |e: EngineError| e.to_string();
-    let restores = |j: &Job| matches!(j.work, Work::Restore | Work::Describe { restore: true });
+    let restores = |j: &&Job| matches!(j.work, Work::Restore | Work::Describe { restore: true });
     let started = Instant::now();
     let to_restore: Vec<RangeImage> = jobs
         .iter()

@@ -311,7 +311,7 @@ async fn finish(
                 .by_ref()
                 .take(state.limits.max_batch.max(1))
                 .collect();
-            let output = graphs.run(chunk, work).await?;
+            let output = graphs.run(chunk, target.spec.source, work).await?;
             if restore {
                 timings.record(Stage::Ldr, output.ldr_ms);
             }

@@ -22,7 +22,7 @@ use thiserror::Error;
 use super::{Degraded, LABEL_WEATHER, Sensor, Weather, WeatherError, apply};
 use crate::figure::FigureError;
 use crate::fsutil::IoError;
-use crate::lidar::points::{self, Format, Limits, PointsError};
+use crate::lidar::points::{self, Format, Limits, PointCloud, PointsError};
 use crate::progress::{Progress, Report};
 
 /// Files a sequence folder may hold beside its scans; copied as they are.
@@ -296,11 +296,43 @@ fn degrade(
     seed: u64,
 ) -> Result<(usize, Degraded), DatasetError> {
     let cloud = points::read(path, Format::KittiBin, Limits::default())?;
-    let degraded = apply(&cloud, weather, sensor, seed).map_err(|cause| DatasetError::Weather {
-        path: path.to_owned(),
-        cause,
-    })?;
+    let degraded = apply(&cloud, weather, sensor, seed)
+        .map_err(|cause| DatasetError::weather(path, &cloud, cause))?;
     Ok((cloud.points.len(), degraded))
+}
+
+/// The record of a KITTI `.bin` that holds its `index`-th finite point (`points::read`
+/// leaves records with a NaN or infinite value out of the cloud).
+fn finite_record(path: &Path, index: usize) -> Option<usize> {
+    let bytes = std::fs::read(path).ok()?;
+    let finite = |record: &[u8]| {
+        record
+            .chunks_exact(4)
+            .all(|v| f32::from_le_bytes([v[0], v[1], v[2], v[3]]).is_finite())
+    };
+    bytes
+        .chunks_exact(16)
+        .enumerate()
+        .filter(|(_, record)| finite(record))
+        .nth(index)
+        .map(|(i, _)| i)
+}
+
+impl DatasetError {
+    /// Why the scan at `path`, read as `cloud`, could not be degraded; a point named by
+    /// its index in the cloud is named by its record in the file.
+    pub(crate) fn weather(path: &Path, cloud: &PointCloud, mut cause: WeatherError) -> Self {
+        if let WeatherError::IntensityOutOfRange { index, .. } = &mut cause
+            && cloud.dropped > 0
+            && let Some(record) = finite_record(path, *index)
+        {
+            *index = record;
+        }
+        DatasetError::Weather {
+            path: path.to_owned(),
+            cause,
+        }
+    }
 }
 
 /// Degrades one scan file: writes `output` (KITTI `.bin`), its labels beside it
@@ -497,5 +529,32 @@ mod tests {
         assert_ne!(a, scan_seed(0, "07", "000001"));
         assert_ne!(a, scan_seed(1, "00", "000001"));
         assert_ne!(scan_seed(0, "0", "0000001"), scan_seed(0, "00", "000001"));
+    }
+
+    #[test]
+    fn an_intensity_out_of_scale_is_named_by_its_record_in_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let (input, output) = (dir.path().join("in.bin"), dir.path().join("out.bin"));
+        // Records 0 and 2 hold a NaN (left out of the cloud); record 3 is out of scale.
+        let records: [[f32; 4]; 4] = [
+            [f32::NAN, 0.0, 0.0, 0.5],
+            [10.0, 0.0, 0.0, 0.5],
+            [10.0, f32::INFINITY, 0.0, 0.5],
+            [12.0, 1.0, 0.0, 37.0],
+        ];
+        let bytes: Vec<u8> = records
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        std::fs::write(&input, bytes).unwrap();
+        let fog = Weather::preset(super::super::Kind::Fog, super::super::Severity::Light);
+        let err = degrade_file(&input, &output, &fog, &Sensor::hdl64(), 0).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("point 3: intensity 37 is outside [0, 1]"),
+            "{text}"
+        );
+        assert!(!output.exists());
     }
 }

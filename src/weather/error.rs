@@ -31,7 +31,8 @@ pub enum WeatherError {
          (KITTI stores reflectance in [0, 1]; 8-bit Ouster or Boreas scans need their sensor)"
     )]
     IntensityOutOfRange {
-        /// Index of the point.
+        /// Index of the point in the cloud; the weather command names its record in the
+        /// scan's file instead (records with a NaN are not in the cloud).
         index: usize,
         /// The intensity found.
         value: f32,

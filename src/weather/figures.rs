@@ -31,11 +31,8 @@ pub fn write_figures(
         let mut panels = vec![clean.clone()];
         for severity in [Severity::Light, Severity::Heavy] {
             let weather = Weather::preset(kind, severity);
-            let degraded =
-                apply(&cloud, &weather, sensor, seed).map_err(|cause| DatasetError::Weather {
-                    path: scan.to_owned(),
-                    cause,
-                })?;
+            let degraded = apply(&cloud, &weather, sensor, seed)
+                .map_err(|cause| DatasetError::weather(scan, &cloud, cause))?;
             panels.push(figure::render_range_image(
                 &projection.project(&degraded.cloud),
             ));

@@ -52,6 +52,18 @@ def atan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.where(y < 0.0, -a, a)
 
 
+def row_elevations(fov_up_deg: float, fov_down_deg: float, height: int) -> np.ndarray:
+    """(height,) float32: the elevation in radians of each row's centre of a projection with
+    this vertical field (docs/projection.md), computed in float64 as the service does."""
+    return _row_pitches(fov_up_deg, fov_down_deg, height, np.arange(height)).astype(np.float32)
+
+
+def _row_pitches(fov_up_deg: float, fov_down_deg: float, height: int, rows: np.ndarray) -> np.ndarray:
+    """The float64 elevation of the centre of each of `rows`, in the Rust code's operations."""
+    up, fov = fov_up_deg * math.pi / 180.0, (fov_up_deg - fov_down_deg) * math.pi / 180.0
+    return up - (rows + 0.5) / height * fov
+
+
 class ProjectionError(ValueError):
     """A projection specification was refused."""
 
@@ -93,6 +105,10 @@ class Projection:
     @property
     def fov(self) -> float:
         return (self.fov_up_deg - self.fov_down_deg) * math.pi / 180.0
+
+    def row_elevations(self) -> np.ndarray:
+        """(height,) float32: the elevation in radians of each row's centre."""
+        return row_elevations(self.fov_up_deg, self.fov_down_deg, self.height)
 
     def pixels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The points whose range lies in [r_min, r_max]: (index, row, col, range).
@@ -148,7 +164,7 @@ class Projection:
         r = image[0].astype(np.float64) * self.r_max
         row, col = np.nonzero((r >= self.r_min) & (r <= self.r_max))
         r = r[row, col]
-        pitch = self.fov_up - (row + 0.5) / self.height * self.fov
+        pitch = _row_pitches(self.fov_up_deg, self.fov_down_deg, self.height, row)
         yaw = math.pi * (1.0 - 2.0 * (col + 0.5) / self.width)
         # fmax, like Rust's f32::max, takes 0 over NaN.
         intensity = np.fmax(image[1, row, col], np.float32(0.0)).astype(np.float64) * self.intensity_scale

@@ -442,9 +442,10 @@ def build_lpr(config: TrainConfig, args: dict) -> nn.Module:
 
 def load_graphs(folder: str | Path) -> tuple[dict, dict]:
     """An export's network configurations ({"ldr": ..., "lpr": ...}, from its manifest) and
-    the weights in its graphs ({"ldr": state, "lpr": state}) under the names the exporter
-    gives them, the networks' own (the LPR's under "lpr."): an export that stores every weight
-    by name, as the shipped graphs do, can be trained further without its checkpoint."""
+    the weights in its graphs ({"ldr": state, "lpr": state}; no "ldr" from a direct-mode
+    export) under the names the exporter gives them, the networks' own (the LPR's under
+    "lpr."): an export that stores every weight by name, as the shipped graphs do, can be
+    trained further without its checkpoint."""
     folder = Path(folder)
     try:
         manifest = json.loads((folder / "manifest.json").read_text())
@@ -453,6 +454,8 @@ def load_graphs(folder: str | Path) -> tuple[dict, dict]:
         raise ConfigError(f"--graphs_from={folder}: not an export with its networks' config ({e})") from None
     states = {}
     for name, prefix in (("ldr", ""), ("lpr", "lpr.")):
+        if name not in graphs:  # a direct-mode export has no LDR
+            continue
         graph = onnx.load(folder / graphs[name]["file"]).graph
         states[name] = {
             i.name.removeprefix(prefix): torch.from_numpy(numpy_helper.to_array(i).copy())
@@ -548,7 +551,12 @@ def run(config: TrainConfig) -> list[dict]:
         ldr_config = ablated(config, "ldr", PRESETS[config.preset].ldr)
         lpr_args = dataclasses.asdict(lpr_config_of(config, projection))
         if graphs:
-            ldr_config, lpr_args = LDRConfig(**graphs[0]["ldr"]), graphs[0]["lpr"]
+            lpr_args = graphs[0]["lpr"]
+            if "bev_config" in lpr_args:  # its bird's-eye branch reads this run's rows
+                geometry = {k: getattr(projection, k) for k in ("fov_up_deg", "fov_down_deg", "r_max")}
+                lpr_args = {**lpr_args, "bev_config": {**lpr_args["bev_config"], **geometry}}
+            if "ldr" in graphs[1]:  # else the preset's LDR, as a direct-mode export has none
+                ldr_config = LDRConfig(**graphs[0]["ldr"])
         ldr_config = dataclasses.replace(ldr_config, removal=config.ldr_removal)
         if given:  # the given LDR, as it was trained
             ldr_config = LDRConfig(**given["model_args"]["ldr"])
@@ -562,7 +570,7 @@ def run(config: TrainConfig) -> list[dict]:
     if graphs:
         load_weights(lpr, graphs[1]["lpr"], f"--graphs_from={config.graphs_from}")
         # A removal LDR where the graphs hold a restoring one starts anew.
-        if ldr is not None and ldr_config == LDRConfig(**graphs[0]["ldr"]):
+        if ldr is not None and "ldr" in graphs[1] and ldr_config == LDRConfig(**graphs[0]["ldr"]):
             load_weights(ldr, graphs[1]["ldr"], f"--graphs_from={config.graphs_from}")
     lpr_config = lpr.config
     ldr_optimiser = (

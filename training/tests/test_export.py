@@ -8,7 +8,7 @@ import onnx
 import pytest
 import torch
 
-from itdnet_training.export import INPUT, export, latency, session
+from itdnet_training.export import ELEVATION, INPUT, export, latency, load_export, run, session
 from itdnet_training.models import LDR, LPR, PRESETS
 from itdnet_training.projection import Projection
 
@@ -45,6 +45,10 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(exported):
     assert manifest["grid"] is None
     assert manifest["config"]["lpr"]["height"] == 16
     assert manifest["parity"]["descriptor_through_both"] <= 1e-4
+    # The bird's-eye branch takes its rows' elevations; the LDR does not.
+    rows = {"name": ELEVATION, "shape": [16], "dtype": "float32"}
+    assert manifest["graphs"]["lpr"]["row_elevation"] == rows
+    assert "row_elevation" not in manifest["graphs"]["ldr"]
     for name, output, shape in [
         ("ldr", "restored", ["batch", 2, 16, 64]),
         ("lpr", "descriptor", ["batch", 16]),
@@ -68,11 +72,12 @@ def test_export_writes_graphs_that_onnx_runtime_runs_like_torch(exported):
         restored = tiny_ldr(images)
         descriptors = tiny_lpr(restored)
     ort_restored = session(folder / "ldr.onnx").run(None, {INPUT: images.numpy()})[0]
-    ort_descriptors = session(folder / "lpr.onnx").run(None, {INPUT: ort_restored})[0]
+    elevation = PROJECTION.row_elevations()
+    ort_descriptors = run(session(folder / "lpr.onnx"), ort_restored, elevation)
     assert np.abs(ort_restored - restored.numpy()).max() <= 1e-4
     assert np.abs(ort_descriptors - descriptors.numpy()).max() <= 1e-4
 
-    timing = latency(folder / "lpr.onnx", images[:1].numpy(), "cpu", runs=3)
+    timing = latency(folder / "lpr.onnx", images[:1].numpy(), elevation, "cpu", runs=3)
     assert timing["provider"] == "CPUExecutionProvider" and 0 < timing["min_ms"] <= timing["median_ms"]
 
 
@@ -114,6 +119,76 @@ def test_an_lpr_with_a_grid_exports_the_descriptor_followed_by_its_grid(tmp_path
     images = torch.rand(3, 2, 16, 64)
     with torch.no_grad():
         descriptors, grids = lpr(images, grid=True)
-    row = session(tmp_path / "lpr.onnx").run(None, {INPUT: images.numpy()})[0]
+    row = run(session(tmp_path / "lpr.onnx"), images.numpy(), PROJECTION.row_elevations())
     assert np.abs(row[:, :16] - descriptors.numpy()).max() <= 1e-4
     assert np.abs(row[:, 16:].reshape(3, 3, sectors) - grids.numpy()).max() <= 1e-4
+
+
+def test_the_graph_reads_another_fields_rows_at_the_elevations_it_is_given(exported):
+    _, tiny_lpr, folder, _ = exported
+    images = torch.rand(2, 2, 16, 64)
+    # An HDL-32E's beams over the same 16 rows: every row points elsewhere.
+    other = dataclasses.replace(PROJECTION, fov_up_deg=10.67, fov_down_deg=-30.67).row_elevations()
+    with torch.no_grad():
+        expected = tiny_lpr(images, elevation=torch.from_numpy(other))
+        trained_field = tiny_lpr(images)
+    got = run(session(folder / "lpr.onnx"), images.numpy(), other)
+    assert np.abs(got - expected.numpy()).max() <= 1e-4
+    assert np.abs(got - trained_field.numpy()).max() > 1e-3
+
+
+def test_an_export_exported_again_from_its_graphs_keeps_its_weights_and_calibration(tmp_path):
+    torch.manual_seed(0)
+    # The bird's-eye LPR alone, as shipped: the exporter folds the range branch's linear
+    # weights into other constants, so only graphs without it hold every weight by name.
+    ldr, lpr = LDR(PRESETS["tiny"].ldr), LPR(dataclasses.replace(PRESETS["tiny"].lpr, range=False))
+    with torch.no_grad():  # trained weights, not an initialisation's identical zero biases
+        for parameter in [*ldr.parameters(), *lpr.parameters()]:
+            parameter.normal_(std=0.1)
+    first, second = tmp_path / "first", tmp_path / "second"
+    manifest = export(ldr, lpr, first, PROJECTION, 0.31, "tiny", TRAINING, VALIDATION, 0.95)
+    ldr, lpr, read = load_export(first)
+    assert read == manifest
+    fusion = {"fusion_threshold": 0.42, "fusion_precision": 0.95}
+    again = export(
+        ldr,
+        lpr,
+        second,
+        PROJECTION,
+        read["match_threshold"],
+        read["preset"],
+        read["training"],
+        read["validation"],
+        read["match_precision"],
+        kept=fusion,
+    )
+    kept = ("projection", "config", "match_threshold", "match_precision", "training", "validation")
+    assert {k: again[k] for k in kept} == {k: manifest[k] for k in kept}
+    assert {k: again[k] for k in fusion} == fusion
+    images = np.random.default_rng(0).random((2, 2, 16, 64), dtype=np.float32)
+    rows = PROJECTION.row_elevations()
+    for name in ("ldr", "lpr"):
+        before = run(session(first / f"{name}.onnx"), images, rows)
+        assert np.abs(run(session(second / f"{name}.onnx"), images, rows) - before).max() <= 1e-6
+
+
+def test_an_lpr_is_not_exported_for_a_field_its_birds_eye_branch_was_not_trained_on(tmp_path):
+    from itdnet_training.export import ExportError
+
+    lpr = LPR(PRESETS["tiny"].lpr)  # its branch reads the HDL-64E's +3 to -25 deg
+    other = dataclasses.replace(PROJECTION, fov_up_deg=15.0, fov_down_deg=-15.0)
+    with pytest.raises(ExportError, match="trained on the field 3.0 to -25.0 deg, r_max 80.0 m"):
+        export(None, lpr, tmp_path, other, threshold=0.7, preset_name="tiny")
+    assert not (tmp_path / "manifest.json").exists()
+
+
+def test_a_re_export_into_its_own_folder_is_refused(monkeypatch, exported):
+    import sys
+
+    from itdnet_training.export import main
+
+    folder = exported[2]
+    monkeypatch.setattr(sys, "argv", ["export", f"--graphs_from={folder}", f"--out={folder}/."])
+    with pytest.raises(SystemExit, match="--out must be another folder than --graphs_from"):
+        main()
+    assert (folder / "manifest.json").exists()

@@ -208,6 +208,23 @@ def test_polar_grid_holds_each_rings_highest_point_above_the_ground():
     )
 
 
+def test_polar_grid_reads_another_sensors_rows_at_the_elevations_it_is_given():
+    from itdnet_training.models.bev import BEVConfig, PolarGrid
+    from itdnet_training.projection import Projection
+
+    grid = PolarGrid(BEVConfig(rings=20), height=64)  # built for the HDL-64E's +3 to -25 deg
+    image = torch.full((1, 2, 64, 8), -1.0)
+    image[0, 0, 2, 5] = 30.0 / 80.0
+    # The same pixel of an HDL-32E's 64 rows (+10.67 to -30.67 deg) points 8.5 deg higher.
+    hdl32 = dataclasses.replace(Projection.preset("hdl32"), height=64)
+    elevation = hdl32.row_elevations()
+    heights, occupied = grid(image, torch.from_numpy(elevation))[0]
+    ring = int(30.0 * math.cos(elevation[2]) // 4)
+    assert occupied.sum() == 1 and occupied[ring, 5] == 1
+    assert heights[ring, 5].item() == pytest.approx(2.0 + 30.0 * math.sin(elevation[2]), abs=1e-5)
+    assert elevation[2] == pytest.approx(math.radians(10.67 - 2.5 * 41.34 / 64), abs=1e-6)
+
+
 @pytest.mark.parametrize("phase", [False, True])
 def test_birds_eye_features_do_not_change_when_the_sensor_turns(phase):
     from itdnet_training.models.bev import BEVBranch, BEVConfig

@@ -322,7 +322,7 @@ def test_a_resume_that_contradicts_the_checkpoint_is_refused_and_one_without_tho
 
 
 def test_the_shipped_graphs_load_back_into_networks_that_compute_what_they_compute():
-    from itdnet_training.export import INPUT, session
+    from itdnet_training.export import INPUT, run, session
     from itdnet_training.models import LDRConfig, LPRConfig
     from itdnet_training.train import load_graphs, load_weights
 
@@ -334,7 +334,7 @@ def test_the_shipped_graphs_load_back_into_networks_that_compute_what_they_compu
     with torch.no_grad():
         restored = ldr(image)
         descriptor, grid = lpr(image, grid=True)
-    served = session(SHIPPED / "lpr.onnx").run(None, {INPUT: image.numpy()})[0]
+    served = run(session(SHIPPED / "lpr.onnx"), image.numpy(), Projection.preset("hdl64").row_elevations())
     assert (
         np.abs(session(SHIPPED / "ldr.onnx").run(None, {INPUT: image.numpy()})[0] - restored.numpy()).max()
         < 1e-4

@@ -2,8 +2,9 @@
 
 A departure from the paper (docs/training.md says why): the range image alone did not
 separate revisits on the twin, while Scan Context's polar grid of maximum heights did
-(R@1 0.88 against 0.20). The branch reads the same (2, H, W) range image the LPR reads, so
-the service's contract does not change:
+(R@1 0.88 against 0.20). The branch reads the same (2, H, W) range image the LPR reads, and
+the elevation of each of its rows (the graph's `row_elevation` input, which the service fills
+from the scan's projection: another sensor's rows span another vertical field):
 
 1. every pixel's range and its row's elevation give the point's height above the ground and
    its distance along the ground; the polar grid holds, per (ring, column), the largest
@@ -17,7 +18,7 @@ the service's contract does not change:
    phase reference, as heading-invariant but keeping how the rings line up.
 
 The DFT is a matmul with constant cos/sin matrices (`dft.py` says why), so the exported
-graph holds only Conv, MatMul, comparisons and reductions.
+graph holds only Conv, MatMul, comparisons, reductions and the rows' sines and cosines.
 """
 
 import functools
@@ -28,6 +29,8 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from ..projection import row_elevations
 
 
 @dataclass(frozen=True)
@@ -54,20 +57,20 @@ class BEVConfig:
 
 class PolarGrid(nn.Module):
     """(B, 2, H, W) range image -> (B, 2, rings, W): maximum height above the ground and
-    occupancy per ring and column. Empty pixels (range < 0) fall in no ring."""
+    occupancy per ring and column. Empty pixels (range < 0) fall in no ring.
+
+    A pixel's height and ground distance need its row's elevation: the configured field's
+    (the training sensor's) unless `forward` is given the elevations of the scan's own
+    projection, as the exported graph always is (its `row_elevation` input), so that a
+    sensor with another vertical field keeps its true heights."""
 
     def __init__(self, config: BEVConfig, height: int) -> None:
         super().__init__()
         self.config = config
-        fov = math.radians(config.fov_up_deg - config.fov_down_deg)
-        pitch = (
-            math.radians(config.fov_up_deg) - (torch.arange(height, dtype=torch.float64) + 0.5) * fov / height
-        )
         self.register_buffer(
-            "sin", (torch.sin(pitch) * config.r_max).float().view(1, height, 1), persistent=False
-        )
-        self.register_buffer(
-            "cos", (torch.cos(pitch) * config.r_max).float().view(1, height, 1), persistent=False
+            "elevation",
+            torch.from_numpy(row_elevations(config.fov_up_deg, config.fov_down_deg, height)),
+            persistent=False,
         )
         far = config.far_m or config.r_max
         ring = (far - config.near_m) / config.rings
@@ -75,11 +78,14 @@ class PolarGrid(nn.Module):
         self.register_buffer("inner", edges[:-1].view(1, -1, 1, 1), persistent=False)
         self.register_buffer("outer", edges[1:].view(1, -1, 1, 1), persistent=False)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, elevation: torch.Tensor | None = None) -> torch.Tensor:
+        """`elevation`: (H,) radians of each row's centre (`row_elevations`)."""
+        elevation = (self.elevation if elevation is None else elevation).view(1, -1, 1)
         scaled = image[:, 0]  # (B, H, W): range / r_max, -1 where empty
         valid = scaled > 0
-        along = (scaled * self.cos)[:, None]  # (B, 1, H, W) metres along the ground
-        above = (scaled * self.sin + self.config.sensor_height).clamp(min=0.0)[:, None]
+        metres = scaled * self.config.r_max
+        along = (metres * torch.cos(elevation))[:, None]  # (B, 1, H, W) metres along the ground
+        above = (metres * torch.sin(elevation) + self.config.sensor_height).clamp(min=0.0)[:, None]
         inside = (along >= self.inner) & (along < self.outer) & valid[:, None]  # (B, R, H, W)
         heights = torch.where(inside, above, torch.zeros_like(above)).amax(dim=2)
         occupied = inside.any(dim=2).to(image.dtype)
@@ -150,8 +156,10 @@ class BEVBranch(nn.Module):
         parts = 2 if self.config.phase else 1
         return parts * self.config.channels[-1] * self.config.rings * self.config.frequencies
 
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        x = self.grid(image)
+    def forward(
+        self, image: torch.Tensor, elevation: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        x = self.grid(image, elevation)
         pool = self.config.sector_pool
         if x.shape[-1] % pool:
             raise ValueError(f"{x.shape[-1]} columns are not a multiple of the sector pool {pool}")

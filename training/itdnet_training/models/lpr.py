@@ -158,8 +158,10 @@ class LPR(nn.Module):
         extra = self.bev.features if self.bev is not None else 0
         self.head = VLADHead([(channels, k) for k in config.clusters[:scales]], config.descriptor_size, extra)
 
-    def forward(self, image: torch.Tensor, grid: bool = False):
-        """The descriptors (B, D); with `grid`, (descriptors, the bird's-eye grid or None)."""
+    def forward(self, image: torch.Tensor, grid: bool = False, elevation: torch.Tensor | None = None):
+        """The descriptors (B, D); with `grid`, (descriptors, the bird's-eye grid or None).
+        `elevation`: the (H,) elevations of the image's rows, for the bird's-eye branch
+        (`bev.PolarGrid`; default: its configured field's)."""
         if image.shape[-2] != self.config.height:
             raise ValueError(f"this LPR takes {self.config.height}-row images, got {image.shape[-2]} rows")
         scales = []
@@ -168,6 +170,6 @@ class LPR(nn.Module):
             scales.append(tokens_to_columns(self.transformer(columns_to_tokens(x)), x.shape[1]))
             for _ in self.mft[1:]:
                 scales.append(dwt(scales[-1])[:, :, 0])  # the LL band is the next, coarser scale
-        extra, sectors = self.bev(image) if self.bev is not None else (None, None)
+        extra, sectors = self.bev(image, elevation) if self.bev is not None else (None, None)
         descriptor = self.head([mft(s) for mft, s in zip(self.mft, scales, strict=True)], extra)
         return (descriptor, sectors) if grid else descriptor

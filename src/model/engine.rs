@@ -224,6 +224,15 @@ impl Engine {
             h,
             w,
         )?;
+        let has_bev = manifest.config["lpr"]["bev"] == serde_json::Value::Bool(true);
+        if has_bev && manifest.graphs.lpr.row_elevation.is_none() {
+            tracing::warn!(
+                models = %dir.display(),
+                "these graphs' bird's-eye branch reads every sensor's rows at the training \
+                 sensor's elevations: re-export them (export.py --graphs_from) for true heights \
+                 on other sensors"
+            );
+        }
         let mut engine = Self {
             manifest,
             row_elevation: projection.row_elevations(),

@@ -1,7 +1,7 @@
 //! Inference off the async runtime: worker threads, each owning an engine (an ONNX Runtime
 //! session runs mutably), take jobs from one bounded queue. Jobs waiting together run as
-//! one batch; a full queue is refused at once, so memory stays bounded and clients get a
-//! 503 to retry.
+//! one batch per sensor (the LPR takes the rows' elevations of the scans' sensor); a full
+//! queue is refused at once, so memory stays bounded and clients get a 503 to retry.
 //!
 //! Whether batching pays is measured, not assumed (BENCHMARKS.md, "A 10 ms answer"): the
 //! LDR and the LPR run the waiting images as one batch (`--max-batch 1` turns that off).
@@ -132,7 +132,7 @@ impl InferenceQueue {
         let first = engines.first().ok_or_else(|| {
             std::io::Error::new(std::io::ErrorKind::InvalidInput, "no inference engine")
         })?;
-        let (manifest, projection) = (first.manifest().clone(), first.projection().clone());
+        let (manifest, projection) = (first.manifest().clone(), first.manifest().projection());
         let (sender, receiver) = mpsc::channel(capacity.max(1));
         let receiver = Arc::new(Mutex::new(receiver));
         for (i, engine) in engines.into_iter().enumerate() {
@@ -194,30 +194,31 @@ fn run_worker(
     metrics: &Metrics,
 ) {
     while let Some(jobs) = next_batch(receiver, max_batch) {
-        metrics.batch(jobs.iter().map(|j| j.images.len()).sum());
-        // A panic inside ONNX Runtime's bindings must not take the thread down with it:
-        // the jobs of that batch fail, the next batch runs.
-        let result = std::panic::catch_unwind(AssertUnwindSafe(|| run_batch(&mut engine, &jobs)))
+        let results = by_sensor(&jobs, |source, group| {
+            metrics.batch(group.iter().map(|j| j.images.len()).sum());
+            // A panic inside ONNX Runtime's bindings must not take the thread down with it:
+            // the jobs of that group fail, the others run.
+            let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                engine.set_source(source).map_err(|e| e.to_string())?;
+                run_group(&mut engine, group)
+            }))
             .unwrap_or_else(|_| Err("the inference engine panicked".to_owned()));
-        match result {
-            Ok(outputs) => {
-                for (job, output) in jobs.into_iter().zip(outputs) {
-                    if output.ldr_ms > 0.0 {
-                        metrics.stage(Stage::Ldr, output.ldr_ms / 1e3);
-                    }
-                    if output.lpr_ms > 0.0 {
-                        metrics.stage(Stage::Lpr, output.lpr_ms / 1e3);
-                    }
-                    // The client may have gone (timeout, disconnect): nothing to do then.
-                    let _ = job.reply.send(Ok(output));
-                }
-            }
-            Err(message) => {
+            if let Err(message) = &result {
                 tracing::error!(error = %message, "inference failed");
-                for job in jobs {
-                    let _ = job.reply.send(Err(message.clone()));
+            }
+            result
+        });
+        for (job, result) in jobs.into_iter().zip(results) {
+            if let Ok(output) = &result {
+                if output.ldr_ms > 0.0 {
+                    metrics.stage(Stage::Ldr, output.ldr_ms / 1e3);
+                }
+                if output.lpr_ms > 0.0 {
+                    metrics.stage(Stage::Lpr, output.lpr_ms / 1e3);
                 }
             }
+            // The client may have gone (timeout, disconnect): nothing to do then.
+            let _ = job.reply.send(result);
         }
     }
 }
@@ -242,25 +243,41 @@ fn next_batch(receiver: &Mutex<mpsc::Receiver<Job>>, max_batch: usize) -> Option
     Some(jobs)
 }
 
-/// Runs a batch: the jobs of each sensor together, the engine set to that sensor's rows.
-fn run_batch(engine: &mut Engine, jobs: &[Job]) -> Result<Vec<Output>, String> {
-    let mut sources: Vec<ScanSource> = Vec::new();
+/// Runs `run` once on the jobs of each sensor in the batch (another sensor's rows point
+/// elsewhere, so it takes a graph batch of its own), with the first of them's source, and
+/// gives every job its group's answer, in the jobs' order.
+fn by_sensor(
+    jobs: &[Job],
+    mut run: impl FnMut(&ScanSource, &[&Job]) -> Result<Vec<Output>, String>,
+) -> Vec<Result<Output, String>> {
+    let mut sensors = Vec::new();
     for job in jobs {
-        if !sources.contains(&job.source) {
-            sources.push(job.source);
+        if !sensors.contains(&job.source.sensor) {
+            sensors.push(job.source.sensor);
         }
     }
-    let mut outputs: Vec<Option<Output>> = vec![None; jobs.len()];
-    for source in sources {
-        engine.set_source(&source).map_err(|e| e.to_string())?;
+    let mut results: Vec<Option<Result<Output, String>>> = jobs.iter().map(|_| None).collect();
+    for sensor in sensors {
         let (indices, group): (Vec<usize>, Vec<&Job>) = (jobs.iter().enumerate())
-            .filter(|(_, job)| job.source == source)
+            .filter(|(_, job)| job.source.sensor == sensor)
             .unzip();
-        for (i, output) in indices.into_iter().zip(run_group(engine, &group)?) {
-            outputs[i] = Some(output);
+        match run(&group[0].source, &group) {
+            Ok(outputs) => {
+                for (i, output) in indices.into_iter().zip(outputs) {
+                    results[i] = Some(Ok(output));
+                }
+            }
+            Err(message) => {
+                for i in indices {
+                    results[i] = Some(Err(message.clone()));
+                }
+            }
         }
     }
-    Ok(outputs.into_iter().flatten().collect())
+    let missing = || Err("the inference engine gave no answer for this job".to_owned());
+    (results.into_iter())
+        .map(|result| result.unwrap_or_else(missing))
+        .collect()
 }
 
 /// Runs jobs of one sensor as one batch.
@@ -334,4 +351,43 @@ fn run_group(engine: &mut Engine, jobs: &[&Job]) -> Result<Vec<Output>, String> 
 
 fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lidar::sensor::Sensor;
+
+    #[test]
+    fn each_sensors_jobs_run_together_and_every_job_gets_its_own_groups_answer() {
+        let job = |sensor| Job {
+            images: Vec::new(),
+            source: ScanSource::of(sensor),
+            work: Work::Restore,
+            reply: oneshot::channel().0,
+        };
+        let jobs = [Sensor::Hdl64, Sensor::Vlp16, Sensor::Hdl64, Sensor::Hdl32].map(job);
+        let mut groups = Vec::new();
+        let results = by_sensor(&jobs, |source, group| {
+            groups.push((source.sensor, group.len()));
+            if source.sensor == Sensor::Hdl32 {
+                return Err("the hdl32 group failed".to_owned());
+            }
+            // Each output says which group and which place in it it came from.
+            let outputs = (0..group.len()).map(|k| Output {
+                batch: 10 * groups.len() + k,
+                ..Output::default()
+            });
+            Ok(outputs.collect())
+        });
+        let expected = [(Sensor::Hdl64, 2), (Sensor::Vlp16, 1), (Sensor::Hdl32, 1)];
+        assert_eq!(groups, expected);
+        let batches: Vec<Result<usize, &str>> = (results.iter())
+            .map(|r| r.as_ref().map(|o| o.batch).map_err(String::as_str))
+            .collect();
+        assert_eq!(
+            batches,
+            [Ok(10), Ok(20), Ok(11), Err("the hdl32 group failed")]
+        );
+    }
 }

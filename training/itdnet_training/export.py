@@ -83,7 +83,8 @@ PROVIDERS = {
 
 
 class ExportError(RuntimeError):
-    """ONNX Runtime disagreed with PyTorch beyond the tolerance."""
+    """The graphs cannot be exported: ONNX Runtime disagreed with PyTorch beyond the
+    tolerance, or the networks do not fit the projection."""
 
 
 def takes_elevation(model: nn.Module) -> bool:
@@ -241,7 +242,8 @@ def export(
         raise ExportError(
             f"the LPR's bird's-eye branch was trained on the field {bev.config.fov_up_deg} to "
             f"{bev.config.fov_down_deg} deg, r_max {bev.config.r_max} m; the projection's is "
-            f"{field[0]} to {field[1]} deg, r_max {field[2]} m"
+            f"{field[0]} to {field[1]} deg, r_max {field[2]} m: train it on this projection "
+            "(train.py --sensor, or --graphs_from to start from these weights)"
         )
     models = graphs_of(ldr, lpr)
     for model in models.values():
@@ -330,7 +332,7 @@ def load_export(folder: Path) -> tuple[LDR | None, nn.Module, dict]:
     graphs by name, and its manifest."""
     configs, weights = load_graphs(folder)
     manifest = json.loads((folder / "manifest.json").read_text())
-    model, model_config = LPR_MODELS[(manifest["training"] or {}).get("lpr_model", "itdnet")]
+    model, model_config = LPR_MODELS[(manifest.get("training") or {}).get("lpr_model", "itdnet")]
     lpr = model(model_config(**configs["lpr"]))
     load_weights(lpr, weights["lpr"], f"--graphs_from={folder}")
     ldr = None
@@ -392,8 +394,8 @@ def main() -> None:
         except ConfigError as e:
             raise SystemExit(f"export: {e}") from None
         projection, name = Projection(**manifest["projection"]), manifest["preset"]
-        training, validation = manifest["training"], manifest["validation"]
-        threshold, precision = manifest["match_threshold"], manifest["match_precision"]
+        training, validation = manifest.get("training"), manifest.get("validation")
+        threshold, precision = manifest["match_threshold"], manifest.get("match_precision")
         if args.threshold is not None:
             threshold, precision = args.threshold, None
         kept = {k: manifest[k] for k in ("fusion_threshold", "fusion_precision") if k in manifest}

@@ -137,7 +137,11 @@ def test_the_graph_reads_another_fields_rows_at_the_elevations_it_is_given(expor
     assert np.abs(got - trained_field.numpy()).max() > 1e-3
 
 
-def test_an_export_exported_again_from_its_graphs_keeps_its_weights_and_calibration(tmp_path):
+def test_an_export_exported_again_from_its_graphs_keeps_its_weights_and_calibration(monkeypatch, tmp_path):
+    import sys
+
+    from itdnet_training.export import main
+
     torch.manual_seed(0)
     # The bird's-eye LPR alone, as shipped: the exporter folds the range branch's linear
     # weights into other constants, so only graphs without it hold every weight by name.
@@ -146,25 +150,16 @@ def test_an_export_exported_again_from_its_graphs_keeps_its_weights_and_calibrat
         for parameter in [*ldr.parameters(), *lpr.parameters()]:
             parameter.normal_(std=0.1)
     first, second = tmp_path / "first", tmp_path / "second"
-    manifest = export(ldr, lpr, first, PROJECTION, 0.31, "tiny", TRAINING, VALIDATION, 0.95)
-    ldr, lpr, read = load_export(first)
-    assert read == manifest
-    fusion = {"fusion_threshold": 0.42, "fusion_precision": 0.95}
-    again = export(
-        ldr,
-        lpr,
-        second,
-        PROJECTION,
-        read["match_threshold"],
-        read["preset"],
-        read["training"],
-        read["validation"],
-        read["match_precision"],
-        kept=fusion,
-    )
-    kept = ("projection", "config", "match_threshold", "match_precision", "training", "validation")
-    assert {k: again[k] for k in kept} == {k: manifest[k] for k in kept}
-    assert {k: again[k] for k in fusion} == fusion
+    fusion = {"fusion_threshold": 0.42, "fusion_precision": 0.9}  # as calibrate_fusion adds them
+    manifest = export(ldr, lpr, first, PROJECTION, 0.31, "tiny", TRAINING, VALIDATION, 0.95) | fusion
+    (first / "manifest.json").write_text(json.dumps(manifest))
+    assert load_export(first)[2] == manifest
+
+    monkeypatch.setattr(sys, "argv", ["export", f"--graphs_from={first}", f"--out={second}", "--runs=1"])
+    main()
+    again = json.loads((second / "manifest.json").read_text())
+    kept = ("projection", "config", "preset", "match_threshold", "match_precision", "training", "validation")
+    assert {k: again[k] for k in [*kept, *fusion]} == {k: manifest[k] for k in [*kept, *fusion]}
     images = np.random.default_rng(0).random((2, 2, 16, 64), dtype=np.float32)
     rows = PROJECTION.row_elevations()
     for name in ("ldr", "lpr"):

@@ -261,17 +261,12 @@ fn by_sensor(
         let (indices, group): (Vec<usize>, Vec<&Job>) = (jobs.iter().enumerate())
             .filter(|(_, job)| job.source.sensor == sensor)
             .unzip();
-        match run(&group[0].source, &group) {
-            Ok(outputs) => {
-                for (i, output) in indices.into_iter().zip(outputs) {
-                    results[i] = Some(Ok(output));
-                }
-            }
-            Err(message) => {
-                for i in indices {
-                    results[i] = Some(Err(message.clone()));
-                }
-            }
+        let answers: Vec<Result<Output, String>> = match run(&group[0].source, &group) {
+            Ok(outputs) => outputs.into_iter().map(Ok).collect(),
+            Err(message) => vec![Err(message); indices.len()],
+        };
+        for (i, answer) in indices.into_iter().zip(answers) {
+            results[i] = Some(answer);
         }
     }
     let missing = || Err("the inference engine gave no answer for this job".to_owned());

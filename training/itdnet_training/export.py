@@ -304,7 +304,7 @@ def benchmark(ldr: LDR | None, lpr: nn.Module, out: Path, projection: Projection
     models = graphs_of(ldr, lpr)
     with torch.no_grad():
         reference = {
-            name: (model(image, elevation) if isinstance(model, Served) else model(image)).numpy()
+            name: (model(image, elevation) if takes_elevation(model) else model(image)).numpy()
             for name, model in models.items()
         }
     report = {}

@@ -56,6 +56,100 @@ fn query_with_a_threshold_below_the_distance_is_not_a_match() {
 }
 
 #[test]
+fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
+    let (maps, models) = (dir.path().join("maps"), common::root().join("onnx"));
+    let models = models.to_str().unwrap();
+    let learned = ["--descriptor", "itdnet", "--models", models];
+    common::map_build(dir.path(), &maps, &learned);
+    let query = |scan: &std::path::Path, args: &[&str]| {
+        common::query(&maps, scan, &[&["--models", models][..], args].concat())
+    };
+    let (same, on) = (
+        dir.path().join("sequences/00/velodyne/000000.bin"),
+        common::shared().join("data/kitti/sequences/00/velodyne/000005.bin"),
+    );
+
+    // The map's own scan matches as it came: the LDR never sees it.
+    let auto = query(&same, &[]);
+    assert_eq!(
+        (auto["match"].as_bool(), auto["restored"].as_bool()),
+        (Some(true), Some(false))
+    );
+    assert!(
+        auto["places"][0]["distance"].as_f64().unwrap() < 1e-4,
+        "{auto}"
+    );
+    assert_eq!(query(&same, &["--restore", "always"])["restored"], true);
+    // With no match as it came, the restored scan's answer comes back.
+    let strict = ["--threshold", "0.0001"];
+    let retried = query(&on, &strict);
+    let restored = query(&on, &[&strict[..], &["--restore", "always"]].concat());
+    let as_sent = query(&on, &[&strict[..], &["--restore", "never"]].concat());
+    assert_eq!(retried["restored"], true);
+    assert_eq!(retried["places"], restored["places"]);
+    assert_eq!(as_sent["restored"], false);
+    assert_ne!(
+        as_sent["places"][0]["distance"],
+        restored["places"][0]["distance"]
+    );
+}
+
+#[test]
+fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_it_came() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let scan = dir.path().join("sequences/00/velodyne/000005.bin");
+    let auto = common::query(&maps, &scan, &["--threshold", "0"]);
+    assert_eq!(
+        (auto["match"].as_bool(), auto["restored"].as_bool()),
+        (Some(true), Some(false))
+    );
+    let output = common::itdnet()
+        .args(["query", "--restore", "always", "--map"])
+        .arg(&maps)
+        .arg(&scan)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("map '00' holds 'scancontext' descriptors, which cannot restore a scan"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_query_whose_reader_has_gone_ends_as_sigpipe_would_without_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let mut child = common::itdnet()
+        .arg("query")
+        .arg("--map")
+        .arg(&maps)
+        .arg(dir.path().join("sequences/00/velodyne/000000.bin"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The read end closes long before the answer is ready (`itdnet query ... | true`).
+    drop(child.stdout.take());
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(141), "{stderr}");
+    assert!(
+        !stderr.contains("panicked") && !stderr.contains("error"),
+        "{stderr}"
+    );
+}
+
+#[test]
 fn query_of_a_missing_map_directory_is_refused_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, scan) = &common::real_scans()[0];

@@ -357,7 +357,7 @@ fn eval_runs_on_the_tiny_twin_and_agrees_with_python() {
     assert_eq!(built["added"].as_u64(), Some(5));
     let scan = sim.join("sequences/00/velodyne/000002.bin");
     let answer: Value = serde_json::from_str(&run(common::itdnet()
-        .args(["query", "--no-restore", "--k", "2"])
+        .args(["query", "--restore", "never", "--k", "2"])
         .arg(&scan)
         .arg("--map")
         .arg(&maps)

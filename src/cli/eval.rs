@@ -1,5 +1,6 @@
 //! `itdnet eval`: the paper's benchmark on a dataset through the real graphs.
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use itdnet::eval::plan::{BoreasSplit, ProtocolKind, QueryWeather};
@@ -88,11 +89,12 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     };
     let evaluation = with_bar("scans", |progress| run::evaluate(&options, progress))?;
     let files = report::write(&args.out, &evaluation)?;
-    println!(
+    writeln!(
+        std::io::stdout(),
         "{}\n{}",
         report::TABLE_HEADER,
         report::table_row(&evaluation)
-    );
+    )?;
     tracing::info!(out = %args.out.display(), files = files.len(), "written");
     Ok(())
 }

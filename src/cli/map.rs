@@ -1,6 +1,7 @@
 //! `itdnet map build`, `itdnet map redescribe` and `itdnet query`: maps of described
 //! scans, and "where am I?".
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use clap::Subcommand;
@@ -12,7 +13,7 @@ use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
 use itdnet::place::build::{self, BuildOptions};
-use itdnet::place::query;
+use itdnet::place::query::{self, Asked, Restore};
 
 #[derive(Subcommand)]
 pub enum MapCommand {
@@ -95,10 +96,12 @@ pub struct QueryArgs {
     /// descriptor's (Scan Context 0.13, ITDNet the manifest's).
     #[arg(long, value_parser = distance)]
     threshold: Option<f32>,
-    /// With an "itdnet" map: describe the scan by the LPR alone, without restoring it
-    /// (LDR) first; restoring is the default, as a query may come in any weather.
-    #[arg(long)]
-    no_restore: bool,
+    /// With a learned map: when the scan is restored (LDR) before it is described. auto
+    /// (as the service's `restore=auto`): described as it came, and restored and searched
+    /// again only when its nearest place is no match, so the LDR never moves a scan the
+    /// map recognises; always; never.
+    #[arg(long, value_enum, default_value_t = Restore::Auto)]
+    restore: Restore,
     /// What the scan is, when not what the map holds (another intensity scale is rescaled
     /// to the map's; another sensor is refused).
     #[command(flatten)]
@@ -133,7 +136,7 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
             progress,
         )
     })?;
-    println!("{}", serde_json::to_string(&report)?);
+    writeln!(std::io::stdout(), "{}", serde_json::to_string(&report)?)?;
     Ok(())
 }
 
@@ -146,7 +149,7 @@ pub fn map_redescribe(args: &RedescribeArgs) -> anyhow::Result<()> {
             progress,
         )
     })?;
-    println!("{}", serde_json::to_string(&report)?);
+    writeln!(std::io::stdout(), "{}", serde_json::to_string(&report)?)?;
     Ok(())
 }
 
@@ -164,10 +167,17 @@ pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
         args.name.as_deref(),
         &args.scan,
         &args.source.stated(),
-        args.k as usize,
-        args.threshold,
-        &args.model.descriptor_options(!args.no_restore),
+        &Asked {
+            k: args.k as usize,
+            threshold: args.threshold,
+            restore: args.restore,
+        },
+        &args.model.descriptor_options(false),
     )?;
-    println!("{}", serde_json::to_string_pretty(&answer)?);
+    writeln!(
+        std::io::stdout(),
+        "{}",
+        serde_json::to_string_pretty(&answer)?
+    )?;
     Ok(())
 }

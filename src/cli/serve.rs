@@ -1,5 +1,6 @@
 //! `itdnet serve` and `itdnet keys`: the HTTP service and its keys.
 
+use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -182,8 +183,9 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("binding {}", args.addr))?;
         let addr = listener.local_addr().context("the bound address")?;
-        // The one line on stdout: scripts and tests read the port from it.
-        println!("listening on http://{addr}");
+        // The one line on stdout: scripts and tests read the port from it. A reader gone
+        // away (`| head -1`) does not stop the service.
+        let _ = writeln!(std::io::stdout(), "listening on http://{addr}");
         tracing::info!(%addr, data = %args.data.display(), "listening");
         server::serve(listener, config, server::shutdown_signal()).await?;
         anyhow::Ok(())
@@ -217,7 +219,7 @@ pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
             };
             let path = args.data.join("keys.json");
             let key = KeyStore::create(&path, &args.name, &[scope], expires)?;
-            println!("{key}");
+            writeln!(std::io::stdout(), "{key}")?;
         }
         KeysCommand::List(DataArg { data }) => {
             // A mistyped folder would otherwise list as a server without keys.
@@ -229,18 +231,19 @@ pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
             }
             let store = KeyStore::read(&data.join("keys.json"))?;
             let now = unix_now();
-            println!("name\tscopes\tcreated\texpires\tstate");
+            writeln!(std::io::stdout(), "name\tscopes\tcreated\texpires\tstate")?;
             for k in store.records() {
                 let scopes: Vec<&str> = k.scopes.iter().map(|s| s.name()).collect();
                 let when = |t: Option<u64>| t.map_or("-".to_owned(), utc);
-                println!(
+                writeln!(
+                    std::io::stdout(),
                     "{}\t{}\t{}\t{}\t{}",
                     k.name,
                     scopes.join(","),
                     when(k.created),
                     when(k.expires),
                     k.state(now)
-                );
+                )?;
             }
         }
         KeysCommand::Revoke(RevokeArgs { data, name }) => {

@@ -240,6 +240,11 @@ impl Describe for Fused {
     fn graphs(&self) -> Option<&str> {
         self.net.graphs()
     }
+
+    /// The learned part's: Scan Context's sees the scan as it came.
+    fn set_restore(&mut self, restore: bool) -> bool {
+        self.net.set_restore(restore)
+    }
 }
 
 #[cfg(test)]

@@ -124,16 +124,6 @@ impl Itdnet {
         }
     }
 
-    /// Whether [`Describe`] restores images before describing them.
-    pub fn restores(&self) -> bool {
-        self.restore
-    }
-
-    /// Sets whether [`Describe`] restores images before describing them.
-    pub fn set_restore(&mut self, restore: bool) {
-        self.restore = restore;
-    }
-
     /// The engine, for callers that need the restored images themselves (the evaluator's
     /// SSIM).
     pub fn engine_mut(&mut self) -> &mut Engine {
@@ -244,6 +234,11 @@ impl Describe for Itdnet {
     fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
         let images = self.project_all(clouds);
         Ok(self.describe_images(&images, self.restore)?)
+    }
+
+    fn set_restore(&mut self, restore: bool) -> bool {
+        self.restore = restore && self.engine.has_ldr();
+        self.restore
     }
 }
 

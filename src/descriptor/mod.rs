@@ -143,6 +143,13 @@ pub trait Describe: Rank {
     fn graphs(&self) -> Option<&str> {
         None
     }
+
+    /// Sets whether [`Describe::describe`] restores a scan (LDR) before describing it, and
+    /// says whether it now does: a descriptor without an LDR (Scan Context, a direct-mode
+    /// export's graphs) describes scans as they came whatever it is asked.
+    fn set_restore(&mut self, _restore: bool) -> bool {
+        false
+    }
 }
 
 /// What a descriptor needs beyond its name: the learned one needs its graphs.

@@ -85,6 +85,18 @@ pub enum PlaceError {
         /// The one given.
         given: String,
     },
+    /// Restoration was asked of a descriptor that cannot restore.
+    #[error(
+        "map '{map}' holds '{descriptor}' descriptors, which cannot restore a scan: query it \
+         without restoration (Scan Context reads scans as they are; graphs without an LDR \
+         describe them so)"
+    )]
+    CannotRestore {
+        /// The map.
+        map: String,
+        /// Its descriptor.
+        descriptor: String,
+    },
     /// The map directory holds several maps and none was named.
     #[error("the map directory holds {count} maps ({names}): name one with --name")]
     WhichMap {

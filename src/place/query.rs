@@ -12,10 +12,10 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::PlaceError;
-use crate::descriptor::{self, Describe, DescriptorOptions, Rank};
+use crate::descriptor::{self, Describe, DescriptorOptions, Kind, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::lidar::source::{Fitted, Stated, fit};
 use crate::map::{Maps, Place};
@@ -53,16 +53,78 @@ pub struct Answer {
     pub places: Vec<Found>,
 }
 
+/// When a query's scan is restored (LDR) before it is described.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Restoration {
+    /// Never: the scan is described as it came.
+    Never,
+    /// Always.
+    Always,
+    /// Only when the scan as it came finds no match (its nearest place is farther than the
+    /// match threshold): a scan the map recognises is answered without the LDR, which then
+    /// cannot move it, and the LDR's time goes to the scans that need help. On the held-out
+    /// twin this ranks as restoring every query does (docs/service.md); on real scans the
+    /// LDR moves a scan away from its own place (docs/training.md).
+    WhenNoMatch,
+}
+
+/// `restore` of a query, as a user asks it (the service's query string, `itdnet query`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Restore {
+    /// A learned map's query is restored when the scan as it came finds no match; a
+    /// Scan Context map's never.
+    #[default]
+    Auto,
+    /// Always (on the service a Scan Context map's too: the scan is projected, restored
+    /// and unprojected before Scan Context sees it).
+    Always,
+    /// Never.
+    Never,
+}
+
+impl Restore {
+    /// What the query does on a map of `kind`.
+    pub fn restoration(self, kind: Kind) -> Restoration {
+        match (self, kind.is_learned()) {
+            (Restore::Always, _) => Restoration::Always,
+            (Restore::Auto, true) => Restoration::WhenNoMatch,
+            (Restore::Never, _) | (Restore::Auto, false) => Restoration::Never,
+        }
+    }
+}
+
+/// What a query asks besides its scan.
+#[derive(Clone, Copy, Debug)]
+pub struct Asked {
+    /// Places to return.
+    pub k: usize,
+    /// The match threshold on the top distance; `None`: the descriptor's.
+    pub threshold: Option<f32>,
+    /// Whether the scan is restored before it is described.
+    pub restore: Restore,
+}
+
+/// An answer, and whether it is that of the restored scan.
+#[derive(Clone, Debug)]
+pub struct Searched {
+    /// The answer.
+    pub answer: Answer,
+    /// Whether the scan was restored (LDR) before it was described.
+    pub restored: bool,
+}
+
 /// The `k` nearest places to a scan in a map, and whether the nearest is a match
-/// (distance at most `threshold`, by default the descriptor's).
+/// (distance at most the threshold, by default the descriptor's), the scan restored as
+/// `asked` says: `Restore::Always` of a descriptor that cannot restore (Scan Context,
+/// graphs without an LDR) is refused, and `Restore::Auto` describes the scan as it came.
 pub fn query(
     maps: &mut Maps,
     map: &str,
     describer: &mut dyn Describe,
     cloud: &PointCloud,
-    k: usize,
-    threshold: Option<f32>,
-) -> Result<Answer, PlaceError> {
+    asked: &Asked,
+) -> Result<Searched, PlaceError> {
     let spec = maps.spec(map)?;
     if spec.descriptor != describer.name() {
         return Err(PlaceError::DescriptorMismatch {
@@ -72,13 +134,39 @@ pub fn query(
         });
     }
     spec.check_graphs(map, describer.graphs())?;
-    let descriptor = describer
-        .describe(cloud)
-        .map_err(|cause| PlaceError::Describe {
-            scan: "the query scan".into(),
-            cause,
-        })?;
-    answer(maps, map, describer, &descriptor, k, threshold)
+    let Asked {
+        k,
+        threshold,
+        restore,
+    } = *asked;
+    let restoration = restore.restoration(Kind::from_name(describer.name())?);
+    let always = restoration == Restoration::Always;
+    if describer.set_restore(always) != always {
+        return Err(PlaceError::CannotRestore {
+            map: map.to_owned(),
+            descriptor: describer.name().to_owned(),
+        });
+    }
+    let mut search = |describer: &mut dyn Describe| {
+        let descriptor = describer
+            .describe(cloud)
+            .map_err(|cause| PlaceError::Describe {
+                scan: "the query scan".into(),
+                cause,
+            })?;
+        answer(maps, map, describer, &descriptor, k, threshold)
+    };
+    let answer = search(describer)?;
+    if restoration == Restoration::WhenNoMatch && !answer.is_match && describer.set_restore(true) {
+        return Ok(Searched {
+            answer: search(describer)?,
+            restored: true,
+        });
+    }
+    Ok(Searched {
+        answer,
+        restored: always,
+    })
 }
 
 /// The `k` nearest places to a scan already described by `describer` (the map's
@@ -140,13 +228,15 @@ pub fn answer(
     })
 }
 
-/// An answer, with how the query's scan was read: its sensor and intensity scale, and
-/// whether its intensities were rescaled to the map's.
+/// An answer, whether the scan was restored, and how it was read: its sensor and
+/// intensity scale, and whether its intensities were rescaled to the map's.
 #[derive(Clone, Debug, Serialize)]
 pub struct Answered {
     /// The answer.
     #[serde(flatten)]
     pub answer: Answer,
+    /// Whether the answer is that of the restored scan (LDR).
+    pub restored: bool,
     /// How the scan was read.
     pub scan: Fitted,
 }
@@ -160,8 +250,7 @@ pub fn query_dir(
     name: Option<&str>,
     scan: &Path,
     stated: &Stated,
-    k: usize,
-    threshold: Option<f32>,
+    asked: &Asked,
     models: &DescriptorOptions,
 ) -> Result<Answered, PlaceError> {
     let mut maps = Maps::open(dir)?;
@@ -193,9 +282,10 @@ pub fn query_dir(
         ..models.clone()
     };
     let mut describer = descriptor::by_name(&spec.descriptor, &models)?;
-    let answer = query(&mut maps, &map, describer.as_mut(), &cloud, k, threshold)?;
+    let Searched { answer, restored } = query(&mut maps, &map, describer.as_mut(), &cloud, asked)?;
     Ok(Answered {
         answer,
+        restored,
         scan: fitted,
     })
 }

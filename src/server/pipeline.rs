@@ -21,7 +21,7 @@ use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::{Fitted, Stated, fit};
 use crate::map::{AddReport, MapSpec, Place};
 use crate::place::PlaceError;
-use crate::place::query::Answer;
+use crate::place::query::{Answer, Restoration};
 
 /// Milliseconds per stage of one request (several scans add up).
 #[derive(Clone, Debug, Default)]
@@ -361,20 +361,6 @@ fn place_error(e: PlaceError) -> ApiError {
         PlaceError::Map(e) => ApiError::from(e),
         other => ApiError::internal(other),
     }
-}
-
-/// When a query's scan is restored (LDR) before it is described.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Restoration {
-    /// Never: the scan is described as it came.
-    Never,
-    /// Always.
-    Always,
-    /// Only when the scan as it came finds no match (its nearest place is farther than the
-    /// match threshold): a scan the map recognises is answered without the LDR, which then
-    /// cannot move it, and the LDR's time goes to the scans that need help. On the held-out
-    /// twin this ranks as restoring every query does (docs/service.md).
-    WhenNoMatch,
 }
 
 /// A query's answer, and how the service reached it.

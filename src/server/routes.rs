@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::error::ApiError;
 use super::extract::{self, Authorized, FrameId, MapId, Params, Read, Write};
 use super::metrics::{Gauges, ServedGraphs};
-use super::pipeline::{self, Queried, RawScan, Restoration, Target};
+use super::pipeline::{self, Queried, RawScan, Target};
 use super::recent::{self, RecentQuery};
 use super::request::{self, BodyKind};
 use super::state::{AppState, Core};
@@ -20,7 +20,7 @@ use crate::lidar::Sensor;
 use crate::lidar::points::Format;
 use crate::lidar::source::{Fitted, ScanSource, Stated};
 use crate::map::{IndexSpec, MapError, MapSpec, Maps, Place};
-use crate::place::query::Answer;
+use crate::place::query::{Answer, Restore};
 
 /// The contract, served at `/openapi.yaml`.
 pub const OPENAPI: &str = include_str!("../../api/openapi.yaml");
@@ -471,31 +471,6 @@ pub async fn create_map(
     ))
 }
 
-/// `restore` of a query.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Restore {
-    /// A learned map's query is restored when the scan as it came finds no match; a
-    /// Scan Context map's never.
-    #[default]
-    Auto,
-    /// Always (a Scan Context map too).
-    Always,
-    /// Never.
-    Never,
-}
-
-impl Restore {
-    /// What the query does on a map of `kind`.
-    fn restoration(self, kind: Kind) -> Restoration {
-        match (self, kind.is_learned()) {
-            (Restore::Always, _) => Restoration::Always,
-            (Restore::Auto, true) => Restoration::WhenNoMatch,
-            (Restore::Never, _) | (Restore::Auto, false) => Restoration::Never,
-        }
-    }
-}
-
 /// The query string of a query.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -537,9 +512,10 @@ fn is_zero(n: &usize) -> bool {
 ///
 /// `restore=auto` on a map of a learned descriptor describes the scan as it came and,
 /// when its nearest place is no match, restores it with the LDR and searches again
-/// ([`Restoration::WhenNoMatch`]); `restored` says which answer came back. A Scan Context
-/// map is queried without restoration unless `restore=always` asks for it (the scan is
-/// then projected, restored and unprojected before Scan Context sees it).
+/// ([`Restoration::WhenNoMatch`](crate::place::query::Restoration::WhenNoMatch));
+/// `restored` says which answer came back. A Scan Context map is queried without
+/// restoration unless `restore=always` asks for it (the scan is then projected, restored
+/// and unprojected before Scan Context sees it).
 pub async fn query(
     State(state): State<AppState>,
     auth: Authorized<Read>,

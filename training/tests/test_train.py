@@ -368,6 +368,27 @@ def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as
     assert all(torch.equal(v, saved["ldr"][k]) for k, v in kept.items())
 
 
+def test_fine_tuning_the_shipped_graphs_on_another_sensor_gives_the_birds_eye_that_sensors_field(
+    tmp_path, tiny_kitti
+):
+    from itdnet_training.train import load_graphs
+
+    config = tiny_config(
+        tiny_kitti, tmp_path, mode="direct", rows=64, columns=256, crop_columns=256, epochs=1, steps=1
+    )
+    config = dataclasses.replace(config, preset="bev", sensor="os1-64", graphs_from=str(SHIPPED))
+    run(config)
+    shipped = load_graphs(SHIPPED)[0]["lpr"]["bev_config"]
+    tuned = json.loads(json.dumps(torch.load(tmp_path / "ckpt.pt")["model_args"]["lpr"]["bev_config"]))
+    os1 = Projection.preset("os1-64")
+    geometry = {"fov_up_deg": os1.fov_up_deg, "fov_down_deg": os1.fov_down_deg, "r_max": os1.r_max}
+    assert {k: tuned[k] for k in geometry} == geometry != {k: shipped[k] for k in geometry}
+    # Everything else of the branch (rings, sectors, grid, ...) is the shipped graphs'.
+    assert {k: v for k, v in tuned.items() if k not in geometry} == {
+        k: v for k, v in shipped.items() if k not in geometry
+    }
+
+
 def test_weather_returns_are_those_the_clean_scene_does_not_hold_within_a_metre():
     from itdnet_training.train import weather_returns
 

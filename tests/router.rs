@@ -407,11 +407,11 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
         ),
         ("/v1/maps/m/query?K=3".into(), 400, Some("K")),
         ("/v1/maps/m/query?k=1&k=2".into(), 400, Some("k")),
-        // Restoring needs the graphs, which this server runs without.
+        // Restoring needs the graphs' LDR, and this server runs without graphs.
         (
             "/v1/maps/m/query?restore=always".into(),
             422,
-            Some("descriptor"),
+            Some("restore"),
         ),
         ("/v1/maps/nope/query".into(), 404, None),
         ("/v1/maps/bad%20id/query".into(), 404, Some("id")),
@@ -643,6 +643,32 @@ async fn restore_auto_restores_only_a_query_that_finds_no_match_as_it_came() {
         );
         assert!(answer["timings_ms"]["lpr"].is_number(), "{answer}");
     }
+}
+
+#[tokio::test]
+async fn graphs_without_an_ldr_answer_auto_as_the_scan_came_and_refuse_always() {
+    let dir = tempfile::tempdir().unwrap();
+    // A direct-mode export: no LDR. A threshold that only a scan's own copy meets, so that
+    // auto would want to restore a query of another place.
+    let mut graphs = FakeGraphs::new();
+    graphs.manifest.graphs.ldr = None;
+    graphs.manifest.match_threshold = 1e-4;
+    let app = App::new(dir.path(), Limits::default(), Some(Arc::new(graphs)));
+    app.create_map("net", "itdnet").await;
+    assert_eq!(app.upload("net", "p1", scan(1)).await.status, 200);
+    let r = app.post("/v1/maps/net/query", OCTET, scan(40)).await;
+    let answer = r.json();
+    assert_eq!(r.status, 200, "{answer}");
+    assert_eq!(
+        (answer["match"].as_bool(), answer["restored"].as_bool()),
+        (Some(false), Some(false))
+    );
+    let r = app
+        .post("/v1/maps/net/query?restore=always", OCTET, scan(40))
+        .await;
+    let answer = r.json();
+    assert_eq!(r.status, 422, "{answer}");
+    assert_eq!(answer["field"], "restore", "{answer}");
 }
 
 #[tokio::test]

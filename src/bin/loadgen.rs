@@ -24,6 +24,7 @@
 //! (every file in it, by name) or a comma-separated list of either: requests take the
 //! scans in turn, so that a load can mix weathers and places as a fleet's does.
 
+use std::io::Write;
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -386,7 +387,8 @@ fn report(args: &Args, load: serde_json::Value, mut outcome: Outcome, elapsed: f
     if let (Some(line), Some(load)) = (line.as_object_mut(), load.as_object()) {
         line.extend(load.clone());
     }
-    println!("{line}");
+    // A reader gone away (`| head`) has had what it wanted: no panic over it.
+    let _ = writeln!(std::io::stdout(), "{line}");
 }
 
 fn main() {

@@ -241,9 +241,13 @@ impl Describe for Fused {
         self.net.graphs()
     }
 
+    fn can_restore(&self) -> bool {
+        self.net.can_restore()
+    }
+
     /// The learned part's: Scan Context's sees the scan as it came.
-    fn set_restore(&mut self, restore: bool) -> bool {
-        self.net.set_restore(restore)
+    fn set_restore(&mut self, restore: bool) {
+        self.net.set_restore(restore);
     }
 }
 

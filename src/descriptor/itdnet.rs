@@ -236,9 +236,12 @@ impl Describe for Itdnet {
         Ok(self.describe_images(&images, self.restore)?)
     }
 
-    fn set_restore(&mut self, restore: bool) -> bool {
+    fn can_restore(&self) -> bool {
+        self.engine.has_ldr()
+    }
+
+    fn set_restore(&mut self, restore: bool) {
         self.restore = restore && self.engine.has_ldr();
-        self.restore
     }
 }
 

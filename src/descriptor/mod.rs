@@ -144,12 +144,15 @@ pub trait Describe: Rank {
         None
     }
 
-    /// Sets whether [`Describe::describe`] restores a scan (LDR) before describing it, and
-    /// says whether it now does: a descriptor without an LDR (Scan Context, a direct-mode
-    /// export's graphs) describes scans as they came whatever it is asked.
-    fn set_restore(&mut self, _restore: bool) -> bool {
+    /// Whether it can restore a scan (LDR) before describing it: not without an LDR
+    /// (Scan Context, a direct-mode export's graphs).
+    fn can_restore(&self) -> bool {
         false
     }
+
+    /// Sets whether [`Describe::describe`] restores a scan before describing it; one that
+    /// cannot ([`Describe::can_restore`]) describes scans as they came whatever it is told.
+    fn set_restore(&mut self, _restore: bool) {}
 }
 
 /// What a descriptor needs beyond its name: the learned one needs its graphs.

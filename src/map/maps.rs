@@ -9,7 +9,7 @@ use rusqlite::Transaction;
 use super::index::{IndexSpec, VectorIndex};
 use super::snapshot::Snapshots;
 use super::store::{MapRow, Store};
-use super::{Description, Hit, MapError, MapSpec, Place, Scan};
+use super::{Calibration, Description, Hit, MapError, MapSpec, Place, Scan};
 use crate::fsutil::IoError;
 use crate::lidar::cloud::PointCloud;
 
@@ -166,12 +166,38 @@ impl Maps {
         after: i64,
         limit: usize,
     ) -> Result<Vec<(i64, Place)>, MapError> {
+        let scans = self.scans(name, after, limit)?;
+        Ok(scans.into_iter().map(|(id, s)| (id, s.place)).collect())
+    }
+
+    /// [`Maps::places`] with each scan's key and descriptor (not its points).
+    pub fn scans(
+        &self,
+        name: &str,
+        after: i64,
+        limit: usize,
+    ) -> Result<Vec<(i64, Scan)>, MapError> {
         let map = self.get(name)?;
         self.store
             .ids_after(map.row.id, after, limit)?
             .into_iter()
-            .map(|id| Ok((id, self.store.scan(&map.row, id)?.place)))
+            .map(|id| Ok((id, self.store.scan(&map.row, id)?)))
             .collect()
+    }
+
+    /// Sets (or, with `None`, clears) a map's own match threshold.
+    pub fn set_calibration(
+        &mut self,
+        name: &str,
+        calibration: Option<Calibration>,
+    ) -> Result<(), MapError> {
+        let Self { store, maps, .. } = self;
+        let map = map_mut(maps, name)?;
+        let mut row = map.row.clone();
+        row.spec.calibration = calibration;
+        store.set_description(&row)?;
+        map.row = row;
+        Ok(())
     }
 
     /// The place of a map's scan with this frame id, if the map holds one.
@@ -188,6 +214,7 @@ impl Maps {
             let existing = &map.row.spec;
             let same_layout = MapSpec {
                 graphs: existing.graphs.clone(),
+                calibration: existing.calibration,
                 ..spec.clone()
             } == *existing;
             if !same_layout {
@@ -412,6 +439,8 @@ impl Maps {
         let mut row = map.row.clone();
         row.spec.graphs = graphs.map(str::to_owned);
         row.spec.dim = dim.unwrap_or(row.spec.dim);
+        // Other graphs' distances: the old threshold says nothing of them.
+        row.spec.calibration = None;
         store.set_description(&row)?;
         row.version = store.bump_version(row.id)?;
         let index = rebuild(store, &row)?;

@@ -71,8 +71,29 @@ pub fn valid_name(name: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
+/// A match threshold calibrated on a map's own revisits (`itdnet map calibrate`,
+/// [`crate::place::calibrate`]): the map's queries are decided by it in place of the
+/// descriptor's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct Calibration {
+    /// Top-1 distances at or below it are a match.
+    pub threshold: f32,
+    /// The precision it was calibrated at: of the map's scans that have a revisit in it and
+    /// whose nearest place is within the threshold, at least this share are right.
+    pub precision: f32,
+    /// The share of the map's revisits answered right within it.
+    pub recall: f32,
+    /// The map's scans with a revisit in it that it was calibrated on.
+    pub revisits: usize,
+    /// A revisit's distance in metres.
+    pub radius_m: f64,
+    /// Scans of the same sequence this many frames apart or fewer are no revisit.
+    pub exclude_recent: u32,
+}
+
 /// How a map describes and indexes its scans; fixed when the map is created, except
-/// `graphs`, which [`Maps::redescribe`] changes.
+/// `graphs`, which [`Maps::redescribe`] changes, and `calibration`, which
+/// [`Maps::set_calibration`] sets.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MapSpec {
     /// The descriptor's name ([`crate::descriptor::by_name`]).
@@ -90,6 +111,9 @@ pub struct MapSpec {
     /// The sensor that took its scans and the scale of their intensities: what a query's
     /// scan must fit ([`crate::lidar::source::fit`]).
     pub source: ScanSource,
+    /// The map's own match threshold, if it was calibrated (cleared when it is described
+    /// again by other graphs).
+    pub calibration: Option<Calibration>,
 }
 
 /// What differs between a map's spec and one asked for, field by field.
@@ -129,6 +153,7 @@ impl MapSpec {
             graphs: None,
             keeps_scans: false,
             source: ScanSource::default(),
+            calibration: None,
         }
     }
 

@@ -13,8 +13,8 @@ use crate::lidar::source::ScanSource;
 
 /// The schema this build reads and writes (`PRAGMA user_version`); older versions are
 /// upgraded at open: 1 had no row checksums, 2 no graphs, kept points nor sensor (its
-/// maps were all of KITTI's scans).
-const SCHEMA_VERSION: i64 = 3;
+/// maps were all of KITTI's scans), 3 no calibration.
+const SCHEMA_VERSION: i64 = 4;
 
 // AUTOINCREMENT: ids are never reused, so an id in an old snapshot cannot name a newer
 // scan. `version` counts the committed changes of a map: a snapshot records the version
@@ -22,6 +22,7 @@ const SCHEMA_VERSION: i64 = 3;
 // row changed outside itdnet is an error, never a wrong pose. `graphs` is the sha256 of
 // the graph that described a map (NULL: none, or not recorded). `clouds` holds the points
 // of a map that keeps its scans, zstd with its checksum: a damaged blob fails to decode.
+// `calibration` is a map's own match threshold as JSON ([`Calibration`]; NULL: none).
 const SCHEMA: &str = "
 CREATE TABLE maps (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -34,7 +35,8 @@ CREATE TABLE maps (
     graphs TEXT,
     keeps_scans INTEGER NOT NULL DEFAULT 0,
     sensor TEXT NOT NULL DEFAULT 'hdl64',
-    intensity_scale REAL NOT NULL DEFAULT 1.0
+    intensity_scale REAL NOT NULL DEFAULT 1.0,
+    calibration TEXT
 );
 CREATE TABLE scans (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -67,6 +69,9 @@ CREATE TABLE clouds (
     points BLOB NOT NULL
 );
 ";
+
+/// What version 3 lacks.
+const UPGRADE_TO_4: &str = "ALTER TABLE maps ADD COLUMN calibration TEXT;";
 
 /// A map as the store records it.
 #[derive(Clone, Debug)]
@@ -208,7 +213,7 @@ impl Store {
                     .map_err(store.sql())?;
                 tx.commit().map_err(store.sql())?;
             }
-            (1 | 2, _) => {
+            (1..=3, _) => {
                 store.check_pages()?;
                 store.upgrade(version)?;
             }
@@ -240,13 +245,16 @@ impl Store {
 
     /// Upgrades a store of an older schema `version` to this one, in one transaction: a
     /// version-1 store's rows get their checksums; maps get their graphs (unrecorded) and
-    /// the table of kept points.
+    /// the table of kept points, then their calibration (none).
     fn upgrade(&self, version: i64) -> Result<(), MapError> {
         let tx = self.begin()?;
         if version == 1 {
             self.add_row_checksums(&tx)?;
         }
-        tx.execute_batch(UPGRADE_TO_3).map_err(self.sql())?;
+        if version < 3 {
+            tx.execute_batch(UPGRADE_TO_3).map_err(self.sql())?;
+        }
+        tx.execute_batch(UPGRADE_TO_4).map_err(self.sql())?;
         tx.pragma_update(None, "user_version", SCHEMA_VERSION)
             .map_err(self.sql())?;
         tx.commit().map_err(self.sql())
@@ -300,7 +308,7 @@ impl Store {
             .conn
             .prepare(
                 "SELECT id, name, descriptor, dim, factory, search, version, graphs, keeps_scans, \
-                 sensor, intensity_scale FROM maps",
+                 sensor, intensity_scale, calibration FROM maps",
             )
             .map_err(self.sql())?;
         let rows = stmt
@@ -318,7 +326,11 @@ impl Store {
                         r.get::<_, Option<String>>(7)?,
                         r.get::<_, bool>(8)?,
                     ),
-                    (r.get::<_, String>(9)?, r.get::<_, f64>(10)?),
+                    (
+                        r.get::<_, String>(9)?,
+                        r.get::<_, f64>(10)?,
+                        r.get::<_, Option<String>>(11)?,
+                    ),
                 ))
             })
             .map_err(self.sql())?;
@@ -327,7 +339,7 @@ impl Store {
                 (id, name, descriptor, dim),
                 (factory, search),
                 (version, graphs, keeps_scans),
-                (sensor, intensity_scale),
+                (sensor, intensity_scale, calibration),
             ) = row.map_err(self.sql())?;
             let sensor = sensor
                 .parse()
@@ -336,6 +348,10 @@ impl Store {
                 .map_err(|reason| self.unusable(format!("map '{name}': {reason}")))?;
             let dim = usize::try_from(dim)
                 .map_err(|_| self.unusable(format!("map '{name}': dimension {dim}")))?;
+            let calibration = calibration
+                .map(|text| serde_json::from_str(&text))
+                .transpose()
+                .map_err(|e| self.unusable(format!("map '{name}': calibration: {e}")))?;
             Ok(MapRow {
                 id,
                 spec: MapSpec {
@@ -348,6 +364,7 @@ impl Store {
                         sensor,
                         intensity_scale,
                     },
+                    calibration,
                 },
                 name,
                 version,
@@ -360,7 +377,8 @@ impl Store {
         self.conn
             .execute(
                 "INSERT INTO maps (name, descriptor, dim, factory, search, graphs, keeps_scans, \
-                 sensor, intensity_scale) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                 sensor, intensity_scale, calibration) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
                 params![
                     name,
                     spec.descriptor,
@@ -371,6 +389,7 @@ impl Store {
                     spec.keeps_scans,
                     spec.source.sensor.name(),
                     spec.source.intensity_scale,
+                    calibration_json(spec),
                 ],
             )
             .map_err(self.sql())?;
@@ -627,12 +646,17 @@ impl Store {
         Ok(())
     }
 
-    /// Records what describes a map now: its graphs and its key length.
+    /// Records what describes a map now: its graphs, its key length and its calibration.
     pub fn set_description(&self, map: &MapRow) -> Result<(), MapError> {
         self.conn
             .execute(
-                "UPDATE maps SET graphs = ?1, dim = ?2 WHERE id = ?3",
-                params![map.spec.graphs, map.spec.dim as i64, map.id],
+                "UPDATE maps SET graphs = ?1, dim = ?2, calibration = ?3 WHERE id = ?4",
+                params![
+                    map.spec.graphs,
+                    map.spec.dim as i64,
+                    calibration_json(&map.spec),
+                    map.id
+                ],
             )
             .map_err(self.sql())?;
         Ok(())
@@ -654,6 +678,13 @@ impl Store {
         }
         Ok(ids)
     }
+}
+
+/// A spec's calibration as the `calibration` column holds it.
+fn calibration_json(spec: &MapSpec) -> Option<String> {
+    // Plain numbers: serialising them cannot fail.
+    spec.calibration
+        .and_then(|c| serde_json::to_string(&c).ok())
 }
 
 /// A cloud as the store keeps it: x, y, z, intensity as little-endian f32, zstd with its

@@ -84,6 +84,7 @@ pub fn build_from_kitti(
         graphs: describer.graphs().map(str::to_owned),
         keeps_scans: options.keep_scans,
         source: options.source,
+        calibration: None,
     };
     maps.ensure_map(&options.name, &spec)?;
     let frames: Vec<_> = sequence

@@ -85,17 +85,13 @@ pub enum PlaceError {
         /// The one given.
         given: String,
     },
-    /// Restoration was asked of a descriptor that cannot restore.
-    #[error(
-        "map '{map}' holds '{descriptor}' descriptors, which cannot restore a scan: query it \
-         without restoration (Scan Context reads scans as they are; graphs without an LDR \
-         describe them so)"
-    )]
+    /// Restoration was asked where the query cannot restore.
+    #[error("map '{map}': this query cannot restore its scan: {why}")]
     CannotRestore {
         /// The map.
         map: String,
-        /// Its descriptor.
-        descriptor: String,
+        /// Why not.
+        why: &'static str,
     },
     /// The map directory holds several maps and none was named.
     #[error("the map directory holds {count} maps ({names}): name one with --name")]

@@ -76,20 +76,21 @@ pub enum Restore {
     /// Scan Context map's never.
     #[default]
     Auto,
-    /// Always (on the service a Scan Context map's too: the scan is projected, restored
-    /// and unprojected before Scan Context sees it).
+    /// Always; of a Scan Context map, only the service's (it projects, restores and
+    /// unprojects the scan for Scan Context).
     Always,
     /// Never.
     Never,
 }
 
 impl Restore {
-    /// What the query does on a map of `kind`.
-    pub fn restoration(self, kind: Kind) -> Restoration {
-        match (self, kind.is_learned()) {
-            (Restore::Always, _) => Restoration::Always,
-            (Restore::Auto, true) => Restoration::WhenNoMatch,
-            (Restore::Never, _) | (Restore::Auto, false) => Restoration::Never,
+    /// What the query does on a map of `kind` where the graphs have an LDR or not
+    /// (`has_ldr`); `None`: it cannot do what was asked (`Always` without an LDR).
+    pub fn restoration(self, kind: Kind, has_ldr: bool) -> Option<Restoration> {
+        match (self, kind.is_learned() && has_ldr) {
+            (Restore::Always, _) => has_ldr.then_some(Restoration::Always),
+            (Restore::Auto, true) => Some(Restoration::WhenNoMatch),
+            (Restore::Never, _) | (Restore::Auto, false) => Some(Restoration::Never),
         }
     }
 }
@@ -101,7 +102,7 @@ pub struct Asked {
     pub k: usize,
     /// The match threshold on the top distance; `None`: the descriptor's.
     pub threshold: Option<f32>,
-    /// Whether the scan is restored before it is described.
+    /// When the scan is restored before it is described.
     pub restore: Restore,
 }
 
@@ -117,7 +118,8 @@ pub struct Searched {
 /// The `k` nearest places to a scan in a map, and whether the nearest is a match
 /// (distance at most the threshold, by default the descriptor's), the scan restored as
 /// `asked` says: `Restore::Always` of a descriptor that cannot restore (Scan Context,
-/// graphs without an LDR) is refused, and `Restore::Auto` describes the scan as it came.
+/// graphs without an LDR) is refused, and `Restore::Auto` describes such a scan as it
+/// came. The describer is left describing scans as they came.
 pub fn query(
     maps: &mut Maps,
     map: &str,
@@ -134,32 +136,34 @@ pub fn query(
         });
     }
     spec.check_graphs(map, describer.graphs())?;
-    let Asked {
-        k,
-        threshold,
-        restore,
-    } = *asked;
-    let restoration = restore.restoration(Kind::from_name(describer.name())?);
-    let always = restoration == Restoration::Always;
-    if describer.set_restore(always) != always {
-        return Err(PlaceError::CannotRestore {
+    let kind = Kind::from_name(describer.name())?;
+    let restoration = asked
+        .restore
+        .restoration(kind, describer.can_restore())
+        .ok_or_else(|| PlaceError::CannotRestore {
             map: map.to_owned(),
-            descriptor: describer.name().to_owned(),
-        });
-    }
-    let mut search = |describer: &mut dyn Describe| {
-        let descriptor = describer
-            .describe(cloud)
-            .map_err(|cause| PlaceError::Describe {
-                scan: "the query scan".into(),
-                cause,
-            })?;
-        answer(maps, map, describer, &descriptor, k, threshold)
+            why: if kind.is_learned() {
+                "its graphs have no LDR (a direct-mode export)"
+            } else {
+                "Scan Context reads scans as they are (the service restores them for it with \
+                 restore=always)"
+            },
+        })?;
+    let mut search = |describer: &mut dyn Describe, restore: bool| {
+        describer.set_restore(restore);
+        let described = describer.describe(cloud);
+        describer.set_restore(false);
+        let descriptor = described.map_err(|cause| PlaceError::Describe {
+            scan: "the query scan".into(),
+            cause,
+        })?;
+        answer(maps, map, describer, &descriptor, asked.k, asked.threshold)
     };
-    let answer = search(describer)?;
-    if restoration == Restoration::WhenNoMatch && !answer.is_match && describer.set_restore(true) {
+    let always = restoration == Restoration::Always;
+    let answer = search(describer, always)?;
+    if restoration == Restoration::WhenNoMatch && !answer.is_match {
         return Ok(Searched {
-            answer: search(describer)?,
+            answer: search(describer, true)?,
             restored: true,
         });
     }

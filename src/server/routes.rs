@@ -449,6 +449,7 @@ pub async fn create_map(
             &ScanSource::default(),
         )
         .map_err(|e| ApiError::unprocessable(e.to_string()).with_field(e.field()))?,
+        calibration: None,
     };
     let id = new.id;
     let location = format!("/v1/maps/{id}");
@@ -552,7 +553,13 @@ pub async fn query(
         ))
         .with_field("descriptor"));
     }
-    let restoration = params.restore.restoration(kind);
+    let has_ldr = core.manifest().is_some_and(|m| m.graphs.ldr.is_some());
+    let restoration = params.restore.restoration(kind, has_ldr).ok_or_else(|| {
+        ApiError::unprocessable(
+            "restore=always: the service has no LDR to restore with (no graphs, or a direct-mode export)",
+        )
+        .with_field("restore")
+    })?;
     let Queried {
         answer,
         timings,

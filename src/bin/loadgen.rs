@@ -24,7 +24,6 @@
 //! (every file in it, by name) or a comma-separated list of either: requests take the
 //! scans in turn, so that a load can mix weathers and places as a fleet's does.
 
-use std::io::Write;
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};

@@ -70,6 +70,9 @@ fn main() -> ExitCode {
         Command::Map(map::MapCommand::Redescribe(args)) => {
             map::map_redescribe(args).context("itdnet map redescribe")
         }
+        Command::Map(map::MapCommand::Calibrate(args)) => {
+            map::map_calibrate(args).context("itdnet map calibrate")
+        }
         Command::Query(args) => map::run_query(args).context("itdnet query"),
         Command::Eval(args) => eval::eval(args).context("itdnet eval"),
         Command::Simulate(args) => simulate::simulate(args).context("itdnet simulate"),

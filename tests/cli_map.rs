@@ -150,6 +150,43 @@ fn a_query_whose_reader_has_gone_ends_as_sigpipe_would_without_a_panic() {
 }
 
 #[test]
+fn calibrating_a_map_of_two_scans_is_refused_for_too_few_revisits_and_clear_answers_null() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let calibrate = |args: &[&str]| {
+        common::itdnet()
+            .args([
+                "map",
+                "calibrate",
+                "--name",
+                "00",
+                "--exclude-recent",
+                "0",
+                "--maps",
+            ])
+            .arg(&maps)
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let output = calibrate(&[]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("map '00' cannot be calibrated: 2 of its 2 scans have a revisit in it"),
+        "{stderr}"
+    );
+    let output = calibrate(&["--clear"]);
+    assert!(output.status.success());
+    assert_eq!(
+        String::from_utf8_lossy(&output.stdout).trim(),
+        r#"{"calibration":null}"#
+    );
+}
+
+#[test]
 fn query_of_a_missing_map_directory_is_refused_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, scan) = &common::real_scans()[0];

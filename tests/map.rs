@@ -8,7 +8,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use itdnet::lidar::cloud::{Point, PointCloud};
-use itdnet::map::{Hit, IndexSpec, MapError, MapSpec, Maps, Place, Scan};
+use itdnet::map::{Calibration, Hit, IndexSpec, MapError, MapSpec, Maps, Place, Scan};
 
 const DIM: usize = 32;
 
@@ -550,10 +550,26 @@ fn a_row_changed_outside_itdnet_is_an_error_naming_the_map_and_frame_never_a_wro
     assert_eq!(hit.place, scans(8..9, 1)[0].place);
 }
 
-/// What schema version 3 added, taken away again: a store as version 2 wrote it.
-const AS_SCHEMA_2: &str = "DROP TABLE clouds; ALTER TABLE maps DROP COLUMN graphs; \
+/// What schema version 4 added, taken away again: a store as version 3 wrote it.
+const AS_SCHEMA_3: &str = "ALTER TABLE maps DROP COLUMN calibration; PRAGMA user_version = 3;";
+
+/// What schema versions 3 and 4 added, taken away again: a store as version 2 wrote it.
+const AS_SCHEMA_2: &str = "ALTER TABLE maps DROP COLUMN calibration; \
+    DROP TABLE clouds; ALTER TABLE maps DROP COLUMN graphs; \
     ALTER TABLE maps DROP COLUMN keeps_scans; ALTER TABLE maps DROP COLUMN sensor; \
     ALTER TABLE maps DROP COLUMN intensity_scale; PRAGMA user_version = 2;";
+
+/// A calibration as `itdnet map calibrate` records it.
+fn some_calibration() -> Calibration {
+    Calibration {
+        threshold: 0.25,
+        precision: 0.95,
+        recall: 0.5,
+        revisits: 12,
+        radius_m: 5.0,
+        exclude_recent: 50,
+    }
+}
 
 /// The schema version of a closed map directory's store.
 fn schema_version(dir: &Path) -> i64 {
@@ -574,7 +590,35 @@ fn a_store_of_schema_2_opens_with_its_maps_recording_no_graphs_and_keeping_no_sc
     // A map that recorded no graphs is taken on trust by any.
     spec.check_graphs("m", Some("ab12")).unwrap();
     drop(maps);
-    assert_eq!(schema_version(dir.path()), 3);
+    assert_eq!(schema_version(dir.path()), 4);
+}
+
+#[test]
+fn a_store_of_schema_3_opens_with_its_maps_uncalibrated_and_keeps_a_calibration_set_then() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = built(dir.path(), &exact(), 50);
+    tamper(dir.path(), AS_SCHEMA_3);
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(answers(&mut maps, "m"), before);
+    assert_eq!(maps.spec("m").unwrap().calibration, None);
+    let calibration = some_calibration();
+    maps.set_calibration("m", Some(calibration)).unwrap();
+    // Building into the map again asks for its spec, which knows no calibration.
+    maps.ensure_map("m", &exact()).unwrap();
+    drop(maps);
+    assert_eq!(schema_version(dir.path()), 4);
+    let mut maps = Maps::open(dir.path()).unwrap();
+    assert_eq!(maps.spec("m").unwrap().calibration, Some(calibration));
+    maps.set_calibration("m", None).unwrap();
+    drop(maps);
+    assert_eq!(
+        Maps::open(dir.path())
+            .unwrap()
+            .spec("m")
+            .unwrap()
+            .calibration,
+        None
+    );
 }
 
 #[test]
@@ -595,7 +639,7 @@ fn a_store_of_schema_1_gets_its_row_checksums_at_open() {
     let unchecked: i64 = conn
         .query_row("SELECT count(*) FROM scans WHERE crc = 0", [], |r| r.get(0))
         .unwrap();
-    assert_eq!((version, unchecked), (3, 0));
+    assert_eq!((version, unchecked), (4, 0));
 }
 
 /// A map of learned-descriptor shape described by the graph `graphs`, keeping its scans.
@@ -696,6 +740,9 @@ fn redescribe_gives_every_kept_scan_its_new_key_and_records_the_graphs_across_a_
     maps.ensure_map("m", &kept("aaaa")).unwrap();
     maps.add("m", &scans_with_clouds(0..40)).unwrap();
     maps.snapshot("m").unwrap();
+    // The old graphs' threshold, which says nothing of the new graphs' distances.
+    let calibration = some_calibration();
+    maps.set_calibration("m", Some(calibration)).unwrap();
     // New keys of another length, made from each scan's kept points, in chunks of 7.
     let mut chunks = 0;
     let described = maps
@@ -715,6 +762,7 @@ fn redescribe_gives_every_kept_scan_its_new_key_and_records_the_graphs_across_a_
     let mut maps = Maps::open(dir.path()).unwrap();
     let spec = maps.spec("m").unwrap().clone();
     assert_eq!((spec.graphs.as_deref(), spec.dim), (Some("bbbb"), 48));
+    assert_eq!(spec.calibration, None);
     for i in [0usize, 17, 39] {
         let hit = &maps.search("m", &key_of_point(i as f32, 48), 1).unwrap()[0];
         assert_eq!(hit.place.frame as usize, i);

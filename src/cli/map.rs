@@ -13,6 +13,7 @@ use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
 use itdnet::place::build::{self, BuildOptions};
+use itdnet::place::calibrate::{self, Calibrating};
 use itdnet::place::query::{self, Asked, Restore};
 
 #[derive(Subcommand)]
@@ -23,6 +24,10 @@ pub enum MapCommand {
     /// --models (after new graphs ship: a map described by other graphs is refused for
     /// search).
     Redescribe(RedescribeArgs),
+    /// Calibrate a map's own match threshold on its revisits (scans within --radius of
+    /// another, more than --exclude-recent frames apart): its queries, here and on the
+    /// service, are then decided by it in place of the graphs' threshold.
+    Calibrate(CalibrateArgs),
 }
 
 #[derive(clap::Args)]
@@ -92,8 +97,9 @@ pub struct QueryArgs {
     /// Places to return (1 to 100, as the service's).
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=100))]
     k: u32,
-    /// Match threshold on the top distance, a finite distance >= 0; by default the
-    /// descriptor's (Scan Context 0.13, ITDNet the manifest's).
+    /// Match threshold on the top distance, a finite distance >= 0; by default the map's
+    /// own (`itdnet map calibrate`), else the descriptor's (Scan Context 0.13, ITDNet the
+    /// manifest's).
     #[arg(long, value_parser = distance)]
     threshold: Option<f32>,
     /// With a learned map: when the scan is restored (LDR) before it is described. auto
@@ -150,6 +156,53 @@ pub fn map_redescribe(args: &RedescribeArgs) -> anyhow::Result<()> {
         )
     })?;
     writeln!(std::io::stdout(), "{}", serde_json::to_string(&report)?)?;
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct CalibrateArgs {
+    /// The map directory (no server may have it open: it reads the calibration at start).
+    #[arg(long)]
+    maps: PathBuf,
+    /// The map's name in the directory.
+    #[arg(long)]
+    name: String,
+    /// The precision the threshold keeps on the map's revisits.
+    #[arg(long, default_value_t = Calibrating::default().precision)]
+    precision: f64,
+    /// A revisit's distance, metres.
+    #[arg(long, default_value_t = Calibrating::default().radius_m)]
+    radius: f64,
+    /// Scans of the same sequence this many frames apart or fewer are no revisit.
+    #[arg(long, default_value_t = Calibrating::default().exclude_recent)]
+    exclude_recent: u32,
+    /// Remove the map's calibration instead: the graphs' threshold decides again.
+    #[arg(long)]
+    clear: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+pub fn map_calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
+    if args.clear {
+        calibrate::clear_dir(&args.maps, &args.name)?;
+        writeln!(
+            std::io::stdout(),
+            "{}",
+            serde_json::json!({"calibration": null})
+        )?;
+        return Ok(());
+    }
+    let asked = Calibrating {
+        precision: args.precision,
+        radius_m: args.radius,
+        exclude_recent: args.exclude_recent,
+    };
+    let calibration = with_bar("scans searched", |progress| {
+        calibrate::calibrate_dir(&args.maps, &args.name, &args.model.models, &asked, progress)
+    })?;
+    let report = serde_json::json!({ "calibration": calibration });
+    writeln!(std::io::stdout(), "{report}")?;
     Ok(())
 }
 

@@ -80,9 +80,9 @@ pub struct Calibration {
     pub threshold: f32,
     /// The precision it was calibrated at: of the map's scans that have a revisit in it and
     /// whose nearest place is within the threshold, at least this share are right.
-    pub precision: f32,
+    pub precision: f64,
     /// The share of the map's revisits answered right within it.
-    pub recall: f32,
+    pub recall: f64,
     /// The map's scans with a revisit in it that it was calibrated on.
     pub revisits: usize,
     /// A revisit's distance in metres.

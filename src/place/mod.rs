@@ -4,6 +4,7 @@
 //! candidate re-ranking and the match decision.
 
 pub mod build;
+pub mod calibrate;
 pub mod query;
 
 use std::sync::Arc;
@@ -84,6 +85,14 @@ pub enum PlaceError {
         built: String,
         /// The one given.
         given: String,
+    },
+    /// A map's threshold could not be calibrated.
+    #[error("map '{map}' cannot be calibrated: {reason}")]
+    Calibration {
+        /// The map.
+        map: String,
+        /// Why.
+        reason: String,
     },
     /// Restoration was asked where the query cannot restore.
     #[error("map '{map}': this query cannot restore its scan: {why}")]

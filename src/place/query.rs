@@ -100,7 +100,8 @@ impl Restore {
 pub struct Asked {
     /// Places to return.
     pub k: usize,
-    /// The match threshold on the top distance; `None`: the descriptor's.
+    /// The match threshold on the top distance; `None`: the map's own calibration, else
+    /// the descriptor's.
     pub threshold: Option<f32>,
     /// When the scan is restored before it is described.
     pub restore: Restore,
@@ -175,7 +176,8 @@ pub fn query(
 
 /// The `k` nearest places to a scan already described by `describer` (the map's
 /// descriptor, checked by the caller): the index's candidates, re-ranked by the
-/// descriptor's exact comparison where it has one. Apart from [`query`] so that a
+/// descriptor's exact comparison where it has one; a match by `threshold`, else by the
+/// map's own calibration ([`crate::map::Calibration`]), else by the descriptor's. Apart from [`query`] so that a
 /// server can describe outside the lock it holds on the maps.
 pub fn answer(
     maps: &mut Maps,
@@ -217,10 +219,12 @@ pub fn answer(
     // Stable: without re-ranking the index's order stands.
     places.sort_by(|a, b| a.distance.total_cmp(&b.distance));
     places.truncate(k);
-    // A threshold given in place of the calibrated one has no stated precision.
-    let (threshold, threshold_precision) = match threshold {
-        Some(given) => (given, None),
-        None => (describer.threshold(), describer.threshold_precision()),
+    // A threshold given in place of the calibrated one has no stated precision; a map's
+    // own calibration stands before the descriptor's.
+    let (threshold, threshold_precision) = match (threshold, maps.spec(map)?.calibration) {
+        (Some(given), _) => (given, None),
+        (None, Some(own)) => (own.threshold, Some(own.precision as f32)),
+        (None, None) => (describer.threshold(), describer.threshold_precision()),
     };
     Ok(Answer {
         map: map.to_owned(),

@@ -1,0 +1,182 @@
+//! A map's own match threshold, calibrated on its revisits.
+//!
+//! The graphs' threshold was calibrated on the twin's revisits; a map of real scans has its
+//! own: on real KITTI a revisit 3.55 m on sits at 0.90 where the twin's median true match
+//! is at 0.66, over the graphs' 0.79 (docs/training.md). A map whose scans come back to
+//! places already in it holds what calibrating takes: each scan is searched for in its map
+//! as a query is ([`super::query::answer`]: the index's shortlist re-ranked by the
+//! descriptor), the scans of its own sequence within `exclude_recent` frames left out; its
+//! nearest place is right when it lies within `radius_m` by the map's poses. The
+//! threshold is the farthest top-1 distance at which the accepted scans are right at
+//! least `precision` of the time, as the exporter calibrates the graphs' own.
+//!
+//! The map's scans are clean, as maps are: a weather query's distances are larger, so at
+//! the same threshold it matches less often, not more wrongly.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+
+use super::PlaceError;
+use super::query::answer;
+use crate::descriptor::{DescribeError, Kind, Rank};
+use crate::eval::metrics::sweep;
+use crate::map::{Calibration, Maps, Place};
+use crate::model::engine::EngineError;
+use crate::model::manifest::Manifest;
+use crate::progress::{Progress, Report};
+
+/// Fewer revisits than this say too little of a threshold.
+pub const MIN_REVISITS: usize = 10;
+
+/// What a calibration asks.
+#[derive(Clone, Copy, Debug)]
+pub struct Calibrating {
+    /// The precision the threshold must keep.
+    pub precision: f64,
+    /// A revisit's distance, metres.
+    pub radius_m: f64,
+    /// Scans of the same sequence this many frames apart or fewer are no revisit.
+    pub exclude_recent: u32,
+}
+
+impl Default for Calibrating {
+    /// The exporter's precision, the KITTI protocol's 5 m and 50 frames.
+    fn default() -> Self {
+        Self {
+            precision: 0.95,
+            radius_m: 5.0,
+            exclude_recent: 50,
+        }
+    }
+}
+
+/// Scans read from the store at a time.
+const PAGE: usize = 1000;
+
+/// The map's threshold at `asked.precision` on its own revisits, ranked by `rank` (the
+/// map's descriptor); the map is not changed ([`Maps::set_calibration`] records it).
+pub fn calibrate(
+    maps: &mut Maps,
+    map: &str,
+    rank: &dyn Rank,
+    asked: &Calibrating,
+    progress: Report,
+) -> Result<Calibration, PlaceError> {
+    let refuse = |reason: String| PlaceError::Calibration {
+        map: map.to_owned(),
+        reason,
+    };
+    if !(asked.precision > 0.0 && asked.precision <= 1.0) {
+        return Err(refuse(format!(
+            "precision {} is not in (0, 1]",
+            asked.precision
+        )));
+    }
+    if !(asked.radius_m.is_finite() && asked.radius_m > 0.0) {
+        return Err(refuse(format!(
+            "radius {} m is not a distance",
+            asked.radius_m
+        )));
+    }
+    let mut scans = Vec::new();
+    let mut after = 0;
+    loop {
+        let page = maps.scans(map, after, PAGE)?;
+        let Some(&(last, _)) = page.last() else { break };
+        after = last;
+        scans.extend(page.into_iter().map(|(_, scan)| scan));
+    }
+    let places: Vec<&Place> = scans.iter().map(|s| &s.place).collect();
+    let eligible = |q: &Place, m: &Place| {
+        m.frame_id != q.frame_id
+            && (m.sequence != q.sequence || q.frame.abs_diff(m.frame) > asked.exclude_recent)
+    };
+    let near = |q: &Place, m: &Place| (position(q) - position(m)).norm() <= asked.radius_m;
+    // Enough candidates that the nearest eligible one survives the scans left out.
+    let depth = rank.rerank_depth() + 2 * asked.exclude_recent as usize + 1;
+    progress(Progress::Begin {
+        name: "",
+        total: scans.len(),
+    });
+    let (mut distances, mut correct, mut has_match) = (Vec::new(), Vec::new(), Vec::new());
+    for scan in &scans {
+        let q = &scan.place;
+        progress(Progress::Advance(1));
+        if !places.iter().any(|m| eligible(q, m)) {
+            continue;
+        }
+        let descriptor = scan.descriptor.as_deref().unwrap_or(&scan.key);
+        let found = answer(maps, map, rank, descriptor, depth, Some(f32::INFINITY))?;
+        let top = found.places.iter().find(|f| eligible(q, &f.place));
+        distances.push(top.map_or(f64::INFINITY, |f| f64::from(f.distance)));
+        correct.push(top.is_some_and(|f| near(q, &f.place)));
+        has_match.push(places.iter().any(|m| eligible(q, m) && near(q, m)));
+    }
+    let revisits = has_match.iter().filter(|&&h| h).count();
+    if revisits < MIN_REVISITS {
+        return Err(refuse(format!(
+            "{revisits} of its {} scans have a revisit in it (another scan within {} m, more \
+             than {} frames apart in its sequence): at least {MIN_REVISITS} are needed",
+            scans.len(),
+            asked.radius_m,
+            asked.exclude_recent
+        )));
+    }
+    let point = sweep(&distances, &correct, &has_match)
+        .into_iter()
+        .rev()
+        .find(|p| p.threshold.is_finite() && p.precision >= asked.precision)
+        .ok_or_else(|| {
+            refuse(format!(
+                "no threshold keeps a precision of {} on its {revisits} revisits",
+                asked.precision
+            ))
+        })?;
+    Ok(Calibration {
+        threshold: point.threshold as f32,
+        precision: asked.precision,
+        recall: point.recall,
+        revisits,
+        radius_m: asked.radius_m,
+        exclude_recent: asked.exclude_recent,
+    })
+}
+
+/// Where a scan was taken: its pose's translation (row-major 4 x 4).
+fn position(place: &Place) -> Vector3<f64> {
+    let p = &place.pose;
+    Vector3::new(p[3], p[7], p[11])
+}
+
+/// [`calibrate`] of the map `name` in the map directory `dir`, ranked as the graphs of
+/// `models` rank (a learned map's; Scan Context needs none), and recorded in the map.
+pub fn calibrate_dir(
+    dir: &Path,
+    name: &str,
+    models: &Path,
+    asked: &Calibrating,
+    progress: Report,
+) -> Result<Calibration, PlaceError> {
+    let mut maps = Maps::open(dir)?;
+    let spec = maps.spec(name)?.clone();
+    let kind = Kind::from_name(&spec.descriptor)?;
+    let manifest = match kind.is_learned() {
+        true => Some(
+            Manifest::read(&models.join("manifest.json"))
+                .map_err(|e| DescribeError::from(EngineError::from(e)))?,
+        ),
+        false => None,
+    };
+    spec.check_graphs(name, kind.graphs_sha256(manifest.as_ref()))?;
+    let rank = kind.ranking(manifest.as_ref())?;
+    let calibration = calibrate(&mut maps, name, rank.as_ref(), asked, progress)?;
+    maps.set_calibration(name, Some(calibration))?;
+    Ok(calibration)
+}
+
+/// Removes the calibration of the map `name` in `dir`: its queries are decided by the
+/// descriptor's threshold again.
+pub fn clear_dir(dir: &Path, name: &str) -> Result<(), PlaceError> {
+    Ok(Maps::open(dir)?.set_calibration(name, None)?)
+}

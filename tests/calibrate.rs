@@ -1,0 +1,134 @@
+//! A map's own match threshold (`place::calibrate`): calibrated on its revisits at the
+//! precision asked, refused where too few revisits or no threshold gets there, and then
+//! the threshold its queries are decided by.
+
+mod common;
+
+use itdnet::descriptor::Rank;
+use itdnet::map::{MapSpec, Maps, Scan};
+use itdnet::place::calibrate::{Calibrating, calibrate};
+use itdnet::place::query::answer;
+use itdnet::progress::Progress;
+
+/// A descriptor whose key is its whole descriptor and whose distance is the index's.
+struct Keys;
+
+impl Rank for Keys {
+    fn name(&self) -> &'static str {
+        "keys"
+    }
+
+    fn threshold(&self) -> f32 {
+        0.5
+    }
+}
+
+/// A unit key that points at `angle` radians in the first two of four dimensions.
+fn key(angle: f64) -> Vec<f32> {
+    vec![angle.cos() as f32, angle.sin() as f32, 0.0, 0.0]
+}
+
+/// A drive along x past 20 places 10 m apart (frames 0-19), then past them again 1 m aside
+/// (frames 20-39): each scan's key is its place's, turned a little more on the second pass
+/// (0.001 (1 + place) radians), so every scan's nearest is its revisit. Scans `wrong` were
+/// taken 100 m away, where nothing else was, with the key of their place's first pass.
+fn drive(wrong: &[u32]) -> Vec<Scan> {
+    (0..40u32)
+        .map(|i| {
+            let (place, pass) = (i % 20, i / 20);
+            let moved = wrong.contains(&i);
+            let turn = if moved { 0 } else { pass * (1 + place) };
+            let angle = 0.07 * f64::from(place) + 0.001 * f64::from(turn);
+            let mut scan = common::numbered_scan(i as usize, key(angle), None);
+            scan.place.pose = [0.0; 16];
+            scan.place.pose[3] = 10.0 * f64::from(place);
+            scan.place.pose[7] = if moved { 100.0 } else { f64::from(pass) };
+            scan
+        })
+        .collect()
+}
+
+fn map_of(scans: &[Scan]) -> (tempfile::TempDir, Maps) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut maps = Maps::create_or_open(dir.path()).unwrap();
+    maps.ensure_map("m", &MapSpec::exact("keys", 4)).unwrap();
+    maps.add("m", scans).unwrap();
+    (dir, maps)
+}
+
+fn quiet(_: Progress) {}
+
+fn asked(precision: f64) -> Calibrating {
+    Calibrating {
+        precision,
+        radius_m: 5.0,
+        exclude_recent: 5,
+    }
+}
+
+#[test]
+fn a_map_whose_scans_all_find_their_revisit_is_calibrated_at_its_farthest_revisit() {
+    let (_dir, mut maps) = map_of(&drive(&[]));
+    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    // Both passes have a revisit in the other: 40 revisits, all found.
+    assert_eq!((calibration.revisits, calibration.recall), (40, 1.0));
+    // The farthest revisit: place 19's two passes, 0.001 * 20 radians apart.
+    let farthest = 1.0 - (0.001f64 * 20.0).cos();
+    assert!(
+        (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
+        "{calibration:?}"
+    );
+}
+
+#[test]
+fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused() {
+    // Scans 38 and 39 look exactly like places 18 and 19 but were taken elsewhere: four
+    // wrong answers (18 <-> 38, 19 <-> 39) at distance 0, accepted first at any threshold,
+    // and 36 revisits left (places 0-17), all found.
+    let (_dir, mut maps) = map_of(&drive(&[38, 39]));
+    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.9), &quiet).unwrap();
+    assert_eq!((calibration.revisits, calibration.recall), (36, 1.0));
+    // Precision 36 / 40 = 0.9 once every revisit is accepted: at place 17's revisit.
+    let farthest = 1.0 - (0.001f64 * 18.0).cos();
+    assert!(
+        (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
+        "{calibration:?}"
+    );
+    let err = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("no threshold keeps a precision of 0.95 on its 36 revisits"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_map_with_too_few_revisits_is_refused_and_a_calibration_decides_its_queries() {
+    let scans = drive(&[]);
+    let (_dir, mut maps) = map_of(&scans[..24]);
+    let err = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("8 of its 24 scans have a revisit in it"),
+        "{err}"
+    );
+
+    let (_dir, mut maps) = map_of(&scans);
+    // 0.024 radians from scan 25 (place 5's second pass), its nearest: farther than any
+    // revisit of the map.
+    let query = key(0.07 * 5.0 + 0.03);
+    let before = answer(&mut maps, "m", &Keys, &query, 1, None).unwrap();
+    assert_eq!((before.threshold, before.threshold_precision), (0.5, None));
+    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    maps.set_calibration("m", Some(calibration)).unwrap();
+    let after = answer(&mut maps, "m", &Keys, &query, 1, None).unwrap();
+    assert_eq!(
+        (after.threshold, after.threshold_precision),
+        (calibration.threshold, Some(0.95))
+    );
+    // A match by the descriptor's threshold, not by the map's.
+    assert!(before.is_match && !after.is_match, "{before:?} {after:?}");
+    // A threshold given still stands before both.
+    let given = answer(&mut maps, "m", &Keys, &query, 1, Some(0.3)).unwrap();
+    assert_eq!((given.threshold, given.threshold_precision), (0.3, None));
+}

@@ -535,7 +535,7 @@ components:
         intensity_scale: {type: number, minimum: 0.000001, maximum: 1000000000, examples: [1, 255], description: "The full scale of the map's scans' intensities; by default the sensor's (1 for hdl64's reflectance, 255 for os1-64, vls128, hdl32 and vlp16)."}
     MapInfo:
       type: object
-      required: [id, descriptor, dim, index, index_in_use, scans, graphs, keep_scans, sensor, intensity_scale]
+      required: [id, descriptor, dim, index, index_in_use, scans, graphs, keep_scans, sensor, intensity_scale, calibration]
       properties:
         id: {type: string}
         descriptor: {type: string}
@@ -547,6 +547,19 @@ components:
         keep_scans: {type: boolean, description: "whether the map keeps its scans' points"}
         sensor: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16], description: "the sensor of its scans"}
         intensity_scale: {type: number, description: "the full scale of its scans' intensities"}
+        calibration:
+          description: "the map's own match threshold, calibrated on its revisits by `itdnet map calibrate` (read at start); null: its queries are decided by the descriptor's threshold"
+          oneOf:
+            - {type: "null"}
+            - type: object
+              required: [threshold, precision, recall, revisits, radius_m, exclude_recent]
+              properties:
+                threshold: {type: number, description: "top-1 distances at or below it are a match"}
+                precision: {type: number, description: "the precision it keeps on the map's revisits"}
+                recall: {type: number, description: "the share of the map's revisits answered right within it"}
+                revisits: {type: integer, description: "the map's scans with a revisit in it"}
+                radius_m: {type: number, description: "a revisit's distance, metres"}
+                exclude_recent: {type: integer, description: "scans of one sequence this many frames apart or fewer are no revisit"}
     ScanMeta:
       type: object
       required: [frame_id, pose]
@@ -650,9 +663,11 @@ components:
         threshold_precision:
           type: number
           description: >-
-            For ITDNet maps: the share of accepted top-1 matches that were right on held-out
-            data at this threshold (the manifest's match_precision, or fusion_precision for
-            itdnet-sc); absent when the graphs' threshold was set by hand.
+            For a map calibrated on its own revisits (`calibration` of the map), the precision
+            it was calibrated at there; else, for ITDNet maps, the share of accepted top-1
+            matches that were right on held-out data at this threshold (the manifest's
+            match_precision, or fusion_precision for itdnet-sc); absent when the graphs'
+            threshold was set by hand.
         restored: {type: boolean, description: "Whether the answer is that of the scan restored by the LDR (restore=auto restores only a scan that found no match as it came)."}
         dropped_points: {type: integer, minimum: 1, description: "Points of the scan left out for a NaN or infinite value (missing returns of an organized cloud); absent when none was."}
         descriptor: {type: string}

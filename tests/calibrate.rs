@@ -96,10 +96,49 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
     );
     let err = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
     assert!(
-        err.to_string()
-            .contains("no threshold keeps a precision of 0.95 on its 36 revisits"),
+        err.to_string().contains(
+            "no threshold keeps a precision of 0.95 over its 40 scans (36 with a revisit)"
+        ),
         "{err}"
     );
+}
+
+#[test]
+fn a_revisit_answered_wrongly_counts_against_the_recall() {
+    // Scan 38 was taken at place 0 but looks like place 18: a scan with a revisit (0 and
+    // 20) answered wrongly (18), and scan 18, its look-alike, answered wrongly (38) too.
+    let mut scans = drive(&[]);
+    scans[38].place.pose[3] = 0.0;
+    let (_dir, mut maps) = map_of(&scans);
+    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    // 38 of 40 answers right once all are accepted (precision 0.95), of 39 with a revisit.
+    assert_eq!(calibration.revisits, 39);
+    assert!(
+        (calibration.recall - 38.0 / 39.0).abs() < 1e-12,
+        "{calibration:?}"
+    );
+}
+
+#[test]
+fn a_scans_own_recent_frames_are_no_revisit() {
+    // A vehicle standing still: 12 scans of one place, one frame apart.
+    let still: Vec<Scan> = (0..12)
+        .map(|i| common::numbered_scan(i, key(0.0), None))
+        .collect();
+    let (_dir, mut maps) = map_of(&still);
+    let recent = |frames| Calibrating {
+        exclude_recent: frames,
+        ..asked(0.95)
+    };
+    let err = calibrate(&mut maps, "m", &Keys, &recent(11), &quiet).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("0 of its 12 scans have a revisit in it"),
+        "{err}"
+    );
+    // Six frames apart or more, each has one.
+    let calibration = calibrate(&mut maps, "m", &Keys, &recent(5), &quiet).unwrap();
+    assert_eq!((calibration.revisits, calibration.recall), (12, 1.0));
 }
 
 #[test]

@@ -118,7 +118,7 @@ fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_i
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(1), "{stderr}");
     assert!(
-        stderr.contains("map '00' holds 'scancontext' descriptors, which cannot restore a scan"),
+        stderr.contains("map '00': this query cannot restore its scan: Scan Context reads"),
         "{stderr}"
     );
 }
@@ -184,6 +184,61 @@ fn calibrating_a_map_of_two_scans_is_refused_for_too_few_revisits_and_clear_answ
         String::from_utf8_lossy(&output.stdout).trim(),
         r#"{"calibration":null}"#
     );
+}
+
+#[test]
+fn a_calibrated_map_answers_its_queries_with_its_own_threshold_until_cleared() {
+    // A vehicle standing still: the real scan 00/000000 twelve times at one pose.
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let seq = dir.path().join("sequences/00");
+    let scan = seq.join("velodyne/000000.bin");
+    for frame in 1..12 {
+        std::fs::copy(&scan, seq.join(format!("velodyne/{frame:06}.bin"))).unwrap();
+    }
+    std::fs::write(
+        seq.join("poses.txt"),
+        "1 0 0 0 0 1 0 0 0 0 1 0\n".repeat(12),
+    )
+    .unwrap();
+    let maps = dir.path().join("maps");
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let calibrate = |args: &[&str]| {
+        let out = common::run_ok(
+            common::itdnet()
+                .args([
+                    "map",
+                    "calibrate",
+                    "--name",
+                    "00",
+                    "--exclude-recent",
+                    "5",
+                    "--maps",
+                ])
+                .arg(&maps)
+                .args(args),
+        );
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    let calibration = &calibrate(&[])["calibration"];
+    // Every scan six frames or more from another has a revisit, all at distance ~0.
+    assert_eq!(calibration["revisits"], 12, "{calibration}");
+    let threshold = calibration["threshold"].as_f64().unwrap();
+    assert!(threshold < 1e-6, "{calibration}");
+    let answer = common::query(&maps, &scan, &[]);
+    assert_eq!(
+        (
+            answer["threshold"].as_f64().map(|t| t as f32),
+            answer["threshold_precision"].as_f64().map(|p| p as f32)
+        ),
+        (Some(threshold as f32), Some(0.95)),
+        "{answer}"
+    );
+    assert_eq!(answer["match"], true, "{answer}");
+    calibrate(&["--clear"]);
+    let answer = common::query(&maps, &scan, &[]);
+    assert_eq!(answer["threshold"].as_f64(), Some(0.13), "{answer}");
+    assert!(answer.get("threshold_precision").is_none(), "{answer}");
 }
 
 #[test]

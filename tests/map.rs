@@ -603,6 +603,14 @@ fn a_store_of_schema_3_opens_with_its_maps_uncalibrated_and_keeps_a_calibration_
     assert_eq!(maps.spec("m").unwrap().calibration, None);
     let calibration = some_calibration();
     maps.set_calibration("m", Some(calibration)).unwrap();
+    // A threshold JSON cannot hold is refused, and the calibration stays as it was.
+    let nan = Calibration {
+        threshold: f32::NAN,
+        ..calibration
+    };
+    let err = maps.set_calibration("m", Some(nan)).unwrap_err();
+    assert!(err.to_string().contains("non-finite"), "{err}");
+    assert_eq!(maps.spec("m").unwrap().calibration, Some(calibration));
     // Building into the map again asks for its spec, which knows no calibration.
     maps.ensure_map("m", &exact()).unwrap();
     drop(maps);

@@ -191,6 +191,15 @@ impl Maps {
         name: &str,
         calibration: Option<Calibration>,
     ) -> Result<(), MapError> {
+        // A number JSON cannot hold would make the whole store unreadable at the next open.
+        if let Some(c) = calibration
+            && !(c.threshold.is_finite() && c.precision.is_finite() && c.recall.is_finite())
+        {
+            return Err(MapError::BadSpec {
+                name: name.to_owned(),
+                reason: format!("a calibration of non-finite figures ({c:?})"),
+            });
+        }
         let Self { store, maps, .. } = self;
         let map = map_mut(maps, name)?;
         let mut row = map.row.clone();

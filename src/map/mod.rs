@@ -78,12 +78,13 @@ pub fn valid_name(name: &str) -> bool {
 pub struct Calibration {
     /// Top-1 distances at or below it are a match.
     pub threshold: f32,
-    /// The precision it was calibrated at: of the map's scans that have a revisit in it and
-    /// whose nearest place is within the threshold, at least this share are right.
+    /// The precision it was calibrated at: of the map's scans whose nearest other place
+    /// is within the threshold, at least this share found a revisit of theirs.
     pub precision: f64,
-    /// The share of the map's revisits answered right within it.
+    /// The share of the map's scans with a revisit that found one within the threshold.
     pub recall: f64,
-    /// The map's scans with a revisit in it that it was calibrated on.
+    /// The map's scans with a revisit in it (each pair of a revisit counts from both
+    /// sides).
     pub revisits: usize,
     /// A revisit's distance in metres.
     pub radius_m: f64,

@@ -218,6 +218,12 @@ impl Store {
                 store.upgrade(version)?;
             }
             (SCHEMA_VERSION, _) => store.check_pages()?,
+            (newer, _) if newer > SCHEMA_VERSION => {
+                return Err(unusable(format!(
+                    "schema version {newer}, written by a newer itdnet; this build reads \
+                     version {SCHEMA_VERSION}"
+                )));
+            }
             _ => {
                 return Err(unusable(format!(
                     "schema version {version} ({tables} tables), this build reads version \

@@ -13,6 +13,7 @@
 //! The map's scans are clean, as maps are: a weather query's distances are larger, so at
 //! the same threshold it matches less often, not more wrongly.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use nalgebra::Vector3;
@@ -93,8 +94,10 @@ pub fn calibrate(
             && (m.sequence != q.sequence || q.frame.abs_diff(m.frame) > asked.exclude_recent)
     };
     let near = |q: &Place, m: &Place| (position(q) - position(m)).norm() <= asked.radius_m;
-    // Enough candidates that the nearest eligible one survives the scans left out.
-    let depth = rank.rerank_depth() + 2 * asked.exclude_recent as usize + 1;
+    let cells = Cells::of(&places, asked.radius_m);
+    // Enough candidates that the nearest eligible one survives the scans left out (the scan
+    // itself and its sequence's frames within exclude_recent on either side).
+    let depth = rank.rerank_depth().max(1) + 2 * asked.exclude_recent as usize + 1;
     progress(Progress::Begin {
         name: "",
         total: scans.len(),
@@ -111,7 +114,12 @@ pub fn calibrate(
         let top = found.places.iter().find(|f| eligible(q, &f.place));
         distances.push(top.map_or(f64::INFINITY, |f| f64::from(f.distance)));
         correct.push(top.is_some_and(|f| near(q, &f.place)));
-        has_match.push(places.iter().any(|m| eligible(q, m) && near(q, m)));
+        let around = cells.around(position(q));
+        has_match.push(
+            around
+                .map(|m| places[m])
+                .any(|m| eligible(q, m) && near(q, m)),
+        );
     }
     let revisits = has_match.iter().filter(|&&h| h).count();
     if revisits < MIN_REVISITS {
@@ -129,18 +137,60 @@ pub fn calibrate(
         .find(|p| p.threshold.is_finite() && p.precision >= asked.precision)
         .ok_or_else(|| {
             refuse(format!(
-                "no threshold keeps a precision of {} on its {revisits} revisits",
-                asked.precision
+                "no threshold keeps a precision of {} over its {} scans ({revisits} with a \
+                 revisit)",
+                asked.precision,
+                scans.len()
             ))
         })?;
+    // Of every scan with a revisit (sweep's recall leaves out those answered wrongly).
+    let found = (0..distances.len())
+        .filter(|&q| correct[q] && distances[q] <= point.threshold)
+        .count();
     Ok(Calibration {
         threshold: point.threshold as f32,
         precision: asked.precision,
-        recall: point.recall,
+        recall: found as f64 / revisits as f64,
         revisits,
         radius_m: asked.radius_m,
         exclude_recent: asked.exclude_recent,
     })
+}
+
+/// The scans by the cube of side `radius` their position falls in: those within `radius`
+/// of a point lie in the 27 cubes around its own.
+struct Cells {
+    side: f64,
+    scans: HashMap<[i64; 3], Vec<usize>>,
+}
+
+impl Cells {
+    fn of(places: &[&Place], radius: f64) -> Self {
+        let mut cells = Self {
+            side: radius,
+            scans: HashMap::new(),
+        };
+        for (i, place) in places.iter().enumerate() {
+            let cell = cells.cell(position(place));
+            cells.scans.entry(cell).or_default().push(i);
+        }
+        cells
+    }
+
+    fn cell(&self, at: Vector3<f64>) -> [i64; 3] {
+        at.map(|x| (x / self.side).floor() as i64).into()
+    }
+
+    /// The scans in the cubes around `at`'s.
+    fn around(&self, at: Vector3<f64>) -> impl Iterator<Item = usize> + '_ {
+        let [x, y, z] = self.cell(at);
+        let offsets =
+            (-1..=1).flat_map(|a| (-1..=1).flat_map(move |b| (-1..=1).map(move |c| [a, b, c])));
+        offsets
+            .filter_map(move |[a, b, c]| self.scans.get(&[x + a, y + b, z + c]))
+            .flatten()
+            .copied()
+    }
 }
 
 /// Where a scan was taken: its pose's translation (row-major 4 x 4).

@@ -19,7 +19,7 @@ use crate::descriptor::Kind;
 use crate::lidar::Sensor;
 use crate::lidar::points::Format;
 use crate::lidar::source::{Fitted, ScanSource, Stated};
-use crate::map::{IndexSpec, MapError, MapSpec, Maps, Place};
+use crate::map::{Calibration, IndexSpec, MapError, MapSpec, Maps, Place};
 use crate::place::query::{Answer, Restore};
 
 /// The contract, served at `/openapi.yaml`.
@@ -146,6 +146,9 @@ pub struct MapInfo {
     /// The sensor of its scans, and the full scale of their intensities.
     #[serde(flatten)]
     source: ScanSource,
+    /// Its own match threshold, calibrated on its revisits (`itdnet map calibrate`); null:
+    /// its queries are decided by the descriptor's.
+    calibration: Option<Calibration>,
 }
 
 fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
@@ -169,6 +172,7 @@ fn info(maps: &Maps, id: &str) -> Result<MapInfo, MapError> {
         graphs: spec.graphs.clone(),
         keep_scans: spec.keeps_scans,
         source: spec.source,
+        calibration: spec.calibration,
     })
 }
 

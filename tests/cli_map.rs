@@ -149,28 +149,31 @@ fn a_query_whose_reader_has_gone_ends_as_sigpipe_would_without_a_panic() {
     );
 }
 
+/// `itdnet map calibrate` of the map "00" in `maps`, `exclude_recent` frames left out.
+fn calibrate(maps: &std::path::Path, exclude_recent: &str, args: &[&str]) -> std::process::Command {
+    let mut command = common::itdnet();
+    command
+        .args([
+            "map",
+            "calibrate",
+            "--name",
+            "00",
+            "--exclude-recent",
+            exclude_recent,
+        ])
+        .arg("--maps")
+        .arg(maps)
+        .args(args);
+    command
+}
+
 #[test]
 fn calibrating_a_map_of_two_scans_is_refused_for_too_few_revisits_and_clear_answers_null() {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
     common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
-    let calibrate = |args: &[&str]| {
-        common::itdnet()
-            .args([
-                "map",
-                "calibrate",
-                "--name",
-                "00",
-                "--exclude-recent",
-                "0",
-                "--maps",
-            ])
-            .arg(&maps)
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let calibrate = |args: &[&str]| calibrate(&maps, "0", args).output().unwrap();
     let output = calibrate(&[]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(1), "{stderr}");
@@ -204,20 +207,7 @@ fn a_calibrated_map_answers_its_queries_with_its_own_threshold_until_cleared() {
     let maps = dir.path().join("maps");
     common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
     let calibrate = |args: &[&str]| {
-        let out = common::run_ok(
-            common::itdnet()
-                .args([
-                    "map",
-                    "calibrate",
-                    "--name",
-                    "00",
-                    "--exclude-recent",
-                    "5",
-                    "--maps",
-                ])
-                .arg(&maps)
-                .args(args),
-        );
+        let out = common::run_ok(&mut calibrate(&maps, "5", args));
         serde_json::from_str::<serde_json::Value>(&out).unwrap()
     };
     let calibration = &calibrate(&[])["calibration"];

@@ -401,7 +401,8 @@ paths:
         place is no match, restores it with the LDR and searches again; `restored` says
         which answer came back. `always` restores every query, `never` none. Scan Context maps are
         queried without restoration unless `restore=always` (then the scan is projected,
-        restored and unprojected first; this needs the graphs). `descriptor` must be the
+        restored and unprojected first; this needs the graphs' LDR: without one,
+        `restore=always` is refused with 422 and `auto` describes the scan as it came). `descriptor` must be the
         map's own (a map has one descriptor, fixed at creation). For `itdnet` maps the
         distance is the euclidean distance of the unit descriptors (the manifest's
         threshold is on it); for Scan Context, its column-shift distance in [0, 1]; for

@@ -16,7 +16,9 @@ simulated "$twin" 00 || $ITDNET simulate --world kitti --seed 11 --seq 00 --stri
 for descriptor in itdnet scancontext; do
     maps=$DATA/maps_$descriptor
     [ -d "$maps" ] || $ITDNET map build --dataset "$twin" --seq 00 --descriptor "$descriptor" --out "$maps" >/dev/null
+    SECONDS=0
     $ITDNET map calibrate --maps "$maps" --name 00 --exclude-recent 10 | tee "$DATA/calibration_$descriptor.json"
+    echo "$descriptor: calibrated in $SECONDS s" >&2
 done
 for kind in clean fog snow rain; do
     where=(--weather "$kind" --mode direct)
@@ -34,7 +36,7 @@ import json, sys
 data = sys.argv[1]
 own = json.load(open(f"{data}/calibration_itdnet.json"))["calibration"]["threshold"]
 graphs = json.load(open("onnx/manifest.json"))["match_threshold"]
-print("| queries | R@1 | at the map's own threshold: precision / recall | at the graphs': precision / recall |")
+print("| queries | R@1 | at the map's own threshold: precision / recall (eval's sweep) | at the graphs': precision / recall |")
 print("|---|---|---|---|")
 for kind in ["clean", "fog", "snow", "rain"]:
     place = json.load(open(f"{data}/eval_{kind}/results.json"))["place"]

@@ -90,20 +90,12 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         // The reader of stdout went away (`itdnet query ... | head -1`): end as a process
         // that SIGPIPE ended does (128 + 13), without a word.
-        Err(e) if broken_pipe(&e) => ExitCode::from(141),
+        Err(e) if e.chain().any(|c| c.is::<cli::StdoutClosed>()) => ExitCode::from(141),
         Err(e) => {
             eprintln!("error: {}", chain(&e));
             ExitCode::FAILURE
         }
     }
-}
-
-/// Whether the error is, or was caused by, a write to a closed pipe.
-fn broken_pipe(e: &anyhow::Error) -> bool {
-    e.chain().any(|link| {
-        link.downcast_ref::<std::io::Error>()
-            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
-    })
 }
 
 /// The error and each of its sources, joined by ": ". The library's messages already say

@@ -1,6 +1,5 @@
 //! `itdnet eval`: the paper's benchmark on a dataset through the real graphs.
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use itdnet::eval::plan::{BoreasSplit, ProtocolKind, QueryWeather};
@@ -89,12 +88,11 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
     };
     let evaluation = with_bar("scans", |progress| run::evaluate(&options, progress))?;
     let files = report::write(&args.out, &evaluation)?;
-    writeln!(
-        std::io::stdout(),
+    super::print_line(format_args!(
         "{}\n{}",
         report::TABLE_HEADER,
         report::table_row(&evaluation)
-    )?;
+    ))?;
     tracing::info!(out = %args.out.display(), files = files.len(), "written");
     Ok(())
 }

@@ -1,7 +1,6 @@
 //! `itdnet map build`, `itdnet map redescribe` and `itdnet query`: maps of described
 //! scans, and "where am I?".
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use clap::Subcommand;
@@ -142,7 +141,7 @@ pub fn map_build(args: &BuildArgs) -> anyhow::Result<()> {
             progress,
         )
     })?;
-    writeln!(std::io::stdout(), "{}", serde_json::to_string(&report)?)?;
+    super::print_line(serde_json::to_string(&report)?)?;
     Ok(())
 }
 
@@ -155,13 +154,14 @@ pub fn map_redescribe(args: &RedescribeArgs) -> anyhow::Result<()> {
             progress,
         )
     })?;
-    writeln!(std::io::stdout(), "{}", serde_json::to_string(&report)?)?;
+    super::print_line(serde_json::to_string(&report)?)?;
     Ok(())
 }
 
 #[derive(clap::Args)]
 pub struct CalibrateArgs {
-    /// The map directory (no server may have it open: it reads the calibration at start).
+    /// The map directory (refused while a server holds its lock; a server reads the
+    /// calibration when it starts).
     #[arg(long)]
     maps: PathBuf,
     /// The map's name in the directory.
@@ -179,18 +179,15 @@ pub struct CalibrateArgs {
     /// Remove the map's calibration instead: the graphs' threshold decides again.
     #[arg(long)]
     clear: bool,
-    #[command(flatten)]
-    model: ModelArgs,
+    /// The export folder whose manifest ranks a learned map (its graphs are not run).
+    #[arg(long, env = "ITDNET_MODELS", default_value = "onnx")]
+    models: PathBuf,
 }
 
 pub fn map_calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
     if args.clear {
         calibrate::clear_dir(&args.maps, &args.name)?;
-        writeln!(
-            std::io::stdout(),
-            "{}",
-            serde_json::json!({"calibration": null})
-        )?;
+        super::print_line(serde_json::json!({"calibration": null}))?;
         return Ok(());
     }
     let asked = Calibrating {
@@ -199,10 +196,10 @@ pub fn map_calibrate(args: &CalibrateArgs) -> anyhow::Result<()> {
         exclude_recent: args.exclude_recent,
     };
     let calibration = with_bar("scans searched", |progress| {
-        calibrate::calibrate_dir(&args.maps, &args.name, &args.model.models, &asked, progress)
+        calibrate::calibrate_dir(&args.maps, &args.name, &args.models, &asked, progress)
     })?;
     let report = serde_json::json!({ "calibration": calibration });
-    writeln!(std::io::stdout(), "{report}")?;
+    super::print_line(report)?;
     Ok(())
 }
 
@@ -227,10 +224,6 @@ pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
         },
         &args.model.descriptor_options(false),
     )?;
-    writeln!(
-        std::io::stdout(),
-        "{}",
-        serde_json::to_string_pretty(&answer)?
-    )?;
+    super::print_line(serde_json::to_string_pretty(&answer)?)?;
     Ok(())
 }

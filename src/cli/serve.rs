@@ -1,6 +1,5 @@
 //! `itdnet serve` and `itdnet keys`: the HTTP service and its keys.
 
-use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -185,7 +184,7 @@ pub fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         let addr = listener.local_addr().context("the bound address")?;
         // The one line on stdout: scripts and tests read the port from it. A reader gone
         // away (`| head -1`) does not stop the service.
-        let _ = writeln!(std::io::stdout(), "listening on http://{addr}");
+        let _ = super::print_line(format_args!("listening on http://{addr}"));
         tracing::info!(%addr, data = %args.data.display(), "listening");
         server::serve(listener, config, server::shutdown_signal()).await?;
         anyhow::Ok(())
@@ -219,7 +218,14 @@ pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
             };
             let path = args.data.join("keys.json");
             let key = KeyStore::create(&path, &args.name, &[scope], expires)?;
-            writeln!(std::io::stdout(), "{key}")?;
+            // The key is kept only as its hash: unshown, it is lost, and says so.
+            super::print_line(&key).inspect_err(|_| {
+                eprintln!(
+                    "the key '{}' was created but could not be shown: revoke it (itdnet keys \
+                     revoke --name {}) and create another",
+                    args.name, args.name
+                )
+            })?;
         }
         KeysCommand::List(DataArg { data }) => {
             // A mistyped folder would otherwise list as a server without keys.
@@ -231,19 +237,18 @@ pub fn keys(command: &KeysCommand) -> anyhow::Result<()> {
             }
             let store = KeyStore::read(&data.join("keys.json"))?;
             let now = unix_now();
-            writeln!(std::io::stdout(), "name\tscopes\tcreated\texpires\tstate")?;
+            super::print_line("name\tscopes\tcreated\texpires\tstate")?;
             for k in store.records() {
                 let scopes: Vec<&str> = k.scopes.iter().map(|s| s.name()).collect();
                 let when = |t: Option<u64>| t.map_or("-".to_owned(), utc);
-                writeln!(
-                    std::io::stdout(),
+                super::print_line(format!(
                     "{}\t{}\t{}\t{}\t{}",
                     k.name,
                     scopes.join(","),
                     when(k.created),
                     when(k.expires),
                     k.state(now)
-                )?;
+                ))?;
             }
         }
         KeysCommand::Revoke(RevokeArgs { data, name }) => {

@@ -162,7 +162,8 @@ pub struct DescriptorOptions {
     pub models: Option<PathBuf>,
     /// How its sessions run (provider, threads).
     pub session: SessionConfig,
-    /// Whether it restores scans (LDR) before describing them (weather queries).
+    /// Whether it restores scans (LDR) before describing them (`map build --restore`; a
+    /// query sets it per search, [`crate::place::query::query`]).
     pub restore: bool,
     /// The sensor and intensity scale of the scans it describes (the learned descriptors
     /// project them for it; Scan Context sees only their geometry).

@@ -43,7 +43,8 @@ pub struct Answer {
     pub descriptor: String,
     /// The match threshold applied to the top distance.
     pub threshold: f32,
-    /// The held-out precision the threshold was calibrated at, when it was.
+    /// The precision the threshold was calibrated at, when it was: on the map's own
+    /// revisits, or on the graphs' held-out data.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub threshold_precision: Option<f32>,
     /// Whether the nearest place is within the threshold.
@@ -117,10 +118,10 @@ pub struct Searched {
 }
 
 /// The `k` nearest places to a scan in a map, and whether the nearest is a match
-/// (distance at most the threshold, by default the descriptor's), the scan restored as
-/// `asked` says: `Restore::Always` of a descriptor that cannot restore (Scan Context,
-/// graphs without an LDR) is refused, and `Restore::Auto` describes such a scan as it
-/// came. The describer is left describing scans as they came.
+/// (distance at most the threshold, by default the map's own, else the descriptor's), the
+/// scan restored as `asked` says: `Restore::Always` of a descriptor that cannot restore
+/// (Scan Context, graphs without an LDR) is refused, and `Restore::Auto` describes such a
+/// scan as it came. The describer is left describing scans as they came.
 pub fn query(
     maps: &mut Maps,
     map: &str,

@@ -380,7 +380,8 @@ pub struct Queried {
 
 /// The `k` nearest places to a scan in the target map, and whether the nearest is a
 /// match: [`crate::place::query::answer`] on the scan described here, restored as
-/// `restoration` says, ranked and decided by the registry's ranking.
+/// `restoration` says, ranked by the registry's ranking and decided by the map's own
+/// threshold, else the ranking's.
 pub async fn query(
     state: &AppState,
     core: &Core,

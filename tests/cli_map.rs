@@ -98,6 +98,45 @@ fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
 }
 
 #[test]
+fn a_real_scan_in_heavy_fog_matches_its_own_place_as_it_came() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
+    let (maps, models) = (dir.path().join("maps"), common::root().join("onnx"));
+    let models = models.to_str().unwrap();
+    common::map_build(
+        dir.path(),
+        &maps,
+        &["--descriptor", "itdnet", "--models", models],
+    );
+    let fog = dir.path().join("fog.bin");
+    common::run_ok(
+        common::itdnet()
+            .args([
+                "weather",
+                "--kind",
+                "fog",
+                "--severity",
+                "heavy",
+                "--seed",
+                "3",
+                "--out",
+            ])
+            .arg(&fog)
+            .arg(dir.path().join("sequences/00/velodyne/000000.bin")),
+    );
+    // Restored, this scan is over the threshold (docs/training.md, "Restoration on real
+    // scans"); as it came it is within it, and auto keeps that answer.
+    let answer = common::query(&maps, &fog, &["--models", models]);
+    assert_eq!(answer["places"][0]["frame_id"], "00/000000", "{answer}");
+    assert_eq!(
+        (answer["match"].as_bool(), answer["restored"].as_bool()),
+        (Some(true), Some(false)),
+        "{answer}"
+    );
+}
+
+#[test]
 fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_it_came() {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_kitti(dir.path());

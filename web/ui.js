@@ -87,7 +87,13 @@ async function maps() {
   body.replaceChildren();
   for (const m of list) {
     const row = body.insertRow();
-    [m.id, m.scans, m.descriptor, m.dim, m.index === "auto" ? `auto (${m.index_in_use})` : m.index].forEach((v) => cell(row, String(v)));
+    // A map calibrated on its own revisits decides by its threshold, else the descriptor's.
+    const threshold = m.calibration
+      ? `map's ${m.calibration.threshold.toFixed(3)} at ${m.calibration.precision}`
+      : "the descriptor's";
+    [m.id, m.scans, m.descriptor, m.dim, m.index === "auto" ? `auto (${m.index_in_use})` : m.index, threshold].forEach((v) =>
+      cell(row, String(v)),
+    );
   }
   const choice = $("map-choice");
   const ids = list.map((m) => m.id);

@@ -55,15 +55,26 @@ fn query_with_a_threshold_below_the_distance_is_not_a_match() {
     assert_eq!(answer["places"][0]["frame_id"], "00/000000");
 }
 
-#[test]
-fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
+/// A KITTI folder of the real scan 00/000000 and its map (`DIR/maps`) described by the
+/// shipped graphs, with their folder as `--models` takes it.
+fn learned_map_of_00_000000() -> (tempfile::TempDir, std::path::PathBuf, String) {
     let dir = tempfile::tempdir().unwrap();
     common::tiny_kitti(dir.path());
     std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
-    let (maps, models) = (dir.path().join("maps"), common::root().join("onnx"));
-    let models = models.to_str().unwrap();
-    let learned = ["--descriptor", "itdnet", "--models", models];
-    common::map_build(dir.path(), &maps, &learned);
+    let maps = dir.path().join("maps");
+    let models = common::root().join("onnx").to_str().unwrap().to_owned();
+    common::map_build(
+        dir.path(),
+        &maps,
+        &["--descriptor", "itdnet", "--models", &models],
+    );
+    (dir, maps, models)
+}
+
+#[test]
+fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
+    let (dir, maps, models) = learned_map_of_00_000000();
+    let models = models.as_str();
     let query = |scan: &std::path::Path, args: &[&str]| {
         common::query(&maps, scan, &[&["--models", models][..], args].concat())
     };
@@ -99,16 +110,8 @@ fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
 
 #[test]
 fn a_real_scan_in_heavy_fog_matches_its_own_place_as_it_came() {
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_kitti(dir.path());
-    std::fs::remove_file(dir.path().join("sequences/00/velodyne/000005.bin")).unwrap();
-    let (maps, models) = (dir.path().join("maps"), common::root().join("onnx"));
-    let models = models.to_str().unwrap();
-    common::map_build(
-        dir.path(),
-        &maps,
-        &["--descriptor", "itdnet", "--models", models],
-    );
+    let (dir, maps, models) = learned_map_of_00_000000();
+    let models = models.as_str();
     let fog = dir.path().join("fog.bin");
     common::run_ok(
         common::itdnet()

@@ -213,6 +213,61 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
         "507": {$ref: "#/components/responses/Error"}
+  /v1/maps/{id}/calibration:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      operationId: calibrateMap
+      tags: [maps]
+      summary: Calibrate the map's own match threshold on its revisits.
+      description: >-
+        Searches each of the map's scans in the map as a query is searched, the scans of its
+        own sequence within `exclude_recent` frames left out, and takes the farthest top-1
+        distance at which the scans whose nearest place lies within `radius_m` (by the map's
+        poses) keep `precision`; the threshold is recorded in the map and decides its queries
+        from then on (`threshold_precision` of an answer). Uploads and queries go on
+        meanwhile; one calibration runs at a time (409 while another does). An empty body asks
+        the defaults. Refused with 409 for a map with fewer than 10 revisits, or a precision
+        no threshold keeps on them.
+      requestBody:
+        required: false
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              properties:
+                precision: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.95, description: "the precision the threshold must keep on the map's revisits"}
+                radius_m: {type: number, exclusiveMinimum: 0, default: 5, description: "a revisit's distance, metres"}
+                exclude_recent: {type: integer, minimum: 0, maximum: 4294967295, default: 50, description: "scans of one sequence this many frames apart or fewer are no revisit"}
+      responses:
+        "200":
+          description: The map's calibration, recorded.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Calibration"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
+    delete:
+      operationId: clearCalibration
+      tags: [maps]
+      summary: Remove the map's own match threshold; its queries are decided by the descriptor's again.
+      responses:
+        "204":
+          description: Removed (or there was none).
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
   /v1/maps/{id}/scans:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -549,18 +604,20 @@ components:
         sensor: {type: string, enum: [hdl64, os1-64, vls128, hdl32, vlp16], description: "the sensor of its scans"}
         intensity_scale: {type: number, description: "the full scale of its scans' intensities"}
         calibration:
-          description: "the map's own match threshold, calibrated on its revisits by `itdnet map calibrate` (read at start); null: its queries are decided by the descriptor's threshold"
+          description: "the map's own match threshold, calibrated on its revisits (POST /v1/maps/{id}/calibration, or `itdnet map calibrate` with the service stopped); null: its queries are decided by the descriptor's threshold"
           oneOf:
             - {type: "null"}
-            - type: object
-              required: [threshold, precision, recall, revisits, radius_m, exclude_recent]
-              properties:
-                threshold: {type: number, description: "top-1 distances at or below it are a match"}
-                precision: {type: number, description: "the precision it keeps on the map's revisits"}
-                recall: {type: number, description: "the share of the map's revisits answered right within it"}
-                revisits: {type: integer, description: "the map's scans with a revisit in it"}
-                radius_m: {type: number, description: "a revisit's distance, metres"}
-                exclude_recent: {type: integer, description: "scans of one sequence this many frames apart or fewer are no revisit"}
+            - {$ref: "#/components/schemas/Calibration"}
+    Calibration:
+      type: object
+      required: [threshold, precision, recall, revisits, radius_m, exclude_recent]
+      properties:
+        threshold: {type: number, description: "top-1 distances at or below it are a match"}
+        precision: {type: number, description: "the precision it keeps on the map's revisits"}
+        recall: {type: number, description: "the share of the map's revisits answered right within it"}
+        revisits: {type: integer, description: "the map's scans with a revisit in it"}
+        radius_m: {type: number, description: "a revisit's distance, metres"}
+        exclude_recent: {type: integer, description: "scans of one sequence this many frames apart or fewer are no revisit"}
     ScanMeta:
       type: object
       required: [frame_id, pose]

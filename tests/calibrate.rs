@@ -5,7 +5,9 @@
 mod common;
 
 use itdnet::descriptor::Rank;
-use itdnet::map::{MapSpec, Maps, Scan};
+use std::sync::Mutex;
+
+use itdnet::map::{MapSpec, Maps, Scan, lock};
 use itdnet::place::calibrate::{Calibrating, calibrate};
 use itdnet::place::query::answer;
 use itdnet::progress::Progress;
@@ -48,12 +50,12 @@ fn drive(wrong: &[u32]) -> Vec<Scan> {
         .collect()
 }
 
-fn map_of(scans: &[Scan]) -> (tempfile::TempDir, Maps) {
+fn map_of(scans: &[Scan]) -> (tempfile::TempDir, Mutex<Maps>) {
     let dir = tempfile::tempdir().unwrap();
     let mut maps = Maps::create_or_open(dir.path()).unwrap();
     maps.ensure_map("m", &MapSpec::exact("keys", 4)).unwrap();
     maps.add("m", scans).unwrap();
-    (dir, maps)
+    (dir, Mutex::new(maps))
 }
 
 fn quiet(_: Progress) {}
@@ -68,8 +70,8 @@ fn asked(precision: f64) -> Calibrating {
 
 #[test]
 fn a_map_whose_scans_all_find_their_revisit_is_calibrated_at_its_farthest_revisit() {
-    let (_dir, mut maps) = map_of(&drive(&[]));
-    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    let (_dir, maps) = map_of(&drive(&[]));
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
     // Both passes have a revisit in the other: 40 revisits, all found.
     assert_eq!((calibration.revisits, calibration.recall), (40, 1.0));
     // The farthest revisit: place 19's two passes, 0.001 * 20 radians apart.
@@ -85,8 +87,8 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
     // Scans 38 and 39 look exactly like places 18 and 19 but were taken elsewhere: four
     // wrong answers (18 <-> 38, 19 <-> 39) at distance 0, accepted first at any threshold,
     // and 36 revisits left (places 0-17), all found.
-    let (_dir, mut maps) = map_of(&drive(&[38, 39]));
-    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.9), &quiet).unwrap();
+    let (_dir, maps) = map_of(&drive(&[38, 39]));
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.9), &quiet).unwrap();
     assert_eq!((calibration.revisits, calibration.recall), (36, 1.0));
     // Precision 36 / 40 = 0.9 once every revisit is accepted: at place 17's revisit.
     let farthest = 1.0 - (0.001f64 * 18.0).cos();
@@ -94,7 +96,7 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
         (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
         "{calibration:?}"
     );
-    let err = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
     assert!(
         err.to_string().contains(
             "no threshold keeps a precision of 0.95 over its 40 scans (36 with a revisit)"
@@ -109,8 +111,8 @@ fn a_revisit_answered_wrongly_counts_against_the_recall() {
     // 20) answered wrongly (18), and scan 18, its look-alike, answered wrongly (38) too.
     let mut scans = drive(&[]);
     scans[38].place.pose[3] = 0.0;
-    let (_dir, mut maps) = map_of(&scans);
-    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    let (_dir, maps) = map_of(&scans);
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
     // 38 of 40 answers right once all are accepted (precision 0.95), of 39 with a revisit.
     assert_eq!(calibration.revisits, 39);
     assert!(
@@ -125,42 +127,42 @@ fn a_scans_own_recent_frames_are_no_revisit() {
     let still: Vec<Scan> = (0..12)
         .map(|i| common::numbered_scan(i, key(0.0), None))
         .collect();
-    let (_dir, mut maps) = map_of(&still);
+    let (_dir, maps) = map_of(&still);
     let recent = |frames| Calibrating {
         exclude_recent: frames,
         ..asked(0.95)
     };
-    let err = calibrate(&mut maps, "m", &Keys, &recent(11), &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &recent(11), &quiet).unwrap_err();
     assert!(
         err.to_string()
             .contains("0 of its 12 scans have a revisit in it"),
         "{err}"
     );
     // Six frames apart or more, each has one.
-    let calibration = calibrate(&mut maps, "m", &Keys, &recent(5), &quiet).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &recent(5), &quiet).unwrap();
     assert_eq!((calibration.revisits, calibration.recall), (12, 1.0));
 }
 
 #[test]
 fn a_map_with_too_few_revisits_is_refused_and_a_calibration_decides_its_queries() {
     let scans = drive(&[]);
-    let (_dir, mut maps) = map_of(&scans[..24]);
-    let err = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    let (_dir, maps) = map_of(&scans[..24]);
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
     assert!(
         err.to_string()
             .contains("8 of its 24 scans have a revisit in it"),
         "{err}"
     );
 
-    let (_dir, mut maps) = map_of(&scans);
+    let (_dir, maps) = map_of(&scans);
     // 0.024 radians from scan 25 (place 5's second pass), its nearest: farther than any
     // revisit of the map.
     let query = key(0.07 * 5.0 + 0.03);
-    let before = answer(&mut maps, "m", &Keys, &query, 1, None).unwrap();
+    let before = answer(&mut lock(&maps), "m", &Keys, &query, 1, None).unwrap();
     assert_eq!((before.threshold, before.threshold_precision), (0.5, None));
-    let calibration = calibrate(&mut maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
-    maps.set_calibration("m", Some(calibration)).unwrap();
-    let after = answer(&mut maps, "m", &Keys, &query, 1, None).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    lock(&maps).set_calibration("m", Some(calibration)).unwrap();
+    let after = answer(&mut lock(&maps), "m", &Keys, &query, 1, None).unwrap();
     assert_eq!(
         (after.threshold, after.threshold_precision),
         (calibration.threshold, Some(0.95))
@@ -168,6 +170,21 @@ fn a_map_with_too_few_revisits_is_refused_and_a_calibration_decides_its_queries(
     // A match by the descriptor's threshold, not by the map's.
     assert!(before.is_match && !after.is_match, "{before:?} {after:?}");
     // A threshold given still stands before both.
-    let given = answer(&mut maps, "m", &Keys, &query, 1, Some(0.3)).unwrap();
+    let given = answer(&mut lock(&maps), "m", &Keys, &query, 1, Some(0.3)).unwrap();
     assert_eq!((given.threshold, given.threshold_precision), (0.3, None));
+}
+
+#[test]
+fn a_radius_far_below_the_poses_scale_finds_no_revisit_and_is_refused_without_a_panic() {
+    let (_dir, maps) = map_of(&drive(&[]));
+    let tiny = Calibrating {
+        radius_m: 1e-300,
+        ..asked(0.95)
+    };
+    let err = calibrate(&maps, "m", &Keys, &tiny, &quiet).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("0 of its 40 scans have a revisit in it"),
+        "{err}"
+    );
 }

@@ -145,11 +145,13 @@ fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_i
     common::tiny_kitti(dir.path());
     let maps = dir.path().join("maps");
     common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
-    let scan = dir.path().join("sequences/00/velodyne/000005.bin");
-    let auto = common::query(&maps, &scan, &["--threshold", "0"]);
+    // A place the map lacks, so that under auto its nearest is no match: a learned map would
+    // restore it and search again, a Scan Context map answers it as it came.
+    let scan = common::shared().join("data/kitti/sequences/07/velodyne/000000.bin");
+    let auto = common::query(&maps, &scan, &[]);
     assert_eq!(
         (auto["match"].as_bool(), auto["restored"].as_bool()),
-        (Some(true), Some(false))
+        (Some(false), Some(false))
     );
     let output = common::itdnet()
         .args(["query", "--restore", "always", "--map"])

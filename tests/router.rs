@@ -786,3 +786,124 @@ async fn readiness_says_degraded_while_the_disk_is_full() {
         "ready"
     );
 }
+
+#[tokio::test]
+async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let app = App::new(dir.path(), Limits::default(), None);
+    app.create_map("town", "scancontext").await;
+    // Twelve places 100 m apart, driven past twice (sequences a and b): each scan's
+    // revisit is the same place's scan of the other drive.
+    let upload = |drive: &str| {
+        let manifest: Vec<_> = (0..12)
+            .map(|place| {
+                json!({"frame_id": format!("{drive}{place}"), "sequence": drive, "frame": place,
+                       "pose": [1, 0, 0, 100 * place, 0, 1, 0, 0, 0, 0, 1, 0]})
+            })
+            .collect();
+        let scans: Vec<_> = (0..12).map(scan).collect();
+        multipart(&json!(manifest), &scans)
+    };
+    let (content_type, body) = upload("a");
+    assert_eq!(
+        app.post("/v1/maps/town/batches", &content_type, body)
+            .await
+            .status,
+        200
+    );
+    // One drive has no revisit: refused as a conflict with the map as it stands, saying why.
+    let r = app
+        .post("/v1/maps/town/calibration", JSON, Vec::new())
+        .await;
+    r.assert_error(409, None);
+    assert!(
+        r.json()["message"]
+            .as_str()
+            .unwrap()
+            .contains("0 of its 12 scans have a revisit")
+    );
+
+    let (content_type, body) = upload("b");
+    assert_eq!(
+        app.post("/v1/maps/town/batches", &content_type, body)
+            .await
+            .status,
+        200
+    );
+    let asked = json!({"precision": 0.9}).to_string();
+    let r = app
+        .post("/v1/maps/town/calibration", JSON, asked.into())
+        .await;
+    assert_eq!(r.status, 200, "{}", r.json());
+    let calibration = r.json();
+    assert_eq!(
+        (
+            &calibration["precision"],
+            &calibration["revisits"],
+            &calibration["recall"]
+        ),
+        (&json!(0.9), &json!(24), &json!(1.0))
+    );
+    // Recorded in the map, and the threshold its queries are decided by.
+    let map = app
+        .call("GET", "/v1/maps/town", JSON, Vec::new())
+        .await
+        .json();
+    assert_eq!(map["calibration"], calibration);
+    let answer = app.post("/v1/maps/town/query", OCTET, scan(3)).await.json();
+    assert_eq!(
+        (&answer["threshold"], &answer["threshold_precision"]),
+        (&calibration["threshold"], &json!(0.9))
+    );
+    assert_eq!(answer["places"][0]["frame"], 3);
+
+    // Asks out of range name their field; an unknown map is 404.
+    for (body, field) in [
+        (json!({"precision": 1.5}), "precision"),
+        (json!({"radius_m": 0}), "radius_m"),
+    ] {
+        app.post("/v1/maps/town/calibration", JSON, body.to_string().into())
+            .await
+            .assert_error(422, Some(field));
+    }
+    // As JSON Schema reads it, 5.0 is an integer; a null is no value.
+    let body = json!({"exclude_recent": 5.0, "precision": null}).to_string();
+    let r = app
+        .post("/v1/maps/town/calibration", JSON, body.into())
+        .await;
+    r.assert_error(422, Some("precision"));
+    assert!(
+        r.json()["message"]
+            .as_str()
+            .unwrap()
+            .contains("precision is null"),
+        "{}",
+        r.json()
+    );
+    let body = json!({"exclude_recent": 5.0, "precision": 0.9}).to_string();
+    let r = app
+        .post("/v1/maps/town/calibration", JSON, body.into())
+        .await;
+    assert_eq!(
+        (r.status, &r.json()["exclude_recent"]),
+        (200, &json!(5)),
+        "{}",
+        r.json()
+    );
+    app.post("/v1/maps/nowhere/calibration", JSON, Vec::new())
+        .await
+        .assert_error(404, None);
+
+    // Cleared: the descriptor's threshold again.
+    let r = app
+        .call("DELETE", "/v1/maps/town/calibration", JSON, Vec::new())
+        .await;
+    assert_eq!(r.status, 204);
+    let map = app
+        .call("GET", "/v1/maps/town", JSON, Vec::new())
+        .await
+        .json();
+    assert_eq!(map["calibration"], serde_json::Value::Null);
+    let answer = app.post("/v1/maps/town/query", OCTET, scan(3)).await.json();
+    assert_eq!(answer["threshold_precision"], serde_json::Value::Null);
+}

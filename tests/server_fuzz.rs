@@ -434,6 +434,28 @@ fn requests_generated_from_the_contract_never_get_a_5xx_and_conform() {
                 );
             }
         }
+        if op.path.ends_with("/calibration") {
+            // Six places driven past twice (sequences rv-a and rv-b, at the same poses), so
+            // that a calibration can succeed: twelve scans with a revisit, at distance zero.
+            let drive: Vec<Value> = ["rv-a", "rv-b"]
+                .iter()
+                .flat_map(|seq| {
+                    (0..6).map(move |place| {
+                        json!({"frame_id": format!("{seq}{place}"), "sequence": seq,
+                               "pose": [1, 0, 0, 100 * place, 0, 1, 0, 0, 0, 0, 1, 0]})
+                    })
+                })
+                .collect();
+            let scans: Vec<Vec<u8>> = (0..12).map(|i| service::scan(i % 6)).collect();
+            let (content_type, body) = multipart(&json!(drive), &scans);
+            for id in MAPS {
+                server.call(
+                    Request::new("POST", &format!("/v1/maps/{id}/batches"))
+                        .key(&writer)
+                        .body(&content_type, body.clone()),
+                );
+            }
+        }
         if op.path.contains("{frame_id}") {
             // The scan the contract's example names, so that reading or deleting it can succeed;
             // its answer is not checked (a fuzzed upload may hold that frame id with other

@@ -3,6 +3,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{File, TryLockError};
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use rusqlite::Transaction;
 
@@ -54,6 +55,13 @@ pub struct Maps {
     maps: BTreeMap<String, Map>,
     // Held for the lifetime of `Maps`; the lock goes with the file.
     _lock: File,
+}
+
+/// The maps shared behind a mutex, locked: a panic elsewhere while the lock was held
+/// leaves nothing to undo, since the store is transactional and the index is repaired on a
+/// failed change ([`crate::map`]).
+pub fn lock(maps: &Mutex<Maps>) -> MutexGuard<'_, Maps> {
+    maps.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 impl Maps {

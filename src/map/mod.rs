@@ -57,7 +57,7 @@ use crate::lidar::cloud::PointCloud;
 use crate::lidar::source::ScanSource;
 
 pub use index::IndexSpec;
-pub use maps::{AddReport, Maps};
+pub use maps::{AddReport, Maps, lock};
 
 /// What a map name may be: the API's map id (`^[A-Za-z0-9_-]{1,64}$`), so that every map,
 /// however made, can be reached at `/v1/maps/{id}`.

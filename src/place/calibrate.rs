@@ -15,6 +15,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::Mutex;
 
 use nalgebra::Vector3;
 
@@ -22,7 +23,7 @@ use super::PlaceError;
 use super::query::answer;
 use crate::descriptor::{DescribeError, Kind, Rank};
 use crate::eval::metrics::sweep;
-use crate::map::{Calibration, Maps, Place};
+use crate::map::{Calibration, Maps, Place, lock};
 use crate::model::engine::EngineError;
 use crate::model::manifest::Manifest;
 use crate::progress::{Progress, Report};
@@ -41,6 +42,25 @@ pub struct Calibrating {
     pub exclude_recent: u32,
 }
 
+impl Calibrating {
+    /// What is wrong with the ask, if anything: the field and why.
+    pub fn problem(&self) -> Option<(&'static str, String)> {
+        if !(self.precision > 0.0 && self.precision <= 1.0) {
+            return Some((
+                "precision",
+                format!("precision {} is not in (0, 1]", self.precision),
+            ));
+        }
+        if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
+            return Some((
+                "radius_m",
+                format!("radius {} m is not a distance", self.radius_m),
+            ));
+        }
+        None
+    }
+}
+
 impl Default for Calibrating {
     /// The exporter's precision, the KITTI protocol's 5 m and 50 frames.
     fn default() -> Self {
@@ -56,9 +76,11 @@ impl Default for Calibrating {
 const PAGE: usize = 1000;
 
 /// The map's threshold at `asked.precision` on its own revisits, ranked by `rank` (the
-/// map's descriptor); the map is not changed ([`Maps::set_calibration`] records it).
+/// map's descriptor); the map is not changed ([`Maps::set_calibration`] records it). The
+/// maps are locked a page of scans or one search at a time, so that a server's uploads and
+/// queries go on meanwhile; scans they add are counted if read before the last page.
 pub fn calibrate(
-    maps: &mut Maps,
+    maps: &Mutex<Maps>,
     map: &str,
     rank: &dyn Rank,
     asked: &Calibrating,
@@ -68,22 +90,13 @@ pub fn calibrate(
         map: map.to_owned(),
         reason,
     };
-    if !(asked.precision > 0.0 && asked.precision <= 1.0) {
-        return Err(refuse(format!(
-            "precision {} is not in (0, 1]",
-            asked.precision
-        )));
-    }
-    if !(asked.radius_m.is_finite() && asked.radius_m > 0.0) {
-        return Err(refuse(format!(
-            "radius {} m is not a distance",
-            asked.radius_m
-        )));
+    if let Some((_, why)) = asked.problem() {
+        return Err(refuse(why));
     }
     let mut scans = Vec::new();
     let mut after = 0;
     loop {
-        let page = maps.scans(map, after, PAGE)?;
+        let page = lock(maps).scans(map, after, PAGE)?;
         let Some(&(last, _)) = page.last() else { break };
         after = last;
         scans.extend(page.into_iter().map(|(_, scan)| scan));
@@ -110,7 +123,14 @@ pub fn calibrate(
             continue;
         }
         let descriptor = scan.descriptor.as_deref().unwrap_or(&scan.key);
-        let found = answer(maps, map, rank, descriptor, depth, Some(f32::INFINITY))?;
+        let found = answer(
+            &mut lock(maps),
+            map,
+            rank,
+            descriptor,
+            depth,
+            Some(f32::INFINITY),
+        )?;
         let top = found.places.iter().find(|f| eligible(q, &f.place));
         distances.push(top.map_or(f64::INFINITY, |f| f64::from(f.distance)));
         correct.push(top.is_some_and(|f| near(q, &f.place)));
@@ -187,7 +207,15 @@ impl Cells {
         let offsets =
             (-1..=1).flat_map(|a| (-1..=1).flat_map(move |b| (-1..=1).map(move |c| [a, b, c])));
         offsets
-            .filter_map(move |[a, b, c]| self.scans.get(&[x + a, y + b, z + c]))
+            // Saturating: a radius far below the poses' scale puts them at i64's ends.
+            .filter_map(move |[a, b, c]| {
+                let cell = [
+                    x.saturating_add(a),
+                    y.saturating_add(b),
+                    z.saturating_add(c),
+                ];
+                self.scans.get(&cell)
+            })
             .flatten()
             .copied()
     }
@@ -208,8 +236,8 @@ pub fn calibrate_dir(
     asked: &Calibrating,
     progress: Report,
 ) -> Result<Calibration, PlaceError> {
-    let mut maps = Maps::open(dir)?;
-    let spec = maps.spec(name)?.clone();
+    let maps = Mutex::new(Maps::open(dir)?);
+    let spec = lock(&maps).spec(name)?.clone();
     let kind = Kind::from_name(&spec.descriptor)?;
     let manifest = match kind.is_learned() {
         true => Some(
@@ -220,8 +248,8 @@ pub fn calibrate_dir(
     };
     spec.check_graphs(name, kind.graphs_sha256(manifest.as_ref()))?;
     let rank = kind.ranking(manifest.as_ref())?;
-    let calibration = calibrate(&mut maps, name, rank.as_ref(), asked, progress)?;
-    maps.set_calibration(name, Some(calibration))?;
+    let calibration = calibrate(&maps, name, rank.as_ref(), asked, progress)?;
+    lock(&maps).set_calibration(name, Some(calibration))?;
     Ok(calibration)
 }
 

@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, RecvTimeoutError};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -20,8 +20,11 @@ use tokio::sync::oneshot;
 
 use super::error::ApiError;
 use super::metrics::{Metrics, Stage};
+use crate::descriptor::Rank;
 use crate::fsutil::IoError;
-use crate::map::{AddReport, MapError, MapSpec, Maps, Scan};
+use crate::map::{AddReport, Calibration, MapError, MapSpec, Maps, Scan, lock};
+use crate::place::PlaceError;
+use crate::place::calibrate::{Calibrating, calibrate};
 
 /// Uploads committed in one transaction, at most.
 const GROUP: usize = 64;
@@ -40,12 +43,8 @@ pub struct MapService {
     dir: PathBuf,
     maps: Arc<Mutex<Maps>>,
     writer: Mutex<Option<(mpsc::Sender<Write>, JoinHandle<()>)>>,
-}
-
-fn lock(maps: &Mutex<Maps>) -> MutexGuard<'_, Maps> {
-    // The store is transactional and the index is repaired on a failed change
-    // (crate::map): a panic elsewhere while the lock was held leaves nothing to undo.
-    maps.lock().unwrap_or_else(|e| e.into_inner())
+    /// Held by the calibration running: one at a time, so that it takes one core.
+    calibrating: Arc<Mutex<()>>,
 }
 
 impl MapService {
@@ -64,6 +63,7 @@ impl MapService {
             dir: dir.to_owned(),
             maps,
             writer: Mutex::new(Some((sender, writer))),
+            calibrating: Arc::default(),
         })
     }
 
@@ -105,6 +105,43 @@ impl MapService {
             Ok(result) => result.map_err(ApiError::from),
             Err(_) => Err(ApiError::internal("the map writer dropped an upload")),
         }
+    }
+
+    /// Calibrates map `name`'s match threshold on its revisits, ranked by `rank`, and
+    /// records it ([`calibrate`]): on a blocking thread that locks the maps a page or a
+    /// search at a time, so that uploads and queries go on meanwhile. One calibration
+    /// runs at a time: 409 while another does.
+    pub async fn calibrate(
+        &self,
+        name: &str,
+        rank: Arc<dyn Rank + Send + Sync>,
+        asked: Calibrating,
+    ) -> Result<Calibration, ApiError> {
+        let (maps, calibrating, name) =
+            (self.maps.clone(), self.calibrating.clone(), name.to_owned());
+        tokio::task::spawn_blocking(move || {
+            let Ok(_running) = calibrating.try_lock() else {
+                return Err(ApiError::conflict(
+                    "another map is being calibrated: try again when it has finished",
+                ));
+            };
+            let started = Instant::now();
+            let calibration = calibrate(&maps, &name, rank.as_ref(), &asked, &|_| {})
+                .map_err(|e| match e {
+                    PlaceError::Map(e) => ApiError::from(e),
+                    // A valid ask the map cannot meet as it stands (too few revisits).
+                    refused @ PlaceError::Calibration { .. } => {
+                        ApiError::conflict(refused.to_string())
+                    }
+                    other => ApiError::internal(other),
+                })?;
+            lock(&maps).set_calibration(&name, Some(calibration))?;
+            tracing::info!(map = %name, threshold = calibration.threshold, revisits = calibration.revisits,
+                seconds = started.elapsed().as_secs_f64(), "calibrated");
+            Ok(calibration)
+        })
+        .await
+        .map_err(ApiError::internal)?
     }
 
     /// Every map's spec, by name.

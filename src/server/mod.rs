@@ -148,6 +148,12 @@ pub fn app(state: AppState) -> Router {
             "/v1/maps/{id}",
             get(routes::get_map).delete(routes::delete_map),
         )
+        .route(
+            "/v1/maps/{id}/calibration",
+            post(routes::calibrate_map)
+                .delete(routes::clear_calibration)
+                .layer(DefaultBodyLimit::max(MAX_SPEC_BYTES)),
+        )
         .route("/v1/maps/{id}/scans", get(routes::list_scans))
         .route(
             "/v1/maps/{id}/scans/{frame_id}",

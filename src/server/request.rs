@@ -102,23 +102,61 @@ pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
 }
 
 /// The body as JSON of `T`: 400 for text that is not JSON, 422 for JSON of the wrong
-/// shape, naming the field (`index`, `[3].pose`).
+/// shape, naming the field (`index`, `[3].pose`). As JSON Schema reads the contract, a
+/// number with a zero fraction (`50.0`) is an integer, and a field is either given or left
+/// out: a null in its place is refused, naming it.
 pub fn json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    let mut de = serde_json::Deserializer::from_slice(body);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        let field = if path == "." { "body".to_owned() } else { path };
-        match inner.classify() {
-            serde_json::error::Category::Data => {
-                ApiError::unprocessable(inner.to_string()).with_field(field)
-            }
-            _ => ApiError::bad_request(format!("not JSON: {inner}")).with_field("body"),
-        }
-    })?;
-    de.end()
+    let mut value: serde_json::Value = serde_json::from_slice(body)
         .map_err(|e| ApiError::bad_request(format!("not JSON: {e}")).with_field("body"))?;
-    Ok(value)
+    normalize(&mut value, &mut String::new())?;
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path == "." { "body".to_owned() } else { path };
+        ApiError::unprocessable(e.into_inner().to_string()).with_field(field)
+    })
+}
+
+/// Whole numbers written with a fraction made integers, and nulls inside `value` refused;
+/// `path` is where `value` lies, in serde_path_to_error's notation.
+fn normalize(value: &mut serde_json::Value, path: &mut String) -> Result<(), ApiError> {
+    let at = path.len();
+    match value {
+        serde_json::Value::Number(n) => {
+            if let Some(x) = n.as_f64().filter(|x| n.is_f64() && x.fract() == 0.0) {
+                // Past i64's and u64's ranges it stays a float, for the field to refuse.
+                if x >= 0.0 && x < u64::MAX as f64 {
+                    *n = (x as u64).into();
+                } else if x < 0.0 && x >= i64::MIN as f64 {
+                    *n = (x as i64).into();
+                }
+            }
+        }
+        serde_json::Value::Array(items) => {
+            for (i, item) in items.iter_mut().enumerate() {
+                path.push_str(&format!("[{i}]"));
+                normalize(item, path)?;
+                path.truncate(at);
+            }
+        }
+        serde_json::Value::Object(fields) => {
+            for (key, item) in fields.iter_mut() {
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(key);
+                if item.is_null() {
+                    return Err(ApiError::unprocessable(format!(
+                        "{path} is null: give a value or leave the field out"
+                    ))
+                    .with_field(path.clone()));
+                }
+                normalize(item, path)?;
+                path.truncate(at);
+            }
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 /// One part of a multipart body.

@@ -20,6 +20,7 @@ use crate::lidar::Sensor;
 use crate::lidar::points::Format;
 use crate::lidar::source::{Fitted, ScanSource, Stated};
 use crate::map::{Calibration, IndexSpec, MapError, MapSpec, Maps, Place};
+use crate::place::calibrate::Calibrating;
 use crate::place::query::{Answer, Restore};
 
 /// The contract, served at `/openapi.yaml`.
@@ -474,6 +475,60 @@ pub async fn create_map(
         [(header::LOCATION, location)],
         Json(created),
     ))
+}
+
+/// What a calibration asks; each field left out takes [`Calibrating`]'s default.
+#[derive(Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationAsk {
+    precision: Option<f64>,
+    radius_m: Option<f64>,
+    exclude_recent: Option<u32>,
+}
+
+/// `POST /v1/maps/{id}/calibration`: the map's own match threshold, calibrated on its
+/// revisits at the precision asked and recorded in the map (`itdnet map calibrate`'s work,
+/// while the service runs); an empty body asks the defaults.
+pub async fn calibrate_map(
+    auth: Authorized<Write>,
+    MapId(id): MapId,
+    headers: HeaderMap,
+    request: Request,
+) -> Result<Json<Calibration>, ApiError> {
+    let core = auth.core;
+    let body = request::bytes(request).await?;
+    let ask: CalibrationAsk = match body.is_empty() {
+        true => CalibrationAsk::default(),
+        false => {
+            request::body_kind(&headers, &[BodyKind::Json])?;
+            request::json(&body)?
+        }
+    };
+    let defaults = Calibrating::default();
+    let asked = Calibrating {
+        precision: ask.precision.unwrap_or(defaults.precision),
+        radius_m: ask.radius_m.unwrap_or(defaults.radius_m),
+        exclude_recent: ask.exclude_recent.unwrap_or(defaults.exclude_recent),
+    };
+    if let Some((field, why)) = asked.problem() {
+        return Err(ApiError::unprocessable(why).with_field(field));
+    }
+    let target = target(&core, &id, Stated::default()).await?;
+    let rank = pipeline::ranking(&core, target.kind)?;
+    Ok(Json(core.maps.calibrate(&id, rank.into(), asked).await?))
+}
+
+/// `DELETE /v1/maps/{id}/calibration`: the map's queries are decided by the descriptor's
+/// threshold again.
+pub async fn clear_calibration(
+    auth: Authorized<Write>,
+    MapId(id): MapId,
+) -> Result<StatusCode, ApiError> {
+    auth.core
+        .maps
+        .with(move |maps| maps.set_calibration(&id, None))
+        .await??;
+    Ok(StatusCode::NO_CONTENT)
 }
 
 /// The query string of a query.

@@ -273,6 +273,27 @@ def test_server_errors_carry_their_code_and_field(twin, server):
     assert (missing.value.status, missing.value.code) == (404, "not_found")
 
 
+def test_a_map_driven_twice_is_calibrated_and_its_queries_then_decided_by_its_own_threshold(twin, server):
+    url, key = server
+    client = Client(url, key)
+    places = read_sequence(twin)
+    client.create_map("twice")
+    with pytest.raises(ItdnetError) as refused:
+        client.calibrate("twice")
+    assert (refused.value.status, refused.value.code) == (409, "conflict"), refused.value
+    # The ten places, driven past twice: each scan's revisit is its place's other scan.
+    for drive in ("a", "b"):
+        scans = [Scan(f"{drive}{s.frame}", s.pose, s.points, sequence=drive, frame=s.frame) for s in places]
+        client.upload_batch("twice", scans)
+    calibration = client.calibrate("twice", precision=0.9)
+    assert (calibration["precision"], calibration["revisits"], calibration["recall"]) == (0.9, 20, 1.0)
+    assert client.map("twice")["calibration"] == calibration
+    answer = client.query("twice", places[4].points, k=1)
+    assert (answer["threshold"], answer["threshold_precision"]) == (calibration["threshold"], 0.9), answer
+    client.clear_calibration("twice")
+    assert client.map("twice")["calibration"] is None
+
+
 def test_eight_bit_scans_fit_an_os1_map_and_are_refused_by_an_hdl64_map_unless_rescaled(twin, server):
     url, key = server
     client = Client(url, key)

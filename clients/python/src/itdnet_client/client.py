@@ -181,6 +181,25 @@ class Client:
     def delete_map(self, map_id: str) -> None:
         self._request("DELETE", f"/v1/maps/{quote(map_id)}")
 
+    def calibrate(
+        self,
+        map_id: str,
+        precision: float | None = None,
+        radius_m: float | None = None,
+        exclude_recent: int | None = None,
+    ) -> dict:
+        """The map's own match threshold (`Calibration`), calibrated on its revisits (scans
+        within `radius_m` of another, more than `exclude_recent` frames apart in a sequence)
+        to keep `precision`, and recorded in the map: it decides the map's queries from then
+        on. Each argument left out takes the server's default (0.95, 5 m, 50 frames)."""
+        asked = {"precision": precision, "radius_m": radius_m, "exclude_recent": exclude_recent}
+        body = json.dumps({k: v for k, v in asked.items() if v is not None}).encode()
+        return self._json("POST", f"/v1/maps/{quote(map_id)}/calibration", body, "application/json")
+
+    def clear_calibration(self, map_id: str) -> None:
+        """Removes the map's own threshold: the descriptor's decides its queries again."""
+        self._request("DELETE", f"/v1/maps/{quote(map_id)}/calibration")
+
     def upload(
         self, map_id: str, scan: Scan, sensor: str | None = None, intensity_scale: float | None = None
     ) -> dict:

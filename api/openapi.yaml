@@ -32,7 +32,9 @@ info:
     is not UTF-8 once percent-decoded is a 400.
 
     Every error is a JSON object `{code, message, field?}`; a full queue answers 503 with
-    `Retry-After`.
+    `Retry-After`. JSON bodies are read as their schemas say: a number with a zero fraction
+    (`50.0`) is an integer, and an optional field is given or left out (a `null` in its
+    place is refused with 422 naming it).
 tags:
   - name: operations
     description: Liveness, readiness, metrics and this contract; no key needed.
@@ -226,8 +228,10 @@ paths:
         distance at which the scans whose nearest place lies within `radius_m` (by the map's
         poses) keep `precision`; the threshold is recorded in the map and decides its queries
         from then on (`threshold_precision` of an answer). Uploads and queries go on
-        meanwhile; one calibration runs at a time (409 while another does). An empty body asks
-        the defaults. Refused with 409 for a map with fewer than 10 revisits, or a precision
+        meanwhile; one calibration runs at a time (409 while another does). A request whose
+        client goes before the answer stops its calibration, recording nothing: a large map
+        takes minutes (about 1 ms a scan for itdnet, 25 ms for Scan Context on two cores), so
+        give the client a timeout to match. An empty body asks the defaults. Refused with 409 for a map with fewer than 10 revisits, or a precision
         no threshold keeps on them.
       requestBody:
         required: false
@@ -239,7 +243,7 @@ paths:
               properties:
                 precision: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.95, description: "the precision the threshold must keep on the map's revisits"}
                 radius_m: {type: number, exclusiveMinimum: 0, default: 5, description: "a revisit's distance, metres"}
-                exclude_recent: {type: integer, minimum: 0, maximum: 4294967295, default: 50, description: "scans of one sequence this many frames apart or fewer are no revisit"}
+                exclude_recent: {type: integer, minimum: 0, maximum: 1000, default: 50, description: "scans of one sequence this many frames apart or fewer are no revisit (each search is that much deeper)"}
       responses:
         "200":
           description: The map's calibration, recorded.

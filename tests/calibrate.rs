@@ -6,6 +6,7 @@ mod common;
 
 use itdnet::descriptor::Rank;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use itdnet::map::{MapSpec, Maps, Scan, lock};
 use itdnet::place::calibrate::{Calibrating, calibrate};
@@ -60,6 +61,9 @@ fn map_of(scans: &[Scan]) -> (tempfile::TempDir, Mutex<Maps>) {
 
 fn quiet(_: Progress) {}
 
+/// A calibration never told to stop.
+static GO: AtomicBool = AtomicBool::new(false);
+
 fn asked(precision: f64) -> Calibrating {
     Calibrating {
         precision,
@@ -71,7 +75,7 @@ fn asked(precision: f64) -> Calibrating {
 #[test]
 fn a_map_whose_scans_all_find_their_revisit_is_calibrated_at_its_farthest_revisit() {
     let (_dir, maps) = map_of(&drive(&[]));
-    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap();
     // Both passes have a revisit in the other: 40 revisits, all found.
     assert_eq!((calibration.revisits, calibration.recall), (40, 1.0));
     // The farthest revisit: place 19's two passes, 0.001 * 20 radians apart.
@@ -88,7 +92,7 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
     // wrong answers (18 <-> 38, 19 <-> 39) at distance 0, accepted first at any threshold,
     // and 36 revisits left (places 0-17), all found.
     let (_dir, maps) = map_of(&drive(&[38, 39]));
-    let calibration = calibrate(&maps, "m", &Keys, &asked(0.9), &quiet).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.9), &quiet, &GO).unwrap();
     assert_eq!((calibration.revisits, calibration.recall), (36, 1.0));
     // Precision 36 / 40 = 0.9 once every revisit is accepted: at place 17's revisit.
     let farthest = 1.0 - (0.001f64 * 18.0).cos();
@@ -96,7 +100,7 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
         (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
         "{calibration:?}"
     );
-    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap_err();
     assert!(
         err.to_string().contains(
             "no threshold keeps a precision of 0.95 over its 40 scans (36 with a revisit)"
@@ -112,7 +116,7 @@ fn a_revisit_answered_wrongly_counts_against_the_recall() {
     let mut scans = drive(&[]);
     scans[38].place.pose[3] = 0.0;
     let (_dir, maps) = map_of(&scans);
-    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap();
     // 38 of 40 answers right once all are accepted (precision 0.95), of 39 with a revisit.
     assert_eq!(calibration.revisits, 39);
     assert!(
@@ -132,14 +136,14 @@ fn a_scans_own_recent_frames_are_no_revisit() {
         exclude_recent: frames,
         ..asked(0.95)
     };
-    let err = calibrate(&maps, "m", &Keys, &recent(11), &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &recent(11), &quiet, &GO).unwrap_err();
     assert!(
         err.to_string()
             .contains("0 of its 12 scans have a revisit in it"),
         "{err}"
     );
     // Six frames apart or more, each has one.
-    let calibration = calibrate(&maps, "m", &Keys, &recent(5), &quiet).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &recent(5), &quiet, &GO).unwrap();
     assert_eq!((calibration.revisits, calibration.recall), (12, 1.0));
 }
 
@@ -147,7 +151,7 @@ fn a_scans_own_recent_frames_are_no_revisit() {
 fn a_map_with_too_few_revisits_is_refused_and_a_calibration_decides_its_queries() {
     let scans = drive(&[]);
     let (_dir, maps) = map_of(&scans[..24]);
-    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap_err();
     assert!(
         err.to_string()
             .contains("8 of its 24 scans have a revisit in it"),
@@ -160,8 +164,7 @@ fn a_map_with_too_few_revisits_is_refused_and_a_calibration_decides_its_queries(
     let query = key(0.07 * 5.0 + 0.03);
     let before = answer(&mut lock(&maps), "m", &Keys, &query, 1, None).unwrap();
     assert_eq!((before.threshold, before.threshold_precision), (0.5, None));
-    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet).unwrap();
-    lock(&maps).set_calibration("m", Some(calibration)).unwrap();
+    let calibration = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap();
     let after = answer(&mut lock(&maps), "m", &Keys, &query, 1, None).unwrap();
     assert_eq!(
         (after.threshold, after.threshold_precision),
@@ -181,10 +184,52 @@ fn a_radius_far_below_the_poses_scale_finds_no_revisit_and_is_refused_without_a_
         radius_m: 1e-300,
         ..asked(0.95)
     };
-    let err = calibrate(&maps, "m", &Keys, &tiny, &quiet).unwrap_err();
+    let err = calibrate(&maps, "m", &Keys, &tiny, &quiet, &GO).unwrap_err();
     assert!(
         err.to_string()
             .contains("0 of its 40 scans have a revisit in it"),
         "{err}"
     );
+}
+
+#[test]
+fn a_calibration_told_to_stop_or_whose_map_is_replaced_records_nothing() {
+    let (_dir, maps) = map_of(&drive(&[]));
+    // Told to stop after the fifth scan's search.
+    let (stop, searched) = (AtomicBool::new(false), AtomicUsize::new(0));
+    let fifth = |p: Progress| {
+        if matches!(p, Progress::Advance(_)) && searched.fetch_add(1, Ordering::Relaxed) == 5 {
+            stop.store(true, Ordering::Relaxed);
+        }
+    };
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &fifth, &stop).unwrap_err();
+    assert!(
+        err.to_string().contains("stopped before it finished"),
+        "{err}"
+    );
+    assert_eq!(lock(&maps).spec("m").unwrap().calibration, None);
+
+    // Deleted and made again, with the same scans, between two searches.
+    let replace = |p: Progress| {
+        if matches!(p, Progress::Begin { .. }) {
+            let mut maps = lock(&maps);
+            maps.delete_map("m").unwrap();
+            maps.ensure_map("m", &MapSpec::exact("keys", 4)).unwrap();
+            maps.add("m", &drive(&[])).unwrap();
+        }
+    };
+    let err = calibrate(&maps, "m", &Keys, &asked(0.95), &replace, &GO).unwrap_err();
+    assert!(err.to_string().contains("deleted or replaced"), "{err}");
+    assert_eq!(lock(&maps).spec("m").unwrap().calibration, None);
+}
+
+#[test]
+fn more_recent_frames_left_out_than_a_search_can_afford_are_refused() {
+    let (_dir, maps) = map_of(&drive(&[]));
+    let far = Calibrating {
+        exclude_recent: 1001,
+        ..asked(0.95)
+    };
+    let err = calibrate(&maps, "m", &Keys, &far, &quiet, &GO).unwrap_err();
+    assert!(err.to_string().contains("more than 1000"), "{err}");
 }

@@ -463,6 +463,26 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(422, Some("manifest[0].colour"));
+    // A null where a field is optional is no value: named where it lies.
+    let (ct, body) = multipart(
+        &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0], "timestamp": null}]),
+        &[scan(3)],
+    );
+    app.post("/v1/maps/m/batches", &ct, body)
+        .await
+        .assert_error(422, Some("manifest[0].timestamp"));
+    // A field given twice is refused, as the text says it.
+    let twice = br#"{"id": "twice", "descriptor": "scancontext", "id": "again"}"#;
+    let r = app.post("/v1/maps", JSON, twice.to_vec()).await;
+    r.assert_error(422, Some("body"));
+    assert!(
+        r.json()["message"]
+            .as_str()
+            .unwrap()
+            .contains("duplicate field `id`"),
+        "{}",
+        r.json()
+    );
     let (ct, body) = multipart(
         &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
         &[vec![1; 7]],

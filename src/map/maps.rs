@@ -137,6 +137,12 @@ impl Maps {
         Ok(&self.get(name)?.row.spec)
     }
 
+    /// The map's identity in its store: a map deleted and made again under the same name
+    /// has another.
+    pub fn identity(&self, name: &str) -> Result<i64, MapError> {
+        Ok(self.get(name)?.row.id)
+    }
+
     /// The index a map searches now: its spec, an automatic one resolved for its size.
     pub fn index_in_use(&self, name: &str) -> Result<IndexSpec, MapError> {
         Ok(self.index(name)?.spec().clone())

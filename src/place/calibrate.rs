@@ -13,9 +13,10 @@
 //! The map's scans are clean, as maps are: a weather query's distances are larger, so at
 //! the same threshold it matches less often, not more wrongly.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use nalgebra::Vector3;
 
@@ -57,6 +58,15 @@ impl Calibrating {
                 format!("radius {} m is not a distance", self.radius_m),
             ));
         }
+        if self.exclude_recent > MAX_EXCLUDE_RECENT {
+            return Some((
+                "exclude_recent",
+                format!(
+                    "{} frames to leave out is more than {MAX_EXCLUDE_RECENT}",
+                    self.exclude_recent
+                ),
+            ));
+        }
         None
     }
 }
@@ -75,16 +85,22 @@ impl Default for Calibrating {
 /// Scans read from the store at a time.
 const PAGE: usize = 1000;
 
+/// The most frames `exclude_recent` may leave out: each search is that much deeper.
+pub const MAX_EXCLUDE_RECENT: u32 = 1000;
+
 /// The map's threshold at `asked.precision` on its own revisits, ranked by `rank` (the
-/// map's descriptor); the map is not changed ([`Maps::set_calibration`] records it). The
+/// map's descriptor), recorded in the map ([`Maps::set_calibration`]) and returned. The
 /// maps are locked a page of scans or one search at a time, so that a server's uploads and
-/// queries go on meanwhile; scans they add are counted if read before the last page.
+/// queries go on meanwhile: the revisits are those of the scans read, and only they count
+/// as answers. Setting `stop` ends it between two searches, recording nothing; so does
+/// the map's removal (or its replacement by another of the same name).
 pub fn calibrate(
     maps: &Mutex<Maps>,
     map: &str,
     rank: &dyn Rank,
     asked: &Calibrating,
     progress: Report,
+    stop: &AtomicBool,
 ) -> Result<Calibration, PlaceError> {
     let refuse = |reason: String| PlaceError::Calibration {
         map: map.to_owned(),
@@ -93,15 +109,30 @@ pub fn calibrate(
     if let Some((_, why)) = asked.problem() {
         return Err(refuse(why));
     }
+    let identity = lock(maps).identity(map)?;
+    // The maps, locked, while they still hold the map being calibrated.
+    let locked = || {
+        let maps = lock(maps);
+        if stop.load(Ordering::Relaxed) {
+            return Err(refuse("stopped before it finished".into()));
+        }
+        match maps.identity(map) {
+            Ok(id) if id == identity => Ok(maps),
+            _ => Err(refuse(
+                "the map was deleted or replaced while it was calibrated".into(),
+            )),
+        }
+    };
     let mut scans = Vec::new();
     let mut after = 0;
     loop {
-        let page = lock(maps).scans(map, after, PAGE)?;
+        let page = locked()?.scans(map, after, PAGE)?;
         let Some(&(last, _)) = page.last() else { break };
         after = last;
         scans.extend(page.into_iter().map(|(_, scan)| scan));
     }
     let places: Vec<&Place> = scans.iter().map(|s| &s.place).collect();
+    let read: HashSet<&str> = places.iter().map(|p| p.frame_id.as_str()).collect();
     let eligible = |q: &Place, m: &Place| {
         m.frame_id != q.frame_id
             && (m.sequence != q.sequence || q.frame.abs_diff(m.frame) > asked.exclude_recent)
@@ -124,14 +155,17 @@ pub fn calibrate(
         }
         let descriptor = scan.descriptor.as_deref().unwrap_or(&scan.key);
         let found = answer(
-            &mut lock(maps),
+            &mut *locked()?,
             map,
             rank,
             descriptor,
             depth,
             Some(f32::INFINITY),
         )?;
-        let top = found.places.iter().find(|f| eligible(q, &f.place));
+        let top = found
+            .places
+            .iter()
+            .find(|f| read.contains(f.place.frame_id.as_str()) && eligible(q, &f.place));
         distances.push(top.map_or(f64::INFINITY, |f| f64::from(f.distance)));
         correct.push(top.is_some_and(|f| near(q, &f.place)));
         let around = cells.around(position(q));
@@ -165,16 +199,18 @@ pub fn calibrate(
         })?;
     // Of every scan with a revisit (sweep's recall leaves out those answered wrongly).
     let found = (0..distances.len())
-        .filter(|&q| correct[q] && distances[q] <= point.threshold)
+        .filter(|&q| has_match[q] && correct[q] && distances[q] <= point.threshold)
         .count();
-    Ok(Calibration {
+    let calibration = Calibration {
         threshold: point.threshold as f32,
         precision: asked.precision,
         recall: found as f64 / revisits as f64,
         revisits,
         radius_m: asked.radius_m,
         exclude_recent: asked.exclude_recent,
-    })
+    };
+    locked()?.set_calibration(map, Some(calibration))?;
+    Ok(calibration)
 }
 
 /// The scans by the cube of side `radius` their position falls in: those within `radius`
@@ -248,9 +284,14 @@ pub fn calibrate_dir(
     };
     spec.check_graphs(name, kind.graphs_sha256(manifest.as_ref()))?;
     let rank = kind.ranking(manifest.as_ref())?;
-    let calibration = calibrate(&maps, name, rank.as_ref(), asked, progress)?;
-    lock(&maps).set_calibration(name, Some(calibration))?;
-    Ok(calibration)
+    calibrate(
+        &maps,
+        name,
+        rank.as_ref(),
+        asked,
+        progress,
+        &AtomicBool::new(false),
+    )
 }
 
 /// Removes the calibration of the map `name` in `dir`: its queries are decided by the

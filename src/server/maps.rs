@@ -11,6 +11,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -43,8 +44,20 @@ pub struct MapService {
     dir: PathBuf,
     maps: Arc<Mutex<Maps>>,
     writer: Mutex<Option<(mpsc::Sender<Write>, JoinHandle<()>)>>,
-    /// Held by the calibration running: one at a time, so that it takes one core.
-    calibrating: Arc<Mutex<()>>,
+    /// Whether a calibration runs: one at a time, so that it takes one core.
+    calibrating: Arc<AtomicBool>,
+}
+
+/// Sets `flag` to `to` when dropped, however the scope it lives in ends.
+struct SetOnDrop {
+    flag: Arc<AtomicBool>,
+    to: bool,
+}
+
+impl Drop for SetOnDrop {
+    fn drop(&mut self) {
+        self.flag.store(self.to, Ordering::Release);
+    }
 }
 
 impl MapService {
@@ -110,23 +123,35 @@ impl MapService {
     /// Calibrates map `name`'s match threshold on its revisits, ranked by `rank`, and
     /// records it ([`calibrate`]): on a blocking thread that locks the maps a page or a
     /// search at a time, so that uploads and queries go on meanwhile. One calibration
-    /// runs at a time: 409 while another does.
+    /// runs at a time (409 while another does); a request dropped before the answer (its
+    /// client gone) stops its calibration at the next search, recording nothing.
     pub async fn calibrate(
         &self,
         name: &str,
         rank: Arc<dyn Rank + Send + Sync>,
         asked: Calibrating,
     ) -> Result<Calibration, ApiError> {
-        let (maps, calibrating, name) =
-            (self.maps.clone(), self.calibrating.clone(), name.to_owned());
+        if self.calibrating.swap(true, Ordering::AcqRel) {
+            return Err(ApiError::conflict(
+                "a calibration is running: try again when it has finished",
+            ));
+        }
+        // The next calibration may start when this one's thread is done with the maps.
+        let finished = SetOnDrop {
+            flag: self.calibrating.clone(),
+            to: false,
+        };
+        // A request that ends (answered, or dropped with its client gone) stops it.
+        let stop = Arc::new(AtomicBool::new(false));
+        let _stop_with_the_request = SetOnDrop {
+            flag: stop.clone(),
+            to: true,
+        };
+        let (maps, name) = (self.maps.clone(), name.to_owned());
         tokio::task::spawn_blocking(move || {
-            let Ok(_running) = calibrating.try_lock() else {
-                return Err(ApiError::conflict(
-                    "another map is being calibrated: try again when it has finished",
-                ));
-            };
+            let _finished = finished;
             let started = Instant::now();
-            let calibration = calibrate(&maps, &name, rank.as_ref(), &asked, &|_| {})
+            let calibration = calibrate(&maps, &name, rank.as_ref(), &asked, &|_| {}, &stop)
                 .map_err(|e| match e {
                     PlaceError::Map(e) => ApiError::from(e),
                     // A valid ask the map cannot meet as it stands (too few revisits).
@@ -135,9 +160,9 @@ impl MapService {
                     }
                     other => ApiError::internal(other),
                 })?;
-            lock(&maps).set_calibration(&name, Some(calibration))?;
-            tracing::info!(map = %name, threshold = calibration.threshold, revisits = calibration.revisits,
-                seconds = started.elapsed().as_secs_f64(), "calibrated");
+            tracing::info!(map = %name, threshold = calibration.threshold,
+                revisits = calibration.revisits, seconds = started.elapsed().as_secs_f64(),
+                "calibrated");
             Ok(calibration)
         })
         .await

@@ -108,53 +108,77 @@ pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
 pub fn json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     let mut value: serde_json::Value = serde_json::from_slice(body)
         .map_err(|e| ApiError::bad_request(format!("not JSON: {e}")).with_field("body"))?;
-    normalize(&mut value, &mut String::new())?;
-    serde_path_to_error::deserialize(value).map_err(|e| {
-        let path = e.path().to_string();
-        let field = if path == "." { "body".to_owned() } else { path };
-        ApiError::unprocessable(e.into_inner().to_string()).with_field(field)
-    })
+    // The text itself first: its refusals (a duplicate or unknown field) in its own order.
+    let read = serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body))
+        .or_else(|first| match whole_numbers_as_integers(&mut value) {
+            true => serde_path_to_error::deserialize(&value).map_err(|_| first),
+            false => Err(first),
+        })
+        .map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." { "body".to_owned() } else { path };
+            ApiError::unprocessable(e.into_inner().to_string()).with_field(field)
+        })?;
+    refuse_nulls(&value, &mut String::new())?;
+    Ok(read)
 }
 
-/// Whole numbers written with a fraction made integers, and nulls inside `value` refused;
-/// `path` is where `value` lies, in serde_path_to_error's notation.
-fn normalize(value: &mut serde_json::Value, path: &mut String) -> Result<(), ApiError> {
-    let at = path.len();
+/// Makes every number with a zero fraction an integer; whether there was one. Past i64's
+/// and u64's ranges it stays a float, for the field to refuse.
+fn whole_numbers_as_integers(value: &mut serde_json::Value) -> bool {
     match value {
         serde_json::Value::Number(n) => {
-            if let Some(x) = n.as_f64().filter(|x| n.is_f64() && x.fract() == 0.0) {
-                // Past i64's and u64's ranges it stays a float, for the field to refuse.
-                if x >= 0.0 && x < u64::MAX as f64 {
-                    *n = (x as u64).into();
-                } else if x < 0.0 && x >= i64::MIN as f64 {
-                    *n = (x as i64).into();
-                }
+            let Some(x) = n.as_f64().filter(|x| n.is_f64() && x.fract() == 0.0) else {
+                return false;
+            };
+            if x >= 0.0 && x < u64::MAX as f64 {
+                *n = (x as u64).into();
+            } else if x < 0.0 && x >= i64::MIN as f64 {
+                *n = (x as i64).into();
+            } else {
+                return false;
             }
+            true
         }
-        serde_json::Value::Array(items) => {
-            for (i, item) in items.iter_mut().enumerate() {
-                path.push_str(&format!("[{i}]"));
-                normalize(item, path)?;
-                path.truncate(at);
-            }
+        // Every item visited: no short circuit.
+        serde_json::Value::Array(items) => items
+            .iter_mut()
+            .map(whole_numbers_as_integers)
+            .fold(false, |any, changed| any | changed),
+        serde_json::Value::Object(fields) => fields
+            .values_mut()
+            .map(whole_numbers_as_integers)
+            .fold(false, |any, changed| any | changed),
+        _ => false,
+    }
+}
+
+/// A null anywhere inside `value`, refused by where it lies (`path`, in
+/// serde_path_to_error's notation).
+fn refuse_nulls(value: &serde_json::Value, path: &mut String) -> Result<(), ApiError> {
+    let at = path.len();
+    let items: Vec<(String, &serde_json::Value)> = match value {
+        serde_json::Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .map(|(i, item)| (format!("[{i}]"), item))
+            .collect(),
+        serde_json::Value::Object(fields) => fields
+            .iter()
+            .map(|(key, item)| (format!("{}{key}", if at == 0 { "" } else { "." }), item))
+            .collect(),
+        _ => return Ok(()),
+    };
+    for (step, item) in items {
+        path.push_str(&step);
+        if item.is_null() {
+            return Err(ApiError::unprocessable(format!(
+                "{path} is null: give a value or leave the field out"
+            ))
+            .with_field(path.clone()));
         }
-        serde_json::Value::Object(fields) => {
-            for (key, item) in fields.iter_mut() {
-                if !path.is_empty() {
-                    path.push('.');
-                }
-                path.push_str(key);
-                if item.is_null() {
-                    return Err(ApiError::unprocessable(format!(
-                        "{path} is null: give a value or leave the field out"
-                    ))
-                    .with_field(path.clone()));
-                }
-                normalize(item, path)?;
-                path.truncate(at);
-            }
-        }
-        _ => {}
+        refuse_nulls(item, path)?;
+        path.truncate(at);
     }
     Ok(())
 }

@@ -124,6 +124,19 @@ def section(runs: Path) -> list[str]:
     return [*lines, "", *verdicts(results), ""]
 
 
+def existing_section(text: str, heading: str = HEADING) -> list[str]:
+    """The section `heading` of `text` (up to the next '## ' heading), or nothing."""
+    lines = text.splitlines()
+    if heading not in lines:
+        return []
+    start = lines.index(heading)
+    end = next(
+        (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")),
+        len(lines),
+    )
+    return lines[start:end]
+
+
 def replace_section(text: str, new: list[str], heading: str = HEADING) -> str:
     """`text` with its section `heading` (up to the next '## ' heading) replaced by `new`,
     or `new` added at its end."""

@@ -4,11 +4,12 @@
 #
 #   scripts/results.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
 #
-# Expects what scripts/train_kitti_twin.sh leaves: DATA/kitti (clean twin), DATA/weather
-# (its weather twin), the shipped Union graphs in onnx/, and the exports of the other runs
-# in RUNS/NAME/onnx. Renders the apollo and boreas twins and their weather when missing.
-# Per-run outputs (results.json, Recall@N, PR and FSS figures, descriptors) go to
-# RUNS/eval/SET_WEATHER_ROW; a run already there is kept.
+# Scores the shipped graphs (onnx/) and Scan Context, and the exports of the other runs of
+# scripts/train_kitti_twin.sh (RUNS/NAME/onnx) where they are there: a row whose export is
+# missing is left out. Renders the kitti twin's test sequences and their weather twin, and
+# the apollo and boreas twins and their weather, when missing (about 40 minutes on two
+# cores from nothing). Per-run outputs (results.json, Recall@N, PR and FSS figures,
+# descriptors) go to RUNS/eval/SET_WEATHER_ROW; a run already there is kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-data}
@@ -23,6 +24,9 @@ ROWS=(
     "ot_separate itdnet separate $RUNS/ot_separate/onnx"
     "separate itdnet separate $RUNS/separate/onnx"
     "union itdnet union onnx"
+    "union_raw itdnet direct onnx"
+    "auto itdnet auto onnx"
+    "fused itdnet-sc union onnx"
 )
 # The ablation (scripts/ablation.sh): the full network and each variant at 6 epochs.
 ABLATION=(
@@ -39,6 +43,7 @@ evaluate() {  # rows prefix, then itdnet eval arguments: each of the rows into P
     for row in "${rows[@]}"; do
         read -r name descriptor mode models <<<"$row"
         [ -f "${prefix}_$name/results.json" ] && continue
+        [ "$models" != - ] && [ ! -f "$models/manifest.json" ] && continue
         local args=("$@" --mode "$mode" --descriptor "$descriptor" --out "${prefix}_$name")
         [ "$models" != - ] && args+=(--models "$models")
         "$ITDNET" eval "${args[@]}" >/dev/null
@@ -51,6 +56,13 @@ for row in "${ABLATION[@]}"; do
     read -r _ _ _ models <<<"$row"
     [ ! -f "$models/manifest.json" ] || ABLATION_DONE+=("$row")
 done
+
+# The kitti twin's test sequences as scripts/twin_training.sh renders them, and their
+# weather twin.
+simulated "$DATA/kitti" 07 || $ITDNET simulate --world kitti --seq 07 --stride 2 --out "$DATA/kitti"
+simulated "$DATA/kitti" 00 || $ITDNET simulate --world kitti --seq 00 --stride 5 --out "$DATA/kitti"
+degraded "$DATA/weather/test/"{snow,fog,rain}_mixed ||
+    $ITDNET weather-twin "$DATA/kitti" --out "$DATA/weather" --split test
 
 # Weather-KITTI: the protocol excludes the 50 frames before a query; the twin keeps every
 # 2nd frame of 07 and every 5th of 00 (train_kitti_twin.sh), so that is ceil(50 / stride).
@@ -75,8 +87,9 @@ for weather in snow fog rain; do
 done
 
 # Boreas: runs 01 (forward) and 02 (reverse) in heavy snow against the clean run 00. Its
-# 128-beam scans go through the kitti models' 64-row projection (no Boreas-trained model),
-# their 8-bit intensities read as reflectance (--intensity-scale 255).
+# 128-beam scans are read as a vls128 map reads them (no Boreas-trained model): the 64 rows
+# of the kitti models' image over the vls128's own vertical field, its 8-bit intensities
+# (full scale 255) read as reflectance.
 simulated "$DATA/boreas" 00 01 02 || $ITDNET simulate --world boreas --stride 5 --out "$DATA/boreas"
 degraded "$DATA/boreas_weather/snow_heavy" ||
     $ITDNET weather "$DATA/boreas" --out "$DATA/boreas_weather" --kind snow --severity heavy \
@@ -84,7 +97,7 @@ degraded "$DATA/boreas_weather/snow_heavy" ||
 for level in easy hard; do
     evaluate ROWS "$RUNS/eval/boreas-${level}_snow" --dataset "$DATA/boreas" \
         --weather-root "$DATA/boreas_weather/snow_heavy" --protocol boreas --boreas "$level" --weather snow \
-        --intensity-scale 255
+        --sensor vls128
 done
 
 python3 scripts/results_table.py "$RUNS/eval" docs/results.md

@@ -20,6 +20,9 @@ ROWS = {
     "ot_separate": "OT + ITDNet-D (Separate)",
     "separate": "ITDNet-P + ITDNet-D (Separate)",
     "union": "ITDNet (Union)",
+    "union_raw": "the shipped LPR without its LDR",
+    "auto": "the shipped graphs as restore=auto runs them (LDR only where no match)",
+    "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",
 }
 ABLATION = {
     "full": "ITDNet (Union), 6 epochs",
@@ -70,22 +73,47 @@ def table(results: dict, columns: list, keys, heading, rows: dict = ROWS) -> lis
     return lines
 
 
+def ablation(results: dict) -> list[str]:
+    """The ablation's section, where scripts/ablation.sh's runs were scored."""
+    rows = table(
+        results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION
+    )
+    if len(rows) == 2:  # the heading rows alone
+        return []
+    return [
+        "## Ablation (kitti twin): R@1 / R@1%",
+        "",
+        "Union trained for 6 epochs (`scripts/ablation.sh`), the full network and each variant",
+        "with one component switched off (`--ablate`), with the same data, seed and schedule.",
+        "One seed at six epochs: differences of this size are within the spread between seeds",
+        "(docs/union_vs_direct.md), so the table is no evidence for or against a component yet.",
+        "",
+        *rows,
+        "",
+    ]
+
+
 def restoration(results: dict) -> list[str]:
     lines = ["| method | FSS | SSIM | R@1 | R@1% |", "|---|---|---|---|---|"]
-    for name in ("direct", "ot_separate", "separate", "union"):
+    for name in ("direct", "ot_separate", "separate", "union", "union_raw", "auto"):
         found = [results.get(("07", w, name)) for w in WEATHERS]
+        if all(r is None for r in found):
+            continue
         means = mean_cell(found, ("fss", "ssim", "recall@1", "recall@1%"))
         lines.append(f"| {ROWS[name]} | {means.replace(' / ', ' | ')} |")
     return lines
 
 
 def targets(results: dict) -> list[str]:
-    """Issue 8's targets against what was measured on the kitti twin."""
+    """Issue 8's targets against what was measured on the kitti twin, as a section; none
+    without the Separate and Direct runs."""
     order = [
         (s, w)
         for s, w in KITTI
         if all((s, w, n) in results for n in ("union", "separate", "direct"))
     ]
+    if not order:
+        return []
 
     def r1(case, name):
         return results[(*case, name)]["place"]["recall@1"]
@@ -101,6 +129,8 @@ def targets(results: dict) -> list[str]:
     ]
     met = "yes" if means[0] >= 0.85 and means[1] >= 0.95 else "no"
     return [
+        "## Targets",
+        "",
         "| target (issue 8) | measured | met |",
         "|---|---|---|",
         f"| Union >= Separate in R@1, every kitti weather | {held('union', 'separate')} |",
@@ -108,13 +138,6 @@ def targets(results: dict) -> list[str]:
         f"| (not a target: Union >= Direct in R@1) | {held('union', 'direct', judged=False)} |",
         f"| Union mean R@1 / R@1% on 00 and 07 >= 0.85 / 0.95 | {means[0]:.2f} / {means[1]:.2f} | {met} |",
         "",
-        "What limits it: the networks saw 2,160-4,320 triplets of 6 in 60-step epochs on two CPU",
-        "cores, where the paper trains 200 epochs on four GPUs; validation recall is still noisy",
-        "and far from converged (BENCHMARKS.md, training). Separate mostly trails Direct: its LPR never",
-        "sees a weather or restored scan (it trains on clean queries), and its LDR, trained on",
-        "L_REC alone, restores pixels (higher SSIM) without keeping what the LPR keys on (lower",
-        "FSS; the restoration table below). Scan Context, training-free, is far ahead on the",
-        "twin, likely because the simulated worlds' static geometry is what its height bins hold.",
     ]
 
 
@@ -136,6 +159,7 @@ def every_run(results: dict) -> list[str]:
 
 def main() -> None:
     runs, out = Path(sys.argv[1]), Path(sys.argv[2])
+    before = out.read_text() if out.exists() else ""
     results = {}
     for path in sorted(runs.glob("*/results.json")):
         where, weather, name = path.parent.name.split("_", 2)
@@ -151,18 +175,17 @@ def main() -> None:
         "",
         "Every model was trained on the kitti twin only (`onnx/MODEL_CARD.md`: how, how long, and",
         "its limits). These are results on synthetic data: they are not the paper's Weather-KITTI,",
-        "Weather-Apollo or Boreas numbers and must not be compared with them as such. OT is the",
-        "OverlapTransformer-style baseline (`lpr_model=ot`); OT + ITDNet-D pairs it, trained on",
-        "clean scans, with the Separate run's LDR.",
+        "Weather-Apollo or Boreas numbers and must not be compared with them as such.",
         "",
-        "The tables up to the held-out world's were last regenerated for the graphs of the first",
-        "training recipe (shipped until a506a70); the held-out world's section scores the current",
-        "ones (docs/training.md: what changed). `scripts/results.sh` regenerates them all.",
-        "",
-        "## Targets",
+        "The rows are the graphs shipped in onnx/ (Union: the LDR restores every weather query",
+        "before the LPR describes it; the shipped LPR without its LDR; the two passes of the",
+        "service's default `restore=auto`, which restores a query only when its nearest place",
+        "is no match as it came; the graphs fused with Scan Context) against Scan Context. The paper's other rows (OT, the OverlapTransformer-style",
+        "baseline; Direct; Separate; the ablation) appear when scripts/train_kitti_twin.sh's",
+        "exports are in RUNS; the tables of the first training recipe's runs, which issue 13",
+        "started from, are kept in docs/results_first_recipe.md.",
         "",
         *targets(results),
-        "",
         "## Weather-KITTI protocol: R@1 / R@1%",
         "",
         "The kitti twin (`itdnet simulate --world kitti`), trained on 03-06 and 08-10, tested on",
@@ -187,23 +210,14 @@ def main() -> None:
         "The boreas twin (`itdnet simulate --world boreas --stride 5`, a 128-beam vls128): runs 01",
         "(forward, a month later) and 02 (reverse, the opposite lane) in heavy snow against the",
         "clean run 00; easy = 01, hard = 01 and 02; a true match within 15 m. Limit: the paper",
-        "trains a Boreas model on 128 x 1920 images; here the kitti models (64 rows, the HDL-64's",
-        "field of view) read the 128-beam scans through their own projection, so beams above",
-        "+2 degrees are dropped and the rest are resampled to 64 rows: a cross-sensor test.",
+        "trains a Boreas model on 128 x 1920 images; here the kitti models, trained on the",
+        "HDL-64E twin, read the 128-beam scans as a vls128 map would (`--sensor vls128`): its",
+        "beams as the 64 rows of their image over the sensor's own vertical field, the",
+        "bird's-eye branch given those rows' elevations. A cross-sensor test.",
         "",
         *table(results, BOREAS, FULL, lambda s, w: s.removeprefix("boreas-")),
         "",
-        "## Ablation (kitti twin): R@1 / R@1%",
-        "",
-        "Union trained for 6 epochs (`scripts/ablation.sh`), the full network and each variant",
-        "with one component switched off (`--ablate`), with the same data, seed and schedule.",
-        "One seed at six epochs: differences of this size are within the spread between seeds",
-        "(docs/union_vs_direct.md), so the table is no evidence for or against a component yet.",
-        "",
-        *table(
-            results, KITTI, ("recall@1", "recall@1%"), lambda s, w: f"{s} {w}", ABLATION
-        ),
-        "",
+        *ablation(results),
         "## Restoration (sequence 07, mean over snow, fog and rain)",
         "",
         "SSIM compares the images the LPR saw (restored, or the degraded ones without an LDR) with",
@@ -231,14 +245,18 @@ def main() -> None:
         "",
         f"Protocol details as `itdnet eval` resolved them (one run): `{json.dumps(some['config'])}`.",
         "",
-        *heldout_table.section(
-            runs.parent / "heldout"
-        ),  # scripts/heldout_twin.sh's, when run
-        *sensors_table.section(
-            runs.parent / "sensors"
-        ),  # scripts/sensors.sh's, when run
+        # scripts/heldout_twin.sh's and scripts/sensors.sh's sections, from their runs
+        # where they are there, else as the file has them.
+        *(
+            heldout_table.section(runs.parent / "heldout")
+            or heldout_table.existing_section(before, heldout_table.HEADING)
+        ),
+        *(
+            sensors_table.section(runs.parent / "sensors")
+            or heldout_table.existing_section(before, sensors_table.HEADING)
+        ),
     ]
-    out.write_text("\n".join(lines))
+    out.write_text("\n".join(lines).rstrip() + "\n")
 
 
 if __name__ == "__main__":

@@ -94,18 +94,23 @@ fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
         "{auto}"
     );
     assert_eq!(query(&same, &["--restore", "always"])["restored"], true);
-    // With no match as it came, the restored scan's answer comes back.
+    // With no match as it came, the scan is restored and searched again, and the nearer
+    // answer comes back: for this real revisit, 3.55 m on, the one as it came, since the
+    // LDR moves real scans away from their place (docs/training.md).
     let strict = ["--threshold", "0.0001"];
     let retried = query(&on, &strict);
     let restored = query(&on, &[&strict[..], &["--restore", "always"]].concat());
     let as_sent = query(&on, &[&strict[..], &["--restore", "never"]].concat());
-    assert_eq!(retried["restored"], true);
-    assert_eq!(retried["places"], restored["places"]);
-    assert_eq!(as_sent["restored"], false);
-    assert_ne!(
-        as_sent["places"][0]["distance"],
-        restored["places"][0]["distance"]
+    let nearest = |a: &serde_json::Value| a["places"][0]["distance"].as_f64().unwrap();
+    assert!(
+        nearest(&restored) > nearest(&as_sent),
+        "{restored} {as_sent}"
     );
+    assert_eq!(
+        (&retried["restored"], &retried["places"]),
+        (&serde_json::json!(false), &as_sent["places"])
+    );
+    assert_eq!(restored["restored"], true);
 }
 
 #[test]

@@ -563,12 +563,14 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     assert!(faults.is_empty(), "a 5xx was answered: {faults:?}");
 }
 
-/// Graphs without ONNX Runtime: the LDR leaves an image as it is, and the LPR's
-/// descriptor is the unit vector of the image's mean range over column blocks, so that
-/// the same scan always describes alike and different places apart.
+/// Graphs without ONNX Runtime: the LDR leaves an image as it is (or answers
+/// `ldr_output` for every image), and the LPR's descriptor is the unit vector of the
+/// image's mean range over column blocks, so that the same scan always describes alike
+/// and different places apart.
 struct FakeGraphs {
     manifest: Manifest,
     projection: Projection,
+    ldr_output: Option<RangeImage>,
 }
 
 impl FakeGraphs {
@@ -582,6 +584,7 @@ impl FakeGraphs {
         Self {
             projection: manifest.projection(),
             manifest,
+            ldr_output: None,
         }
     }
 
@@ -620,9 +623,14 @@ impl Graphs for FakeGraphs {
             batch: images.len(),
             ..Output::default()
         };
+        let restored = |images: Vec<RangeImage>| match &self.ldr_output {
+            Some(image) => vec![image.clone(); images.len()],
+            None => images,
+        };
         match work {
-            Work::Restore => output.restored = images,
-            Work::Describe { .. } => {
+            Work::Restore => output.restored = restored(images),
+            Work::Describe { restore } => {
+                let images = if restore { restored(images) } else { images };
                 output.descriptors = images.iter().map(|i| self.describe(i)).collect();
             }
         }
@@ -635,33 +643,47 @@ impl Graphs for FakeGraphs {
 }
 
 #[tokio::test]
-async fn restore_auto_restores_only_a_query_that_finds_no_match_as_it_came() {
-    let dir = tempfile::tempdir().unwrap();
-    // A threshold that only a scan's own copy meets.
-    let mut graphs = FakeGraphs::new();
-    graphs.manifest.match_threshold = 1e-4;
-    let app = App::new(dir.path(), Limits::default(), Some(Arc::new(graphs)));
-    app.create_map("net", "itdnet").await;
-    for place in 1..=5 {
+async fn restore_auto_restores_a_query_without_a_match_and_keeps_the_nearer_answer() {
+    // A threshold that only a scan's own copy meets; an LDR that makes every scan into
+    // place 2's, or into a place far from every other.
+    let place_2 = FakeGraphs::new()
+        .projection
+        .project(&common::service::cloud(2));
+    let mut far = place_2.clone();
+    far.data.iter_mut().skip(1).for_each(|r| *r = 0.0);
+    for (ldr, restored) in [(place_2, true), (far, false)] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut graphs = FakeGraphs::new();
+        graphs.manifest.match_threshold = 1e-4;
+        graphs.ldr_output = Some(ldr);
+        let app = App::new(dir.path(), Limits::default(), Some(Arc::new(graphs)));
+        app.create_map("net", "itdnet").await;
+        for place in 1..=5 {
+            let r = app.upload("net", &format!("p{place}"), scan(place)).await;
+            assert_eq!(r.status, 200);
+        }
+        // The map's own scan matches as it came: the LDR never sees it.
+        let answer = app.post("/v1/maps/net/query", OCTET, scan(3)).await.json();
         assert_eq!(
-            app.upload("net", &format!("p{place}"), scan(place))
-                .await
-                .status,
-            200
+            (&answer["match"], &answer["restored"]),
+            (&json!(true), &json!(false))
         );
-    }
-    for (place, restored) in [(3, false), (40, true)] {
-        let r = app.post("/v1/maps/net/query", OCTET, scan(place)).await;
-        let answer = r.json();
-        assert_eq!(r.status, 200, "{answer}");
-        assert_eq!(answer["match"], !restored, "{answer}");
+        assert!(answer["timings_ms"].get("ldr").is_none(), "{answer}");
+        // Another place: restored and searched again; the nearer answer comes back.
+        let answer = app.post("/v1/maps/net/query", OCTET, scan(40)).await.json();
+        let as_sent = app
+            .post("/v1/maps/net/query?restore=never", OCTET, scan(40))
+            .await
+            .json();
+        assert!(answer["timings_ms"]["ldr"].is_number(), "{answer}");
         assert_eq!(answer["restored"], restored, "{answer}");
-        assert_eq!(
-            answer["timings_ms"].get("ldr").is_some(),
-            restored,
-            "{answer}"
-        );
-        assert!(answer["timings_ms"]["lpr"].is_number(), "{answer}");
+        match restored {
+            true => assert_eq!(
+                (&answer["places"][0]["frame_id"], &answer["match"]),
+                (&json!("p2"), &json!(true))
+            ),
+            false => assert_eq!(answer["places"], as_sent["places"], "{answer}"),
+        }
     }
 }
 

@@ -19,6 +19,7 @@ use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
 use crate::lidar::source::{ScanSource, Stated};
+use crate::place::query::answers_restored;
 use crate::progress::{Progress, Report};
 
 /// Scans decoded together.
@@ -228,18 +229,24 @@ fn rank_rows(
 }
 
 /// Mode auto's answers: each query's ranking as it came where its nearest is a match
-/// (within `threshold`), else its restored ranking; with the share restored.
+/// (within `threshold`), else whichever of it and the restored ranking has the nearer
+/// nearest place; with the share answered restored.
 fn auto(as_sent: Ranking, restored: Ranking, threshold: f32) -> (Ranking, f64) {
     let n = as_sent.len().max(1);
     let mut restores = 0;
+    let nearest = |r: &[Option<(usize, f64)>]| r.first().copied().flatten().map(|(_, d)| d);
     let ranking = as_sent
         .into_iter()
         .zip(restored)
-        .map(|(first, second)| match first.first() {
-            Some(Some((_, d))) if *d <= f64::from(threshold) => first,
-            _ => {
-                restores += 1;
-                second
+        .map(|(first, second)| {
+            let (d, e) = (nearest(&first), nearest(&second));
+            let matched = d.is_some_and(|d| d <= f64::from(threshold));
+            match answers_restored(matched, d, e) {
+                true => {
+                    restores += 1;
+                    second
+                }
+                false => first,
             }
         })
         .collect();
@@ -614,12 +621,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn auto_keeps_a_query_that_matches_as_it_came_and_takes_the_restored_ranking_otherwise() {
-        let as_sent = vec![vec![Some((3, 0.2))], vec![Some((4, 0.9))], vec![None]];
+    fn auto_keeps_a_query_that_matches_as_it_came_and_else_the_nearer_of_both_passes() {
+        let as_sent = vec![
+            vec![Some((3, 0.2))],
+            vec![Some((4, 0.9))],
+            vec![None],
+            vec![Some((8, 0.7))],
+        ];
         let restored = vec![
             vec![Some((5, 0.1))],
             vec![Some((6, 0.5))],
             vec![Some((7, 0.4))],
+            vec![Some((9, 0.8))],
         ];
         let (ranking, share) = auto(as_sent, restored, 0.5);
         assert_eq!(
@@ -627,9 +640,10 @@ mod tests {
             vec![
                 vec![Some((3, 0.2))],
                 vec![Some((6, 0.5))],
-                vec![Some((7, 0.4))]
+                vec![Some((7, 0.4))],
+                vec![Some((8, 0.7))]
             ]
         );
-        assert!((share - 2.0 / 3.0).abs() < 1e-12);
+        assert!((share - 2.0 / 4.0).abs() < 1e-12);
     }
 }

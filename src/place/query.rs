@@ -54,6 +54,13 @@ pub struct Answer {
     pub places: Vec<Found>,
 }
 
+impl Answer {
+    /// The nearest place's distance, if the map had any.
+    pub fn nearest(&self) -> Option<f64> {
+        self.places.first().map(|f| f64::from(f.distance))
+    }
+}
+
 /// When a query's scan is restored (LDR) before it is described.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Restoration {
@@ -63,10 +70,25 @@ pub enum Restoration {
     Always,
     /// Only when the scan as it came finds no match (its nearest place is farther than the
     /// match threshold): a scan the map recognises is answered without the LDR, which then
-    /// cannot move it, and the LDR's time goes to the scans that need help. On the held-out
-    /// twin this ranks as restoring every query does (docs/service.md); on real scans the
-    /// LDR moves a scan away from its own place (docs/training.md).
+    /// cannot move it, and the LDR's time goes to the scans that need help. The restored
+    /// scan's answer is taken only where its nearest place is nearer
+    /// ([`answers_restored`]): on the twins' mixed fog, restoring every query costs up to
+    /// 0.07 R@1 (docs/results.md), and on real scans the LDR moves a scan away from its own
+    /// place (docs/training.md).
     WhenNoMatch,
+}
+
+/// Whether a query under [`Restoration::WhenNoMatch`] answers with its restored pass: its
+/// scan as it came found no match (`matched`), and restored, its nearest place (at
+/// `restored`) is nearer than as it came (`as_sent`). Nearer is the LDR's purpose: a
+/// restoration that leaves the scan farther from every place answers no better.
+pub fn answers_restored(matched: bool, as_sent: Option<f64>, restored: Option<f64>) -> bool {
+    match (as_sent, restored) {
+        _ if matched => false,
+        (Some(d), Some(e)) => e < d,
+        (None, Some(_)) => true,
+        (_, None) => false,
+    }
 }
 
 /// `restore` of a query, as a user asks it (the service's query string, `itdnet query`).
@@ -164,10 +186,13 @@ pub fn query(
     let always = restoration == Restoration::Always;
     let answer = search(describer, always)?;
     if restoration == Restoration::WhenNoMatch && !answer.is_match {
-        return Ok(Searched {
-            answer: search(describer, true)?,
-            restored: true,
-        });
+        let restored = search(describer, true)?;
+        if answers_restored(false, answer.nearest(), restored.nearest()) {
+            return Ok(Searched {
+                answer: restored,
+                restored: true,
+            });
+        }
     }
     Ok(Searched {
         answer,

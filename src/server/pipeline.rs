@@ -21,7 +21,7 @@ use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::{Fitted, Stated, fit};
 use crate::map::{AddReport, MapSpec, Place};
 use crate::place::PlaceError;
-use crate::place::query::{Answer, Restoration};
+use crate::place::query::{Answer, Restoration, answers_restored};
 
 /// Milliseconds per stage of one request (several scans add up).
 #[derive(Clone, Debug, Default)]
@@ -426,8 +426,11 @@ pub async fn query(
     let (answer, timings) = search(restore, prepared, timings).await?;
     let (answer, timings, restored) = match retry {
         Some(prepared) if !answer.is_match => {
-            let (answer, timings) = search(true, prepared, timings).await?;
-            (answer, timings, true)
+            let (restored, timings) = search(true, prepared, timings).await?;
+            match answers_restored(false, answer.nearest(), restored.nearest()) {
+                true => (restored, timings, true),
+                false => (answer, timings, false),
+            }
         }
         _ => (answer, timings, restore),
     };

@@ -457,8 +457,8 @@ paths:
       description: |
         `restore=auto` on an `itdnet` or `itdnet-sc` map (whose Scan Context half always
         sees the scan as it came) describes the scan as it came and, only when its nearest
-        place is no match, restores it with the LDR and searches again; `restored` says
-        which answer came back. `always` restores every query, `never` none. Scan Context maps are
+        place is no match, restores it with the LDR and searches again, and the answer whose
+        nearest place is nearer comes back; `restored` says which. `always` restores every query, `never` none. Scan Context maps are
         queried without restoration unless `restore=always` (then the scan is projected,
         restored and unprojected first; this needs the graphs' LDR: without one,
         `restore=always` is refused with 422 and `auto` describes the scan as it came). `descriptor` must be the
@@ -730,10 +730,10 @@ components:
             matches that were right on held-out data at this threshold (the manifest's
             match_precision, or fusion_precision for itdnet-sc); absent when the graphs'
             threshold was set by hand.
-        restored: {type: boolean, description: "Whether the answer is that of the scan restored by the LDR (restore=auto restores only a scan that found no match as it came)."}
+        restored: {type: boolean, description: "Whether the answer is that of the scan restored by the LDR (restore=auto restores only a scan that found no match as it came, and answers restored where that brings its nearest place nearer)."}
         dropped_points: {type: integer, minimum: 1, description: "Points of the scan left out for a NaN or infinite value (missing returns of an organized cloud); absent when none was."}
         descriptor: {type: string}
         timings_ms:
           type: object
-          description: "Per stage, milliseconds: decode, project, ldr (when restored), lpr (itdnet) or describe (Scan Context), search; a query restored under restore=auto adds both passes' lpr and search."
+          description: "Per stage, milliseconds: decode, project, ldr (when the LDR ran: under restore=auto, for every scan without a match as it came, whether or not its answer was kept), lpr (itdnet) or describe (Scan Context), search; a query restored under restore=auto adds both passes' lpr and search."
           additionalProperties: {type: number}

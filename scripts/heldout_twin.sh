@@ -51,6 +51,7 @@ ROWS=(
     "untrained1 itdnet direct $RUNS/untrained/seed1"
     "untrained2 itdnet direct $RUNS/untrained/seed2"
 )
+scripts/untrained.sh "$RUNS"
 declare -A EXCLUDE=([00]=10 [07]=25)  # the protocol's 50 source frames at strides 5 and 2
 for seq in 00 07; do
     for weather in fog snow rain; do

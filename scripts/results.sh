@@ -4,7 +4,8 @@
 #
 #   scripts/results.sh [DATA_DIR [RUNS_DIR]]          (defaults: data, runs)
 #
-# Scores the shipped graphs (onnx/) and Scan Context, and the exports of the other runs of
+# Scores the shipped graphs (onnx/), their untrained initialisations (three seeds, exported
+# by scripts/untrained.sh) and Scan Context, and the exports of the other runs of
 # scripts/train_kitti_twin.sh (RUNS/NAME/onnx) where they are there: a row whose export is
 # missing is left out. Renders the kitti twin's test sequences and their weather twin, and
 # the apollo and boreas twins and their weather, when missing (about 40 minutes on two
@@ -27,6 +28,9 @@ ROWS=(
     "union_raw itdnet direct onnx"
     "auto itdnet auto onnx"
     "fused itdnet-sc union onnx"
+    "untrained0 itdnet direct $RUNS/untrained/seed0"
+    "untrained1 itdnet direct $RUNS/untrained/seed1"
+    "untrained2 itdnet direct $RUNS/untrained/seed2"
 )
 # The ablation (scripts/ablation.sh): the full network and each variant at 6 epochs.
 ABLATION=(
@@ -56,6 +60,9 @@ for row in "${ABLATION[@]}"; do
     read -r _ _ _ models <<<"$row"
     [ ! -f "$models/manifest.json" ] || ABLATION_DONE+=("$row")
 done
+
+# The regression rows: the shipped LPR's untrained initialisations.
+scripts/untrained.sh "$RUNS"
 
 # The kitti twin's test sequences as scripts/twin_training.sh renders them, and their
 # weather twin.

@@ -23,6 +23,9 @@ ROWS = {
     "union_raw": "the shipped LPR without its LDR",
     "auto": "the shipped graphs as restore=auto runs them (LDR only where no match)",
     "fused": "the shipped graphs fused with Scan Context (itdnet-sc)",
+    "untrained0": "untrained LPR, seed 0 (the shipped graphs' initialisation)",
+    "untrained1": "untrained LPR, seed 1",
+    "untrained2": "untrained LPR, seed 2",
 }
 ABLATION = {
     "full": "ITDNet (Union), 6 epochs",
@@ -73,6 +76,51 @@ def table(results: dict, columns: list, keys, heading, rows: dict = ROWS) -> lis
     return lines
 
 
+def regression(results: dict) -> list[str]:
+    """What training adds: the shipped Union's mean R@1 against its untrained
+    initialisations' per protocol, as a section; none without those rows."""
+    protocols = [
+        ("Weather-KITTI", KITTI),
+        ("Weather-Apollo", APOLLO),
+        ("Boreas", BOREAS),
+    ]
+    seeds = ("untrained0", "untrained1", "untrained2")
+
+    def mean_r1(columns, name):
+        found = [results.get((s, w, name)) for s, w in columns]
+        if any(r is None for r in found):
+            return None
+        return sum(r["place"]["recall@1"] for r in found) / len(found)
+
+    lines = []
+    for protocol, columns in protocols:
+        union, untrained = (
+            mean_r1(columns, "union"),
+            [mean_r1(columns, n) for n in seeds],
+        )
+        if union is None or None in untrained:
+            continue
+        shown = " / ".join(f"{u:.3f}" for u in untrained)
+        lines.append(
+            f"| {protocol} | {union:.3f} | {shown} | {union - untrained[0]:+.3f} | "
+            f"{union - max(untrained):+.3f} |"
+        )
+    if not lines:
+        return []
+    return [
+        "## What training adds: mean R@1",
+        "",
+        "The shipped Union graphs against the untrained initialisations of their LPR (the",
+        "`bev` preset at seeds 0, 1 and 2, seed 0 the shipped graphs' own; scripts/untrained.sh),",
+        "each protocol's cells below averaged.",
+        "",
+        "| protocol | shipped Union | untrained, seeds 0 / 1 / 2 | gain over seed 0 | over the best seed |",
+        "|---|---|---|---|---|",
+        *lines,
+        "",
+    ]
+
+
 def ablation(results: dict) -> list[str]:
     """The ablation's section, where scripts/ablation.sh's runs were scored."""
     rows = table(
@@ -95,12 +143,14 @@ def ablation(results: dict) -> list[str]:
 
 def restoration(results: dict) -> list[str]:
     lines = ["| method | FSS | SSIM | R@1 | R@1% |", "|---|---|---|---|---|"]
-    for name in ("direct", "ot_separate", "separate", "union", "union_raw", "auto"):
+    # Not auto: its SSIM and FSS are every restored query's, not the answering pass's.
+    for name in ("direct", "ot_separate", "separate", "union", "union_raw"):
         found = [results.get(("07", w, name)) for w in WEATHERS]
         if all(r is None for r in found):
             continue
         means = mean_cell(found, ("fss", "ssim", "recall@1", "recall@1%"))
-        lines.append(f"| {ROWS[name]} | {means.replace(' / ', ' | ')} |")
+        cells = " | ".join(["-"] * 4) if means == "-" else means.replace(" / ", " | ")
+        lines.append(f"| {ROWS[name]} | {cells} |")
     return lines
 
 
@@ -148,10 +198,14 @@ def every_run(results: dict) -> list[str]:
     ]
     for (where, weather, name), r in sorted(results.items()):
         p = r["place"]
+        # auto's SSIM and FSS are every restored query's, not the answering pass's.
+        restored = (
+            ("-", "-") if name == "auto" else (cell(r, ["ssim"]), cell(r, ["fss"]))
+        )
         providers = " / ".join(r["config"].get("providers") or ["-"])
         lines.append(
             f"| {where} | {weather} | {(ROWS | ABLATION).get(name, name)} | {p['recall@1']:.3f} | {p['recall@5']:.3f} | "
-            f"{p['recall@1%']:.3f} | {p['f1max']:.3f} | {cell(r, ['ssim'])} | {cell(r, ['fss'])} | "
+            f"{p['recall@1%']:.3f} | {p['f1max']:.3f} | {restored[0]} | {restored[1]} | "
             f"{p['queries_counted']} | {r['database']} | {providers} |"
         )
     return lines
@@ -180,12 +234,16 @@ def main() -> None:
         "The rows are the graphs shipped in onnx/ (Union: the LDR restores every weather query",
         "before the LPR describes it; the shipped LPR without its LDR; the two passes of the",
         "service's default `restore=auto`, which restores a query only when its nearest place",
-        "is no match as it came; the graphs fused with Scan Context) against Scan Context. The paper's other rows (OT, the OverlapTransformer-style",
-        "baseline; Direct; Separate; the ablation) appear when scripts/train_kitti_twin.sh's",
-        "exports are in RUNS; the tables of the first training recipe's runs, which issue 13",
-        "started from, are kept in docs/results_first_recipe.md.",
+        "is no match as it came, and keeps the nearer of its answers; the graphs fused with",
+        "Scan Context) against Scan Context, and the untrained initialisations of the shipped",
+        "LPR at three seeds as the regression rows (issue 13: what training adds). The paper's",
+        "other rows (OT, the OverlapTransformer-style baseline; Direct; Separate) appear when",
+        "scripts/train_kitti_twin.sh's exports are in RUNS, the ablation when scripts/ablation.sh's",
+        "are; the tables of the first training recipe's runs, which issue 13 started from, are",
+        "kept in docs/results_first_recipe.md.",
         "",
         *targets(results),
+        *regression(results),
         "## Weather-KITTI protocol: R@1 / R@1%",
         "",
         "The kitti twin (`itdnet simulate --world kitti`), trained on 03-06 and 08-10, tested on",

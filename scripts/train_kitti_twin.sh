@@ -31,11 +31,7 @@ for seed in 1 2; do
         export_run "$RUNS/${name}_seed$seed/ckpt.pt" "$RUNS/${name}_seed$seed/onnx" "${TABLE_EXPORT[@]}"
     done
 done
-for seed in 0 1 2; do
-    [ -f "$RUNS/untrained/seed$seed/manifest.json" ] ||
-        (cd training && "$PYTHON" -m itdnet_training.export --preset=bev --seed=$seed --columns=256 \
-            --threshold=1.0 --runs=5 --out="$(realpath -m "$RUNS/untrained/seed$seed")")
-done
+scripts/untrained.sh "$RUNS"
 train separate separate 12
 # The OverlapTransformer-style baseline (lpr_model=ot) with the same LPR steps: alone on the
 # weather scans, and on clean scans behind the Separate run's LDR (the paper's OT + ITDNet-D).

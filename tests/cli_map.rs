@@ -111,6 +111,40 @@ fn query_restores_a_learned_maps_scan_only_when_it_finds_no_match_as_it_came() {
         (&serde_json::json!(false), &as_sent["places"])
     );
     assert_eq!(restored["restored"], true);
+
+    // In moderate snow (seed 3) the restored revisit is the nearer, by 0.01 (docs/training.md,
+    // "Restoration on real scans"): that answer comes back, still no match.
+    let snow = dir.path().join("snow.bin");
+    common::run_ok(
+        common::itdnet()
+            .args([
+                "weather",
+                "--kind",
+                "snow",
+                "--severity",
+                "moderate",
+                "--seed",
+                "3",
+            ])
+            .arg("--out")
+            .arg(&snow)
+            .arg(&on),
+    );
+    let auto = query(&snow, &[]);
+    let never = query(&snow, &["--restore", "never"]);
+    assert!(nearest(&auto) < nearest(&never), "{auto} {never}");
+    assert_eq!(
+        (
+            &auto["restored"],
+            &auto["match"],
+            &auto["places"][0]["frame_id"]
+        ),
+        (
+            &serde_json::json!(true),
+            &serde_json::json!(false),
+            &serde_json::json!("00/000000")
+        )
+    );
 }
 
 #[test]

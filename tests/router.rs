@@ -645,13 +645,26 @@ impl Graphs for FakeGraphs {
 #[tokio::test]
 async fn restore_auto_restores_a_query_without_a_match_and_keeps_the_nearer_answer() {
     // A threshold that only a scan's own copy meets; an LDR that makes every scan into
-    // place 2's, or into a place far from every other.
+    // place 2's, into one near place 2 but not its copy, or into a place far from every
+    // other.
     let place_2 = FakeGraphs::new()
         .projection
         .project(&common::service::cloud(2));
+    let mut near_2 = place_2.clone();
+    let returns: Vec<usize> = (0..near_2.data.len())
+        .filter(|&i| near_2.data[i] > 0.0)
+        .collect();
+    for &i in returns.iter().step_by(7) {
+        near_2.data[i] *= 1.05;
+    }
     let mut far = place_2.clone();
     far.data.iter_mut().skip(1).for_each(|r| *r = 0.0);
-    for (ldr, restored) in [(place_2, true), (far, false)] {
+    let cases = [
+        (place_2, true, true),
+        (near_2, true, false),
+        (far, false, false),
+    ];
+    for (ldr, restored, matched) in cases {
         let dir = tempfile::tempdir().unwrap();
         let mut graphs = FakeGraphs::new();
         graphs.manifest.match_threshold = 1e-4;
@@ -677,11 +690,9 @@ async fn restore_auto_restores_a_query_without_a_match_and_keeps_the_nearer_answ
             .json();
         assert!(answer["timings_ms"]["ldr"].is_number(), "{answer}");
         assert_eq!(answer["restored"], restored, "{answer}");
+        assert_eq!(answer["match"], matched, "{answer}");
         match restored {
-            true => assert_eq!(
-                (&answer["places"][0]["frame_id"], &answer["match"]),
-                (&json!("p2"), &json!(true))
-            ),
+            true => assert_eq!(answer["places"][0]["frame_id"], "p2", "{answer}"),
             false => assert_eq!(answer["places"], as_sent["places"], "{answer}"),
         }
     }

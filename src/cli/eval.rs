@@ -39,7 +39,8 @@ pub struct EvalArgs {
     #[arg(long, default_value = "snow")]
     weather: QueryWeather,
     /// direct (LPR only), separate or union (LDR then LPR), auto (union's graphs as the
-    /// service's restore=auto runs them: restored only where the scan as it came finds no match).
+    /// service's restore=auto runs them: restored only where the scan as it came finds no
+    /// match, and answered restored where that is nearer).
     #[arg(long, default_value = "union")]
     mode: Mode,
     /// itdnet, scancontext (the training-free row, --mode direct), or itdnet-sc (both fused).

@@ -104,7 +104,7 @@ pub struct QueryArgs {
     /// With a learned map: when the scan is restored (LDR) before it is described. auto
     /// (as the service's `restore=auto`): described as it came, and restored and searched
     /// again only when its nearest place is no match, so the LDR never moves a scan the
-    /// map recognises; always; never.
+    /// map recognises, the nearer answer kept; always; never.
     #[arg(long, value_enum, default_value_t = Restore::Auto)]
     restore: Restore,
     /// What the scan is, when not what the map holds (another intensity scale is rescaled

@@ -38,7 +38,8 @@ pub enum Mode {
     Union,
     /// Union's graphs as the service's `restore=auto` runs them: a query is described as
     /// it came, and restored and described again only when its nearest place is no match
-    /// (farther than the descriptor's threshold).
+    /// (farther than the descriptor's threshold); the ranking with the nearer nearest
+    /// place answers.
     Auto,
 }
 
@@ -622,17 +623,21 @@ mod tests {
 
     #[test]
     fn auto_keeps_a_query_that_matches_as_it_came_and_else_the_nearer_of_both_passes() {
+        // Matches as it came; restored into a match; found nothing as it came; restored
+        // farther; restored nearer, though still no match.
         let as_sent = vec![
             vec![Some((3, 0.2))],
             vec![Some((4, 0.9))],
             vec![None],
             vec![Some((8, 0.7))],
+            vec![Some((10, 0.9))],
         ];
         let restored = vec![
             vec![Some((5, 0.1))],
             vec![Some((6, 0.5))],
             vec![Some((7, 0.4))],
             vec![Some((9, 0.8))],
+            vec![Some((11, 0.7))],
         ];
         let (ranking, share) = auto(as_sent, restored, 0.5);
         assert_eq!(
@@ -641,9 +646,10 @@ mod tests {
                 vec![Some((3, 0.2))],
                 vec![Some((6, 0.5))],
                 vec![Some((7, 0.4))],
-                vec![Some((8, 0.7))]
+                vec![Some((8, 0.7))],
+                vec![Some((11, 0.7))]
             ]
         );
-        assert!((share - 2.0 / 4.0).abs() < 1e-12);
+        assert!((share - 3.0 / 5.0).abs() < 1e-12);
     }
 }

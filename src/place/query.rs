@@ -79,8 +79,8 @@ pub enum Restoration {
 }
 
 /// Whether a query under [`Restoration::WhenNoMatch`] answers with its restored pass: its
-/// scan as it came found no match (`matched`), and restored, its nearest place (at
-/// `restored`) is nearer than as it came (`as_sent`). Nearer is the LDR's purpose: a
+/// scan as it came found no match (`matched` is false), and restored, its nearest place
+/// (at `restored`) is nearer than as it came (`as_sent`). Nearer is the LDR's purpose: a
 /// restoration that leaves the scan farther from every place answers no better.
 pub fn answers_restored(matched: bool, as_sent: Option<f64>, restored: Option<f64>) -> bool {
     match (as_sent, restored) {
@@ -322,4 +322,20 @@ pub fn query_dir(
         restored,
         scan: fitted,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::answers_restored;
+
+    #[test]
+    fn the_restored_pass_answers_only_a_query_without_a_match_that_it_brings_nearer() {
+        assert!(answers_restored(false, Some(0.9), Some(0.7)));
+        assert!(answers_restored(false, None, Some(0.7)));
+        // A tie, a farther restored pass, one that found nothing, a match as it came.
+        assert!(!answers_restored(false, Some(0.9), Some(0.9)));
+        assert!(!answers_restored(false, Some(0.9), Some(1.1)));
+        assert!(!answers_restored(false, Some(0.9), None));
+        assert!(!answers_restored(true, Some(0.4), Some(0.1)));
+    }
 }

@@ -572,8 +572,8 @@ fn is_zero(n: &usize) -> bool {
 ///
 /// `restore=auto` on a map of a learned descriptor describes the scan as it came and,
 /// when its nearest place is no match, restores it with the LDR and searches again
-/// ([`Restoration::WhenNoMatch`](crate::place::query::Restoration::WhenNoMatch));
-/// `restored` says which answer came back. A Scan Context map is queried without
+/// ([`Restoration::WhenNoMatch`](crate::place::query::Restoration::WhenNoMatch)), the
+/// nearer answer kept; `restored` says which came back. A Scan Context map is queried without
 /// restoration unless `restore=always` asks for it (the scan is then projected, restored
 /// and unprojected before Scan Context sees it).
 pub async fn query(

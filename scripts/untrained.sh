@@ -7,6 +7,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${1:-runs}
+if [ ! -x .venv/bin/python ]; then
+    echo "scripts/untrained.sh: no .venv (make venv makes it): the untrained rows are left out" >&2
+    exit 0
+fi
 for seed in 0 1 2; do
     out=$(realpath -m "$RUNS/untrained/seed$seed")
     [ -f "$out/manifest.json" ] ||

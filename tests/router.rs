@@ -471,7 +471,7 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     app.post("/v1/maps/m/batches", &ct, body)
         .await
         .assert_error(422, Some("manifest[0].timestamp"));
-    // A field given twice is refused, as the text says it.
+    // A field given twice is refused, as the text says it, whatever else the body holds.
     let twice = br#"{"id": "twice", "descriptor": "scancontext", "id": "again"}"#;
     let r = app.post("/v1/maps", JSON, twice.to_vec()).await;
     r.assert_error(422, Some("body"));
@@ -480,6 +480,21 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
             .as_str()
             .unwrap()
             .contains("duplicate field `id`"),
+        "{}",
+        r.json()
+    );
+    let twice = r#"[{"frame_id": "a", "frame_id": "b", "frame": 5.0, "pose": [1.0,0,0,0,0,1,0,0,0,0,1,0]}]"#;
+    // serde_json writes no duplicate key: the manifest's text goes in where `[]` was.
+    let (ct, mut body) = multipart(&json!([]), &[scan(3)]);
+    let at = body.windows(2).position(|w| w == b"[]").unwrap();
+    body.splice(at..at + 2, twice.bytes());
+    let r = app.post("/v1/maps/m/batches", &ct, body).await;
+    r.assert_error(422, Some("manifest[0]"));
+    assert!(
+        r.json()["message"]
+            .as_str()
+            .unwrap()
+            .contains("duplicate field `frame_id`"),
         "{}",
         r.json()
     );
@@ -929,7 +944,7 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
         r.json()["message"]
             .as_str()
             .unwrap()
-            .contains("precision is null"),
+            .contains("invalid type: null"),
         "{}",
         r.json()
     );

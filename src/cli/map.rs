@@ -173,7 +173,8 @@ pub struct CalibrateArgs {
     /// A revisit's distance, metres.
     #[arg(long, default_value_t = Calibrating::default().radius_m)]
     radius: f64,
-    /// Scans of the same sequence this many frames apart or fewer are no revisit.
+    /// Scans of the same sequence this many frames apart or fewer are no revisit (at most
+    /// 1000: each search is that much deeper).
     #[arg(long, default_value_t = Calibrating::default().exclude_recent)]
     exclude_recent: u32,
     /// Remove the map's calibration instead: the graphs' threshold decides again.

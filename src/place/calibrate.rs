@@ -154,14 +154,18 @@ pub fn calibrate(
             continue;
         }
         let descriptor = scan.descriptor.as_deref().unwrap_or(&scan.key);
+        let mut maps = locked()?;
+        // Scans uploaded since the map was read may take candidates' places: as many more.
+        let added = maps.len(map)?.saturating_sub(scans.len());
         let found = answer(
-            &mut *locked()?,
+            &mut maps,
             map,
             rank,
             descriptor,
-            depth,
+            depth + added,
             Some(f32::INFINITY),
         )?;
+        drop(maps);
         let top = found
             .places
             .iter()

@@ -5,7 +5,8 @@
 use axum::body::{Body, Bytes};
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{HeaderMap, StatusCode, header};
-use serde::de::DeserializeOwned;
+use serde::de::{DeserializeOwned, Error as _};
+use serde::{Deserialize, Deserializer};
 
 use super::encoding::Encoding;
 use super::error::ApiError;
@@ -102,85 +103,49 @@ pub async fn bytes(request: Request) -> Result<Bytes, ApiError> {
 }
 
 /// The body as JSON of `T`: 400 for text that is not JSON, 422 for JSON of the wrong
-/// shape, naming the field (`index`, `[3].pose`). As JSON Schema reads the contract, a
-/// number with a zero fraction (`50.0`) is an integer, and a field is either given or left
-/// out: a null in its place is refused, naming it.
+/// shape, naming the field (`index`, `[3].pose`). Optional fields are read with [`given`]
+/// and integers with [`whole_u32`], as the contract's JSON Schema reads them.
 pub fn json<T: DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    let mut value: serde_json::Value = serde_json::from_slice(body)
-        .map_err(|e| ApiError::bad_request(format!("not JSON: {e}")).with_field("body"))?;
-    // The text itself first: its refusals (a duplicate or unknown field) in its own order.
-    let read = serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body))
-        .or_else(|first| match whole_numbers_as_integers(&mut value) {
-            true => serde_path_to_error::deserialize(&value).map_err(|_| first),
-            false => Err(first),
-        })
-        .map_err(|e| {
-            let path = e.path().to_string();
-            let field = if path == "." { "body".to_owned() } else { path };
-            ApiError::unprocessable(e.into_inner().to_string()).with_field(field)
-        })?;
-    refuse_nulls(&value, &mut String::new())?;
-    Ok(read)
-}
-
-/// Makes every number with a zero fraction an integer; whether there was one. Past i64's
-/// and u64's ranges it stays a float, for the field to refuse.
-fn whole_numbers_as_integers(value: &mut serde_json::Value) -> bool {
-    match value {
-        serde_json::Value::Number(n) => {
-            let Some(x) = n.as_f64().filter(|x| n.is_f64() && x.fract() == 0.0) else {
-                return false;
-            };
-            if x >= 0.0 && x < u64::MAX as f64 {
-                *n = (x as u64).into();
-            } else if x < 0.0 && x >= i64::MIN as f64 {
-                *n = (x as i64).into();
-            } else {
-                return false;
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let field = if path == "." { "body".to_owned() } else { path };
+        match inner.classify() {
+            serde_json::error::Category::Data => {
+                ApiError::unprocessable(inner.to_string()).with_field(field)
             }
-            true
+            _ => ApiError::bad_request(format!("not JSON: {inner}")).with_field("body"),
         }
-        // Every item visited: no short circuit.
-        serde_json::Value::Array(items) => items
-            .iter_mut()
-            .map(whole_numbers_as_integers)
-            .fold(false, |any, changed| any | changed),
-        serde_json::Value::Object(fields) => fields
-            .values_mut()
-            .map(whole_numbers_as_integers)
-            .fold(false, |any, changed| any | changed),
-        _ => false,
+    })?;
+    de.end()
+        .map_err(|e| ApiError::bad_request(format!("not JSON: {e}")).with_field("body"))?;
+    Ok(value)
+}
+
+/// An optional field (`#[serde(default, deserialize_with = "given")]`): left out it is
+/// `None`; given, it is a value, and a `null` in its place is refused, as the contract's
+/// schemas refuse it.
+pub fn given<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    T::deserialize(d).map(Some)
+}
+
+/// An integer field: to JSON Schema `50.0` is the integer 50, so a number with a zero
+/// fraction is taken.
+pub fn whole_u32<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    let x = f64::deserialize(d)?;
+    match x.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&x) {
+        true => Ok(x as u32),
+        false => Err(D::Error::custom(format!(
+            "{x} is not a whole number in 0..={}",
+            u32::MAX
+        ))),
     }
 }
 
-/// A null anywhere inside `value`, refused by where it lies (`path`, in
-/// serde_path_to_error's notation).
-fn refuse_nulls(value: &serde_json::Value, path: &mut String) -> Result<(), ApiError> {
-    let at = path.len();
-    let items: Vec<(String, &serde_json::Value)> = match value {
-        serde_json::Value::Array(items) => items
-            .iter()
-            .enumerate()
-            .map(|(i, item)| (format!("[{i}]"), item))
-            .collect(),
-        serde_json::Value::Object(fields) => fields
-            .iter()
-            .map(|(key, item)| (format!("{}{key}", if at == 0 { "" } else { "." }), item))
-            .collect(),
-        _ => return Ok(()),
-    };
-    for (step, item) in items {
-        path.push_str(&step);
-        if item.is_null() {
-            return Err(ApiError::unprocessable(format!(
-                "{path} is null: give a value or leave the field out"
-            ))
-            .with_field(path.clone()));
-        }
-        refuse_nulls(item, path)?;
-        path.truncate(at);
-    }
-    Ok(())
+/// An optional integer field: [`given`] and [`whole_u32`].
+pub fn given_whole_u32<'de, D: Deserializer<'de>>(d: D) -> Result<Option<u32>, D::Error> {
+    whole_u32(d).map(Some)
 }
 
 /// One part of a multipart body.

@@ -375,11 +375,13 @@ struct NewMap {
     id: String,
     #[serde(default = "itdnet")]
     descriptor: Kind,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "request::given")]
     index: Option<String>,
     #[serde(default)]
     keep_scans: bool,
+    #[serde(default, deserialize_with = "request::given")]
     sensor: Option<String>,
+    #[serde(default, deserialize_with = "request::given")]
     intensity_scale: Option<f64>,
 }
 
@@ -481,8 +483,11 @@ pub async fn create_map(
 #[derive(Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CalibrationAsk {
+    #[serde(default, deserialize_with = "request::given")]
     precision: Option<f64>,
+    #[serde(default, deserialize_with = "request::given")]
     radius_m: Option<f64>,
+    #[serde(default, deserialize_with = "request::given_whole_u32")]
     exclude_recent: Option<u32>,
 }
 
@@ -665,7 +670,7 @@ struct ScanMeta {
     timestamp: f64,
     #[serde(default)]
     sequence: String,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "request::whole_u32")]
     frame: u32,
     #[serde(default)]
     format: ScanFormat,

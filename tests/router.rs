@@ -59,6 +59,13 @@ impl Answer {
             assert_eq!(body["field"], field, "{body}");
         }
     }
+
+    /// An error whose message says `words`.
+    fn assert_says(&self, words: &str) {
+        let body = self.json();
+        let message = body["message"].as_str().unwrap_or_default();
+        assert!(message.contains(words), "{body}");
+    }
 }
 
 /// The router over a data folder, loaded at once, with a write key.
@@ -384,11 +391,7 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     let pcd = format!("{:<4096}", "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\n");
     let r = app.post(ok_query, OCTET, pcd.into_bytes()).await;
     r.assert_error(400, Some("body"));
-    assert!(
-        r.json()["message"].as_str().unwrap().contains("PCD"),
-        "{}",
-        r.json()
-    );
+    r.assert_says("PCD");
     let long = "x".repeat(201);
     let p0 = pose(0.0);
     let cases: Vec<(String, u16, Option<&str>)> = vec![
@@ -475,14 +478,7 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     let twice = br#"{"id": "twice", "descriptor": "scancontext", "id": "again"}"#;
     let r = app.post("/v1/maps", JSON, twice.to_vec()).await;
     r.assert_error(422, Some("body"));
-    assert!(
-        r.json()["message"]
-            .as_str()
-            .unwrap()
-            .contains("duplicate field `id`"),
-        "{}",
-        r.json()
-    );
+    r.assert_says("duplicate field `id`");
     let twice = r#"[{"frame_id": "a", "frame_id": "b", "frame": 5.0, "pose": [1.0,0,0,0,0,1,0,0,0,0,1,0]}]"#;
     // serde_json writes no duplicate key: the manifest's text goes in where `[]` was.
     let (ct, mut body) = multipart(&json!([]), &[scan(3)]);
@@ -490,14 +486,7 @@ async fn bad_input_gets_a_json_4xx_naming_the_field() {
     body.splice(at..at + 2, twice.bytes());
     let r = app.post("/v1/maps/m/batches", &ct, body).await;
     r.assert_error(422, Some("manifest[0]"));
-    assert!(
-        r.json()["message"]
-            .as_str()
-            .unwrap()
-            .contains("duplicate field `frame_id`"),
-        "{}",
-        r.json()
-    );
+    r.assert_says("duplicate field `frame_id`");
     let (ct, body) = multipart(
         &json!([{"frame_id": "a", "pose": [1,0,0,0,0,1,0,0,0,0,1,0]}]),
         &[vec![1; 7]],
@@ -884,12 +873,7 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
         .post("/v1/maps/town/calibration", JSON, Vec::new())
         .await;
     r.assert_error(409, None);
-    assert!(
-        r.json()["message"]
-            .as_str()
-            .unwrap()
-            .contains("0 of its 12 scans have a revisit")
-    );
+    r.assert_says("0 of its 12 scans have a revisit");
 
     let (content_type, body) = upload("b");
     assert_eq!(
@@ -940,14 +924,7 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
         .post("/v1/maps/town/calibration", JSON, body.into())
         .await;
     r.assert_error(422, Some("precision"));
-    assert!(
-        r.json()["message"]
-            .as_str()
-            .unwrap()
-            .contains("invalid type: null"),
-        "{}",
-        r.json()
-    );
+    r.assert_says("invalid type: null");
     let body = json!({"exclude_recent": 5.0, "precision": 0.9}).to_string();
     let r = app
         .post("/v1/maps/town/calibration", JSON, body.into())

@@ -8,7 +8,7 @@ use itdnet::descriptor::Rank;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use itdnet::map::{MapSpec, Maps, Scan, lock};
+use itdnet::map::{Calibration, MapSpec, Maps, Scan, lock};
 use itdnet::place::calibrate::{Calibrating, calibrate};
 use itdnet::place::query::answer;
 use itdnet::progress::Progress;
@@ -72,6 +72,15 @@ fn asked(precision: f64) -> Calibrating {
     }
 }
 
+/// The calibration's threshold is the distance between unit keys `radians` apart.
+fn assert_threshold_at(calibration: &Calibration, radians: f64) {
+    let distance = 1.0 - radians.cos();
+    assert!(
+        (f64::from(calibration.threshold) - distance).abs() < 1e-6,
+        "{calibration:?}"
+    );
+}
+
 #[test]
 fn a_map_whose_scans_all_find_their_revisit_is_calibrated_at_its_farthest_revisit() {
     let (_dir, maps) = map_of(&drive(&[]));
@@ -79,11 +88,7 @@ fn a_map_whose_scans_all_find_their_revisit_is_calibrated_at_its_farthest_revisi
     // Both passes have a revisit in the other: 40 revisits, all found.
     assert_eq!((calibration.revisits, calibration.recall), (40, 1.0));
     // The farthest revisit: place 19's two passes, 0.001 * 20 radians apart.
-    let farthest = 1.0 - (0.001f64 * 20.0).cos();
-    assert!(
-        (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
-        "{calibration:?}"
-    );
+    assert_threshold_at(&calibration, 0.001 * 20.0);
 }
 
 #[test]
@@ -95,11 +100,7 @@ fn wrong_nearest_places_cost_precision_and_a_precision_out_of_reach_is_refused()
     let calibration = calibrate(&maps, "m", &Keys, &asked(0.9), &quiet, &GO).unwrap();
     assert_eq!((calibration.revisits, calibration.recall), (36, 1.0));
     // Precision 36 / 40 = 0.9 once every revisit is accepted: at place 17's revisit.
-    let farthest = 1.0 - (0.001f64 * 18.0).cos();
-    assert!(
-        (f64::from(calibration.threshold) - farthest).abs() < 1e-6,
-        "{calibration:?}"
-    );
+    assert_threshold_at(&calibration, 0.001 * 18.0);
     let err = calibrate(&maps, "m", &Keys, &asked(0.95), &quiet, &GO).unwrap_err();
     assert!(
         err.to_string().contains(

@@ -55,6 +55,16 @@ fn query_with_a_threshold_below_the_distance_is_not_a_match() {
     assert_eq!(answer["places"][0]["frame_id"], "00/000000");
 }
 
+/// A KITTI folder of the real scans 00/000000 and 00/000005 and their Scan Context map
+/// (`DIR/maps`).
+fn scancontext_map_of_tiny_kitti() -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let maps = dir.path().join("maps");
+    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    (dir, maps)
+}
+
 /// A KITTI folder of the real scan 00/000000 and its map (`DIR/maps`) described by the
 /// shipped graphs, with their folder as `--models` takes it.
 fn learned_map_of_00_000000() -> (tempfile::TempDir, std::path::PathBuf, String) {
@@ -180,10 +190,7 @@ fn a_real_scan_in_heavy_fog_matches_its_own_place_as_it_came() {
 
 #[test]
 fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_it_came() {
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_kitti(dir.path());
-    let maps = dir.path().join("maps");
-    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let (_dir, maps) = scancontext_map_of_tiny_kitti();
     // A place the map lacks, so that under auto its nearest is no match: a learned map would
     // restore it and search again, a Scan Context map answers it as it came.
     let scan = common::shared().join("data/kitti/sequences/07/velodyne/000000.bin");
@@ -208,10 +215,7 @@ fn restoring_a_query_of_a_scan_context_map_is_refused_and_auto_describes_it_as_i
 
 #[test]
 fn a_query_whose_reader_has_gone_ends_as_sigpipe_would_without_a_panic() {
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_kitti(dir.path());
-    let maps = dir.path().join("maps");
-    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let (dir, maps) = scancontext_map_of_tiny_kitti();
     let mut child = common::itdnet()
         .arg("query")
         .arg("--map")
@@ -252,10 +256,7 @@ fn calibrate(maps: &std::path::Path, exclude_recent: &str, args: &[&str]) -> std
 
 #[test]
 fn calibrating_a_map_of_two_scans_is_refused_for_too_few_revisits_and_clear_answers_null() {
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_kitti(dir.path());
-    let maps = dir.path().join("maps");
-    common::map_build(dir.path(), &maps, &["--descriptor", "scancontext"]);
+    let (_dir, maps) = scancontext_map_of_tiny_kitti();
     let calibrate = |args: &[&str]| calibrate(&maps, "0", args).output().unwrap();
     let output = calibrate(&[]);
     let stderr = String::from_utf8_lossy(&output.stderr);

@@ -851,7 +851,7 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
     app.create_map("town", "scancontext").await;
     // Twelve places 100 m apart, driven past twice (sequences a and b): each scan's
     // revisit is the same place's scan of the other drive.
-    let upload = |drive: &str| {
+    let drive_past = async |drive: &str| {
         let manifest: Vec<_> = (0..12)
             .map(|place| {
                 json!({"frame_id": format!("{drive}{place}"), "sequence": drive, "frame": place,
@@ -859,15 +859,11 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
             })
             .collect();
         let scans: Vec<_> = (0..12).map(scan).collect();
-        multipart(&json!(manifest), &scans)
+        let (content_type, body) = multipart(&json!(manifest), &scans);
+        let r = app.post("/v1/maps/town/batches", &content_type, body).await;
+        assert_eq!(r.status, 200);
     };
-    let (content_type, body) = upload("a");
-    assert_eq!(
-        app.post("/v1/maps/town/batches", &content_type, body)
-            .await
-            .status,
-        200
-    );
+    drive_past("a").await;
     // One drive has no revisit: refused as a conflict with the map as it stands, saying why.
     let r = app
         .post("/v1/maps/town/calibration", JSON, Vec::new())
@@ -875,13 +871,7 @@ async fn a_map_calibrated_through_the_service_decides_its_queries_by_its_own_thr
     r.assert_error(409, None);
     r.assert_says("0 of its 12 scans have a revisit");
 
-    let (content_type, body) = upload("b");
-    assert_eq!(
-        app.post("/v1/maps/town/batches", &content_type, body)
-            .await
-            .status,
-        200
-    );
+    drive_past("b").await;
     let asked = json!({"precision": 0.9}).to_string();
     let r = app
         .post("/v1/maps/town/calibration", JSON, asked.into())

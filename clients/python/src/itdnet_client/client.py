@@ -192,7 +192,7 @@ class Client:
         within `radius_m` of another, more than `exclude_recent` frames apart in a sequence)
         to keep `precision`, and recorded in the map: it decides the map's queries from then
         on. Each argument left out takes the server's default (0.95, 5 m, 50 frames). A large
-        map takes minutes (1-2 ms a scan for itdnet maps, 25-30 ms for Scan Context): make
+        map takes minutes (1-2 ms a scan for itdnet maps, 25-50 ms for Scan Context): make
         the client with a `timeout` to match, since a request given up stops the calibration."""
         asked = {"precision": precision, "radius_m": radius_m, "exclude_recent": exclude_recent}
         body = json.dumps({k: v for k, v in asked.items() if v is not None}).encode()

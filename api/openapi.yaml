@@ -264,6 +264,9 @@ paths:
       operationId: clearCalibration
       tags: [maps]
       summary: Remove the map's own match threshold; its queries are decided by the descriptor's again.
+      description: >-
+        A calibration of the map that runs meanwhile is stopped first (its POST is answered
+        409), so the map is left without one.
       responses:
         "204":
           description: Removed (or there was none).

@@ -5,13 +5,14 @@
 mod common;
 
 use itdnet::descriptor::Rank;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 
 use itdnet::map::{Calibration, MapSpec, Maps, Scan, lock};
 use itdnet::place::calibrate::{Calibrating, calibrate};
 use itdnet::place::query::answer;
 use itdnet::progress::Progress;
+use itdnet::server::maps::MapService;
 
 /// A descriptor whose key is its whole descriptor and whose distance is the index's.
 struct Keys;
@@ -49,6 +50,33 @@ fn drive(wrong: &[u32]) -> Vec<Scan> {
             scan
         })
         .collect()
+}
+
+/// [`Keys`], whose calibration, once it has read the map, says so on `entered` and
+/// waits for a word on `go`: a calibration held while it runs.
+struct Held {
+    entered: mpsc::Sender<()>,
+    go: Mutex<mpsc::Receiver<()>>,
+    waited: AtomicBool,
+}
+
+impl Rank for Held {
+    fn name(&self) -> &'static str {
+        "keys"
+    }
+
+    fn threshold(&self) -> f32 {
+        0.5
+    }
+
+    // Asked once before the first search, with the maps unlocked.
+    fn rerank_depth(&self) -> usize {
+        if !self.waited.swap(true, Ordering::Relaxed) {
+            self.entered.send(()).unwrap();
+            lock(&self.go).recv().unwrap();
+        }
+        0
+    }
 }
 
 fn map_of(scans: &[Scan]) -> (tempfile::TempDir, Mutex<Maps>) {
@@ -233,4 +261,59 @@ fn more_recent_frames_left_out_than_a_search_can_afford_are_refused() {
     };
     let err = calibrate(&maps, "m", &Keys, &far, &quiet, &GO).unwrap_err();
     assert!(err.to_string().contains("more than 1000"), "{err}");
+}
+
+#[tokio::test]
+async fn the_service_calibrates_one_map_at_a_time_and_a_delete_stops_the_running_calibration() {
+    let (dir, maps) = map_of(&drive(&[]));
+    drop(maps);
+    let service = Arc::new(MapService::open(dir.path(), Arc::default()).unwrap());
+    let (entered, has_entered) = mpsc::channel();
+    let (go, wait) = mpsc::channel();
+    let held = Arc::new(Held {
+        entered,
+        go: Mutex::new(wait),
+        waited: AtomicBool::new(false),
+    });
+    let running = tokio::spawn({
+        let service = service.clone();
+        async move { service.calibrate("m", held, asked(0.95)).await }
+    });
+    tokio::task::spawn_blocking(move || has_entered.recv().unwrap())
+        .await
+        .unwrap();
+
+    let second = service.calibrate("m", Arc::new(Keys), asked(0.95)).await;
+    let err = second.unwrap_err();
+    assert_eq!(err.status(), 409, "{err:?}");
+    assert!(
+        format!("{err:?}").contains("a calibration is running"),
+        "{err:?}"
+    );
+
+    service.clear_calibration("m").await.unwrap();
+    go.send(()).unwrap();
+    let err = running.await.unwrap().unwrap_err();
+    assert_eq!(err.status(), 409, "{err:?}");
+    assert!(
+        format!("{err:?}").contains("stopped before it finished"),
+        "{err:?}"
+    );
+    let spec = |service: &MapService| {
+        service
+            .specs()
+            .into_iter()
+            .find(|(n, _)| n == "m")
+            .unwrap()
+            .1
+    };
+    assert_eq!(spec(&service).calibration, None);
+
+    // The next calibration is taken, and recorded.
+    let calibration = service
+        .calibrate("m", Arc::new(Keys), asked(0.95))
+        .await
+        .unwrap();
+    assert_eq!(spec(&service).calibration, Some(calibration));
+    service.close();
 }

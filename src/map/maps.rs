@@ -57,11 +57,11 @@ pub struct Maps {
     _lock: File,
 }
 
-/// The maps shared behind a mutex, locked: a panic elsewhere while the lock was held
-/// leaves nothing to undo, since the store is transactional and the index is repaired on a
-/// failed change ([`crate::map`]).
-pub fn lock(maps: &Mutex<Maps>) -> MutexGuard<'_, Maps> {
-    maps.lock().unwrap_or_else(PoisonError::into_inner)
+/// A mutex locked, poisoned or not. For the maps shared behind one, a panic elsewhere
+/// while the lock was held leaves nothing to undo, since the store is transactional and
+/// the index is repaired on a failed change ([`crate::map`]).
+pub fn lock<T>(shared: &Mutex<T>) -> MutexGuard<'_, T> {
+    shared.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 impl Maps {

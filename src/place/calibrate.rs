@@ -114,7 +114,10 @@ pub fn calibrate(
     let locked = || {
         let maps = lock(maps);
         if stop.load(Ordering::Relaxed) {
-            return Err(refuse("stopped before it finished".into()));
+            return Err(refuse(
+                "stopped before it finished (its request ended, or its map's calibration was cleared)"
+                    .into(),
+            ));
         }
         match maps.identity(map) {
             Ok(id) if id == identity => Ok(maps),

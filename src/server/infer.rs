@@ -18,6 +18,7 @@ use super::error::ApiError;
 use super::metrics::{Metrics, Stage};
 use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::ScanSource;
+use crate::map::lock;
 use crate::model::engine::{Engine, EngineError};
 use crate::model::manifest::Manifest;
 
@@ -227,7 +228,7 @@ fn run_worker(
 /// queue has closed. One worker takes a batch at a time; the others wait for the next.
 fn next_batch(receiver: &Mutex<mpsc::Receiver<Job>>, max_batch: usize) -> Option<Vec<Job>> {
     // A worker that panicked while holding the lock held no job half-taken: go on.
-    let mut receiver = receiver.lock().unwrap_or_else(|e| e.into_inner());
+    let mut receiver = lock(receiver);
     let first = receiver.blocking_recv()?;
     let mut images = first.images.len();
     let mut jobs = vec![first];

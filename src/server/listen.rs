@@ -23,6 +23,7 @@ use tokio::sync::{Notify, Semaphore};
 use tower::ServiceExt;
 
 use super::limits::Limits;
+use crate::map::lock;
 
 /// File descriptors kept for what is not a connection: the store, snapshots, the graphs,
 /// the log, the runtime's own.
@@ -105,7 +106,7 @@ impl Connections {
     /// Registers a connection; its id, and what closes it.
     fn add(&self, activity: Arc<Activity>) -> (u64, Arc<Notify>) {
         let evict = Arc::new(Notify::new());
-        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        let mut open = lock(&self.open);
         open.0 += 1;
         let id = open.0;
         open.1.insert(id, (activity, evict.clone()));
@@ -113,14 +114,14 @@ impl Connections {
     }
 
     fn remove(&self, id: u64) {
-        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        let mut open = lock(&self.open);
         open.1.remove(&id);
     }
 
     /// Closes the connection that has gone longest without a request in flight (idle
     /// between requests, or still sending its headers); none when all are inside one.
     fn evict_longest_idle(&self) {
-        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        let mut open = lock(&self.open);
         let idle = open
             .1
             .iter()

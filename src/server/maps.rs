@@ -44,19 +44,32 @@ pub struct MapService {
     dir: PathBuf,
     maps: Arc<Mutex<Maps>>,
     writer: Mutex<Option<(mpsc::Sender<Write>, JoinHandle<()>)>>,
-    /// Whether a calibration runs: one at a time, so that it takes one core.
-    calibrating: Arc<AtomicBool>,
+    /// The calibration running: one at a time, so that it takes one core.
+    calibrating: Arc<Mutex<Option<Running>>>,
 }
 
-/// Sets `flag` to `to` when dropped, however the scope it lives in ends.
-struct SetOnDrop {
-    flag: Arc<AtomicBool>,
-    to: bool,
+/// A calibration that runs: its map, and the flag that stops it.
+struct Running {
+    map: String,
+    stop: Arc<AtomicBool>,
 }
+
+/// Sets a flag when dropped, however the scope it lives in ends.
+struct SetOnDrop(Arc<AtomicBool>);
 
 impl Drop for SetOnDrop {
     fn drop(&mut self) {
-        self.flag.store(self.to, Ordering::Release);
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+/// Lets the next calibration start when dropped: when a calibration's thread is done with
+/// the maps.
+struct FinishOnDrop(Arc<Mutex<Option<Running>>>);
+
+impl Drop for FinishOnDrop {
+    fn drop(&mut self) {
+        lock(&self.0).take();
     }
 }
 
@@ -100,10 +113,7 @@ impl MapService {
     /// uploads that wait beside it.
     pub async fn add(&self, map: &str, scans: Vec<Scan>) -> Result<AddReport, ApiError> {
         let (reply, answer) = oneshot::channel();
-        let sender = self
-            .writer
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
+        let sender = lock(&self.writer)
             .as_ref()
             .map(|(sender, _)| sender.clone())
             .ok_or_else(|| ApiError::unavailable("the server is shutting down"))?;
@@ -124,29 +134,30 @@ impl MapService {
     /// records it ([`calibrate`]): on a blocking thread that locks the maps a page or a
     /// search at a time, so that uploads and queries go on meanwhile. One calibration
     /// runs at a time (409 while another does); a request dropped before the answer (its
-    /// client gone) stops its calibration at the next search, recording nothing.
+    /// client gone) stops its calibration at the next search, recording nothing, and so
+    /// does [`MapService::clear_calibration`] of its map.
     pub async fn calibrate(
         &self,
         name: &str,
         rank: Arc<dyn Rank + Send + Sync>,
         asked: Calibrating,
     ) -> Result<Calibration, ApiError> {
-        if self.calibrating.swap(true, Ordering::AcqRel) {
-            return Err(ApiError::conflict(
-                "a calibration is running: try again when it has finished",
-            ));
-        }
-        // The next calibration may start when this one's thread is done with the maps.
-        let finished = SetOnDrop {
-            flag: self.calibrating.clone(),
-            to: false,
-        };
-        // A request that ends (answered, or dropped with its client gone) stops it.
         let stop = Arc::new(AtomicBool::new(false));
-        let _stop_with_the_request = SetOnDrop {
-            flag: stop.clone(),
-            to: true,
-        };
+        {
+            let mut running = lock(&self.calibrating);
+            if running.is_some() {
+                return Err(ApiError::conflict(
+                    "a calibration is running: try again when it has finished",
+                ));
+            }
+            *running = Some(Running {
+                map: name.to_owned(),
+                stop: stop.clone(),
+            });
+        }
+        let finished = FinishOnDrop(self.calibrating.clone());
+        // A request that ends (answered, or dropped with its client gone) stops it.
+        let _stop_with_the_request = SetOnDrop(stop.clone());
         let (maps, name) = (self.maps.clone(), name.to_owned());
         tokio::task::spawn_blocking(move || {
             let _finished = finished;
@@ -167,6 +178,20 @@ impl MapService {
         })
         .await
         .map_err(ApiError::internal)?
+    }
+
+    /// Clears map `name`'s own calibration, so that its queries are decided by the
+    /// descriptor's threshold again; a calibration of the map that runs meanwhile is
+    /// stopped first, so that it records nothing after.
+    pub async fn clear_calibration(&self, name: &str) -> Result<(), ApiError> {
+        if let Some(running) = lock(&self.calibrating).as_ref().filter(|r| r.map == name) {
+            // Seen by its record step, which checks the flag under the maps' lock.
+            running.stop.store(true, Ordering::Release);
+        }
+        let name = name.to_owned();
+        self.with(move |maps| maps.set_calibration(&name, None))
+            .await?
+            .map_err(ApiError::from)
     }
 
     /// Every map's spec, by name.
@@ -191,7 +216,7 @@ impl MapService {
     /// snapshot that cannot be written (a full disk) is logged, not an error: the store
     /// holds every scan, and the next start rebuilds the index from it.
     pub fn close(&self) {
-        let writer = self.writer.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let writer = lock(&self.writer).take();
         if let Some((sender, handle)) = writer {
             drop(sender);
             if handle.join().is_err() {

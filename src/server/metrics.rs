@@ -5,6 +5,7 @@
 //! that the server can read at scrape time (queue depth, map sizes) are read then, not
 //! kept here, so they can never drift from the truth.
 
+use crate::map::lock;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::sync::Mutex;
@@ -171,11 +172,6 @@ pub struct Gauges {
     pub graphs: Option<ServedGraphs>,
     /// The maps' folder, whose file system's free space is reported (once loaded).
     pub data: Option<std::path::PathBuf>,
-}
-
-pub(super) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    // A panic while a metric was updated leaves a number, not a broken invariant.
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Escapes a label value (backslash, quote, newline).

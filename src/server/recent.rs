@@ -8,7 +8,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::Serialize;
 
-use super::metrics::lock;
+use crate::map::lock;
 use crate::place::query::Answer;
 
 /// Answers kept.

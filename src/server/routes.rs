@@ -524,15 +524,12 @@ pub async fn calibrate_map(
 }
 
 /// `DELETE /v1/maps/{id}/calibration`: the map's queries are decided by the descriptor's
-/// threshold again.
+/// threshold again (a calibration of it that runs is stopped).
 pub async fn clear_calibration(
     auth: Authorized<Write>,
     MapId(id): MapId,
 ) -> Result<StatusCode, ApiError> {
-    auth.core
-        .maps
-        .with(move |maps| maps.set_calibration(&id, None))
-        .await??;
+    auth.core.maps.clear_calibration(&id).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 

@@ -231,7 +231,8 @@ paths:
         meanwhile; one calibration runs at a time (409 while another does). A request whose
         client goes before the answer stops its calibration, recording nothing: a large map
         takes minutes (1-2 ms a scan for itdnet, 25-50 ms for Scan Context on two cores), so
-        give the client a timeout to match. An empty body asks the defaults. Refused with 409 for a map with fewer than 10 revisits, or a precision
+        give the client a timeout to match. A DELETE of the map's calibration stops it too
+        (409). An empty body asks the defaults. Refused with 409 for a map with fewer than 10 revisits, or a precision
         no threshold keeps on them.
       requestBody:
         required: false

@@ -12,6 +12,7 @@ use itdnet::map::{Calibration, MapSpec, Maps, Scan, lock};
 use itdnet::place::calibrate::{Calibrating, calibrate};
 use itdnet::place::query::answer;
 use itdnet::progress::Progress;
+use itdnet::server::error::ApiError;
 use itdnet::server::maps::MapService;
 
 /// A descriptor whose key is its whole descriptor and whose distance is the index's.
@@ -263,11 +264,14 @@ fn more_recent_frames_left_out_than_a_search_can_afford_are_refused() {
     assert!(err.to_string().contains("more than 1000"), "{err}");
 }
 
-#[tokio::test]
-async fn the_service_calibrates_one_map_at_a_time_and_a_delete_stops_the_running_calibration() {
-    let (dir, maps) = map_of(&drive(&[]));
-    drop(maps);
-    let service = Arc::new(MapService::open(dir.path(), Arc::default()).unwrap());
+/// A calibration of map `m` that the service runs, held after it read the map: released
+/// by a word on the sender returned.
+async fn held_calibration(
+    service: &Arc<MapService>,
+) -> (
+    tokio::task::JoinHandle<Result<Calibration, ApiError>>,
+    mpsc::Sender<()>,
+) {
     let (entered, has_entered) = mpsc::channel();
     let (go, wait) = mpsc::channel();
     let held = Arc::new(Held {
@@ -282,15 +286,44 @@ async fn the_service_calibrates_one_map_at_a_time_and_a_delete_stops_the_running
     tokio::task::spawn_blocking(move || has_entered.recv().unwrap())
         .await
         .unwrap();
+    (running, go)
+}
 
-    let second = service.calibrate("m", Arc::new(Keys), asked(0.95)).await;
-    let err = second.unwrap_err();
+#[tokio::test]
+async fn the_service_calibrates_one_map_at_a_time_and_a_delete_stops_that_maps_calibration() {
+    let (dir, maps) = map_of(&drive(&[]));
+    lock(&maps)
+        .ensure_map("other", &MapSpec::exact("keys", 4))
+        .unwrap();
+    drop(maps);
+    let service = Arc::new(MapService::open(dir.path(), Arc::default()).unwrap());
+    let calibration_of = |service: &MapService| {
+        let specs = service.specs().into_iter();
+        specs
+            .filter(|(n, _)| n == "m")
+            .map(|(_, spec)| spec.calibration)
+            .next()
+            .unwrap()
+    };
+
+    // Another calibration waits its turn; clearing another map's leaves this one running.
+    let (running, go) = held_calibration(&service).await;
+    let err = service
+        .calibrate("m", Arc::new(Keys), asked(0.95))
+        .await
+        .unwrap_err();
     assert_eq!(err.status(), 409, "{err:?}");
     assert!(
         format!("{err:?}").contains("a calibration is running"),
         "{err:?}"
     );
+    service.clear_calibration("other").await.unwrap();
+    go.send(()).unwrap();
+    let calibration = running.await.unwrap().unwrap();
+    assert_eq!(calibration_of(&service), Some(calibration));
 
+    // The next is taken; clearing its map's calibration stops it, recording nothing.
+    let (running, go) = held_calibration(&service).await;
     service.clear_calibration("m").await.unwrap();
     go.send(()).unwrap();
     let err = running.await.unwrap().unwrap_err();
@@ -299,21 +332,6 @@ async fn the_service_calibrates_one_map_at_a_time_and_a_delete_stops_the_running
         format!("{err:?}").contains("stopped before it finished"),
         "{err:?}"
     );
-    let spec = |service: &MapService| {
-        service
-            .specs()
-            .into_iter()
-            .find(|(n, _)| n == "m")
-            .unwrap()
-            .1
-    };
-    assert_eq!(spec(&service).calibration, None);
-
-    // The next calibration is taken, and recorded.
-    let calibration = service
-        .calibrate("m", Arc::new(Keys), asked(0.95))
-        .await
-        .unwrap();
-    assert_eq!(spec(&service).calibration, Some(calibration));
+    assert_eq!(calibration_of(&service), None);
     service.close();
 }

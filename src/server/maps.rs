@@ -184,14 +184,19 @@ impl MapService {
     /// descriptor's threshold again; a calibration of the map that runs meanwhile is
     /// stopped first, so that it records nothing after.
     pub async fn clear_calibration(&self, name: &str) -> Result<(), ApiError> {
-        if let Some(running) = lock(&self.calibrating).as_ref().filter(|r| r.map == name) {
-            // Seen by its record step, which checks the flag under the maps' lock.
-            running.stop.store(true, Ordering::Release);
-        }
-        let name = name.to_owned();
-        self.with(move |maps| maps.set_calibration(&name, None))
-            .await?
-            .map_err(ApiError::from)
+        let (name, calibrating) = (name.to_owned(), self.calibrating.clone());
+        self.with(move |maps| {
+            maps.set_calibration(&name, None)?;
+            // With the maps locked: a running calibration's record step checks it under
+            // the same lock, so it either recorded before and was cleared, or records
+            // nothing.
+            if let Some(running) = lock(&calibrating).as_ref().filter(|r| r.map == name) {
+                running.stop.store(true, Ordering::Release);
+            }
+            Ok::<_, MapError>(())
+        })
+        .await?
+        .map_err(ApiError::from)
     }
 
     /// Every map's spec, by name.

@@ -13,11 +13,12 @@ Modes (epochs count from 0):
 - direct: every epoch trains the LPR, on degraded queries against clean scans; no LDR.
 - separate: even epochs train the LDR on L_REC alone, odd epochs the LPR alone on clean
   scans; they meet only at evaluation (LPR(LDR(degraded)) against LPR(clean)).
-  With `ldr_from`, the LDR is that separate run's, frozen, and every epoch trains the
+  With `ldr_from`, the LDR is that run's, frozen, and every epoch trains the
   LPR: ITDNet-D paired with another LPR (the paper's "OT + ITDNet-D").
 - union: the paper's Algorithm 1: even epochs train the LDR on L_REC + lambda L_LTD with the
   LPR frozen, odd epochs the LPR on restored queries (the frozen LDR's output) against clean
-  scans.
+  scans. With `ldr_from`, the LDR is that run's, frozen, and every epoch trains the LPR
+  behind it (a `restore` run's removal LDR, with the LPR it serves).
 - restore: every epoch trains the LDR (on L_REC + task_weight x L_LTD, or as a removal LDR,
   `ldr_removal`, on which returns are weather) for the trained LPR of an export, frozen:
   `graphs_from` reads both networks' weights from its graphs by name, which the shipped `bev`
@@ -142,7 +143,7 @@ class TrainConfig:
     bev_frequencies: int = 0  # azimuth DFT bins kept (0 = the preset's)
     bev_phase: bool = False  # the rings' cross-spectrum, keeping their relative phase (False = the preset's)
     bev_grid: int = 0  # features per sector of the grid compared over shifts (0 = the preset's)
-    ldr_from: str = ""  # separate only: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
+    ldr_from: str = ""  # separate, union: a checkpoint whose LDR is used, frozen (every epoch trains the LPR)
     graphs_from: str = ""  # an export folder (manifest.json and graphs): its weights start both networks
     ldr_removal: bool = False  # the LDR drops the returns it takes for weather, keeping the rest as measured
     # optimisation
@@ -226,7 +227,7 @@ def cosine_lr(step: int, total: int, lr: float, min_lr: float) -> float:
 
 def epoch_kind(mode: str, epoch: int, ldr_given: bool = False) -> str:
     """Which module an epoch trains: "ldr" or "lpr" (always the LPR when the LDR is given)."""
-    if mode == "direct" or (mode == "separate" and ldr_given):
+    if mode == "direct" or (mode in ("separate", "union") and ldr_given):
         return "lpr"
     if mode == "restore":
         return "ldr"
@@ -517,8 +518,10 @@ def run(config: TrainConfig) -> list[dict]:
     if config.mode == "restore" and not (graphs or checkpoint):
         raise ConfigError("--mode=restore fine-tunes the LDR for a trained LPR: give --graphs_from=EXPORT")
     if config.ldr_from:
-        if config.mode != "separate":
-            raise ConfigError(f"--ldr_from pairs a trained LDR in separate mode, not in {config.mode}")
+        if config.mode not in ("separate", "union"):
+            raise ConfigError(
+                f"--ldr_from pairs a trained LDR in separate or union mode, not in {config.mode}"
+            )
         given = torch.load(config.ldr_from, map_location=config.device)
         if given["ldr"] is None:
             raise ConfigError(f"--ldr_from {config.ldr_from}: the checkpoint has no LDR (a direct run)")

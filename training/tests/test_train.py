@@ -228,8 +228,8 @@ def test_separate_with_a_given_ldr_trains_only_the_lpr_and_keeps_that_ldr(tmp_pa
     ldr = torch.load(given)["ldr"]
     assert all(torch.equal(v, ldr[k]) for k, v in saved["ldr"].items())
     assert saved["steps"] == {"ldr": 0, "lpr": 4}
-    with pytest.raises(ConfigError, match="separate mode, not in union"):
-        run(dataclasses.replace(config, mode="union", out=str(tmp_path / "union")))
+    with pytest.raises(ConfigError, match="separate or union mode, not in direct"):
+        run(dataclasses.replace(config, mode="direct", out=str(tmp_path / "direct_given")))
     run(tiny_config(tiny_kitti, tmp_path / "direct", mode="direct", epochs=1, steps=1))
     with pytest.raises(ConfigError, match="has no LDR"):
         run(
@@ -360,12 +360,16 @@ def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as
     assert saved["model_args"]["ldr"]["removal"] is True
     _, weights = load_graphs(SHIPPED)
     assert all(torch.equal(v, weights["lpr"][k]) for k, v in saved["lpr"].items())
-    # A separate run trains a new LPR behind that removal LDR, kept as it was trained.
-    behind = dataclasses.replace(config, mode="separate", ldr_removal=False, out=str(tmp_path / "behind"))
-    history = run(dataclasses.replace(behind, ldr_from=str(tmp_path / "ckpt.pt")))
-    assert [r["trained"] for r in history] == ["lpr"] and "removed_weather" in history[0]
-    kept = torch.load(tmp_path / "behind" / "ckpt.pt")["ldr"]
-    assert all(torch.equal(v, saved["ldr"][k]) for k, v in kept.items())
+    # A separate run trains a new LPR behind that removal LDR, and a union run the shipped
+    # one on the queries it restores; the LDR is kept as it was trained.
+    for mode, start in (("separate", ""), ("union", str(SHIPPED))):
+        out = tmp_path / f"behind_{mode}"
+        behind = dataclasses.replace(config, mode=mode, ldr_removal=False, graphs_from=start, out=str(out))
+        history = run(dataclasses.replace(behind, ldr_from=str(tmp_path / "ckpt.pt")))
+        assert [r["trained"] for r in history] == ["lpr"] and "removed_weather" in history[0]
+        trained = torch.load(out / "ckpt.pt")
+        assert all(torch.equal(v, saved["ldr"][k]) for k, v in trained["ldr"].items())
+        assert trained["steps"] == {"ldr": 0, "lpr": 1}
 
 
 def test_fine_tuning_the_shipped_graphs_on_another_sensor_gives_the_birds_eye_that_sensors_field(

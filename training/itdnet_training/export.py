@@ -12,19 +12,22 @@ CPU provider and, when it registers, the OpenVINO provider (fp32 and bf16).
 
     python -m itdnet_training.export --checkpoint=out/train/ckpt.pt --out=onnx
 
-exports a trained pair (its architecture, projection, training config and last validation
-metrics go into the manifest); its match threshold is the one at which the last validation's
-accepted top-1 matches were right 95 % of the time (`match_precision` in the manifest says
-so; where none was, the F1max threshold, with no precision stated) unless `--threshold` says
-otherwise (the manifest then states no precision either).
+exports a trained pair (its architecture, projection, training config, epochs and last
+validation metrics go into the manifest, and for a run that started from trained weights,
+`--graphs_from` or `--ldr_from`, what those were: `started_from`); its match threshold is
+the one at which the last validation's accepted top-1 matches were right 95 % of the time
+(`match_precision` in the manifest says so; where none was, the F1max threshold, with no
+precision stated) unless `--threshold` says otherwise (the manifest then states no precision
+either).
 
     python -m itdnet_training.export --graphs_from=../onnx --out=/tmp/reexport
 
 exports an export's networks again, by the weights its graphs hold (after a change to what
 the graphs take or give), into another folder (copy its files over the old ones once it is
 written), keeping its manifest's projection, training config, validation, match threshold,
-fusion threshold and their precisions. Without a checkpoint or graphs the weights are a seeded
-initialisation, which is enough for the graphs' structure and latency.
+fusion threshold and their precisions, and where its weights started from. Without a
+checkpoint or graphs the weights are a seeded initialisation, which is enough for the
+graphs' structure and latency.
 """
 
 import argparse
@@ -327,6 +330,44 @@ def last_validation(checkpoint: Path) -> dict:
     return {k: v if np.isfinite(v) else None for k, v in scalars.items()}
 
 
+def epochs_of(history: list[dict]) -> dict:
+    """A run's epochs as its manifest keeps them: how many trained each network, their
+    minutes, and the precision they ran at."""
+    kinds = [r["trained"] for r in history]
+    return {
+        "ldr": kinds.count("ldr"),
+        "lpr": kinds.count("lpr"),
+        "minutes": round(sum(r.get("seconds", 0.0) for r in history) / 60, 1),
+        "precision": history[-1].get("precision", "fp32") if history else None,
+    }
+
+
+def started_from(training: dict) -> dict:
+    """Where a run's weights came from, as its manifest keeps it ({} for a run from a seed):
+    the export its networks were read from (`graphs_from`: that manifest's training, epochs
+    and start) and the run whose LDR it was given (`ldr_from`: its config, epochs and start).
+    A stage whose folder or checkpoint is gone is named by its path alone."""
+    start = {}
+    graphs, given = Path(training.get("graphs_from") or ""), Path(training.get("ldr_from") or "")
+    if training.get("graphs_from"):
+        source = (
+            json.loads((graphs / "manifest.json").read_text()) if (graphs / "manifest.json").exists() else {}
+        )
+        start["graphs"] = {"path": str(graphs)}
+        start["graphs"].update(
+            {k: source[k] for k in ("training", "epochs", "started_from") if source.get(k)}
+        )
+    if training.get("ldr_from"):
+        start["ldr"] = {"path": str(given)}
+        if given.exists():
+            run = torch.load(given, map_location="cpu")
+            stage = {"training": run["config"], "epochs": epochs_of(run["history"])}
+            if own := started_from(run["config"]):
+                stage["started_from"] = own
+            start["ldr"].update(stage)
+    return start
+
+
 def load_export(folder: Path) -> tuple[LDR | None, nn.Module, dict]:
     """The networks of an export (no LDR from a direct-mode run), their weights read from its
     graphs by name, and its manifest."""
@@ -372,6 +413,10 @@ def main() -> None:
         ldr, lpr, config = load_checkpoint(args.checkpoint)
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
         validation = last_validation(args.checkpoint)
+        history = torch.load(args.checkpoint, map_location="cpu")["history"]
+        kept = {"epochs": epochs_of(history)}
+        if start := started_from(training):
+            kept["started_from"] = start
         if args.threshold is not None:
             threshold, precision = args.threshold, None
         elif validation.get("threshold_at_precision") is not None:
@@ -398,7 +443,11 @@ def main() -> None:
         threshold, precision = manifest["match_threshold"], manifest.get("match_precision")
         if args.threshold is not None:
             threshold, precision = args.threshold, None
-        kept = {k: manifest[k] for k in ("fusion_threshold", "fusion_precision") if k in manifest}
+        kept = {
+            k: manifest[k]
+            for k in ("fusion_threshold", "fusion_precision", "epochs", "started_from")
+            if k in manifest
+        }
     else:
         if args.threshold is None:
             raise SystemExit("--threshold is needed without a checkpoint (nothing to calibrate it on)")

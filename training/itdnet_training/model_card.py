@@ -15,7 +15,9 @@ from pathlib import Path
 
 import torch
 
+from .export import epochs_of
 from .models import LDR, LPR, LDRConfig, LPRConfig
+from .train import epoch_kind
 
 HELD_OUT = "## Held-out world (issue 13)"
 
@@ -36,14 +38,52 @@ def held_out_section(results: Path | None) -> list[str]:
     return "\n".join(lines[start + 1 : end]).strip().splitlines()
 
 
+def stage(training: dict, epochs: dict | None) -> str:
+    """One training run: its mode, epochs per network and steps, and where they are known
+    (`epochs_of`) its minutes and precision."""
+    if epochs is None:  # an export from before manifests kept them: the config's count
+        given = bool(training.get("ldr_from"))
+        kinds = [epoch_kind(training["mode"], e, given) for e in range(training["epochs"])]
+        epochs = {"ldr": kinds.count("ldr"), "lpr": kinds.count("lpr")}
+    removal = " (a removal LDR)" if training.get("ldr_removal") else ""
+    ran = (
+        f"; {epochs['minutes']:.1f} minutes of epochs; precision {epochs['precision']}"
+        " (chosen by measurement, `precision.py`)"
+        if "minutes" in epochs
+        else ""
+    )
+    count = epochs["ldr"] + epochs["lpr"]
+    return (
+        f"mode `{training['mode']}`{removal}, {count} epochs ({epochs['ldr']} LDR, {epochs['lpr']} LPR)"
+        f" x {training['steps']} steps{ran}"
+    )
+
+
+def origins(start: dict, indent: str = "  ") -> list[str]:
+    """The runs a run's weights started from (an export's `started_from`), each nested
+    under the run it started."""
+    lines = []
+    for key, what in (
+        ("graphs", "Its networks started from those of"),
+        ("ldr", "Its LDR, frozen, is that of"),
+    ):
+        if key in start:
+            source = start[key]
+            run = (
+                stage(source["training"], source.get("epochs"))
+                if "training" in source
+                else "`" + source["path"] + "`"
+            )
+            lines.append(f"{indent}- {what} a run of {run}.")
+            lines += origins(source.get("started_from", {}), indent + "  ")
+    return lines
+
+
 def card(manifest: dict, history: list[dict], results: Path | None) -> str:
     training, validation = manifest["training"] or {}, manifest["validation"] or {}
     ldr = LDR(LDRConfig(**manifest["config"]["ldr"])) if "ldr" in manifest["config"] else None
     lpr = LPR(LPRConfig(**manifest["config"]["lpr"]))
     p = manifest["projection"]
-    kinds = [h["trained"] for h in history]
-    minutes = sum(h.get("seconds", 0.0) for h in history) / 60
-    precision_ran = history[-1].get("precision", "fp32") if history else "-"
     t, v = training.get, validation.get
     precision = manifest.get("match_precision")
     threshold = f"{manifest['match_threshold']:.4f}"
@@ -86,9 +126,8 @@ def card(manifest: dict, history: list[dict], results: Path | None) -> str:
         "",
         "## Training",
         "",
-        f"- Mode `{t('mode')}`, {len(history)} epochs ({kinds.count('ldr')} LDR,"
-        f" {kinds.count('lpr')} LPR) x {t('steps')} steps; {minutes:.1f} minutes of epochs;"
-        f" precision {precision_ran} (chosen by measurement, `precision.py`).",
+        f"- A run of {stage(training, epochs_of(history))}.",
+        *origins(manifest.get("started_from", {})),
         f"- LPR: batches of {t('batch')} places x 3 views, `{t('lpr_loss')}` loss over all pairs,"
         f" hard negatives {'on' if t('hard_negatives') else 'off'}, revisits beyond"
         f" {t('revisit_gap')} frames, positives within {t('pos_m')} m, negatives beyond"

@@ -103,6 +103,25 @@ def test_model_card_states_the_graphs_threshold_precision_and_held_out_table(tmp
     assert "| a | b |" in text and "## Next" not in text
     assert "| 0.500 | 0.750 | 0.400 | 7.5 | 4 |" in text
     assert "Not measured yet" in card(manifest, history, tmp_path / "missing.md")
+    # Graphs that started from others' weights name those runs, each under the one it started.
+    union = {"mode": "union", "epochs": 12, "steps": 150}
+    removal = {"mode": "restore", "epochs": 20, "steps": 150, "ldr_removal": True}
+    given = {"training": removal, "epochs": {"ldr": 20, "lpr": 0, "minutes": 50.0, "precision": "fp32"}}
+    started = {
+        "graphs": {"path": "onnx", "training": union},
+        "ldr": {**given, "started_from": {"graphs": {"path": "gone"}}},
+    }
+    lines = card({**manifest, "started_from": started}, history, results).splitlines()
+    at = lines.index(
+        "- A run of mode `union`, 2 epochs (1 LDR, 1 LPR) x 6 steps; 2.0 minutes of epochs; precision fp32"
+        " (chosen by measurement, `precision.py`)."
+    )
+    assert lines[at + 1 : at + 4] == [
+        "  - Its networks started from those of a run of mode `union`, 12 epochs (6 LDR, 6 LPR) x 150 steps.",
+        "  - Its LDR, frozen, is that of a run of mode `restore` (a removal LDR), 20 epochs (20 LDR, 0 LPR)"
+        " x 150 steps; 50.0 minutes of epochs; precision fp32 (chosen by measurement, `precision.py`).",
+        "    - Its networks started from those of a run of `gone`.",
+    ]
 
 
 def test_an_lpr_with_a_grid_exports_the_descriptor_followed_by_its_grid(tmp_path):

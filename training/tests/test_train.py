@@ -345,6 +345,7 @@ def test_the_shipped_graphs_load_back_into_networks_that_compute_what_they_compu
 
 
 def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as_it_was(tmp_path, tiny_kitti):
+    from itdnet_training.export import started_from
     from itdnet_training.train import load_graphs
 
     config = tiny_config(
@@ -370,6 +371,12 @@ def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as
         trained = torch.load(out / "ckpt.pt")
         assert all(torch.equal(v, saved["ldr"][k]) for k, v in trained["ldr"].items())
         assert trained["steps"] == {"ldr": 0, "lpr": 1}
+    # Its export names where its weights came from: the shipped graphs, and the restore run
+    # whose LDR it was given, which itself started from them.
+    start = started_from(trained["config"])
+    assert start["graphs"]["training"] == json.loads((SHIPPED / "manifest.json").read_text())["training"]
+    assert start["ldr"]["training"]["mode"] == "restore" and start["ldr"]["epochs"]["ldr"] == 1
+    assert start["ldr"]["started_from"]["graphs"]["path"] == str(SHIPPED)
 
 
 def test_fine_tuning_the_shipped_graphs_on_another_sensor_gives_the_birds_eye_that_sensors_field(

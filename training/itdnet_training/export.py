@@ -342,11 +342,12 @@ def epochs_of(history: list[dict]) -> dict:
     }
 
 
-def started_from(training: dict) -> dict:
+def started_from(training: dict, seen: frozenset[Path] = frozenset()) -> dict:
     """Where a run's weights came from, as its manifest keeps it ({} for a run from a seed):
     the export its networks were read from (`graphs_from`: that manifest's training, epochs
     and start) and the run whose LDR it was given (`ldr_from`: its config, epochs and start).
-    A stage whose folder or checkpoint is gone is named by its path alone."""
+    A stage whose folder or checkpoint is gone, or that `seen` already holds (a loop of
+    checkpoints trained from each other), is named by its path alone."""
     start = {}
     graphs, given = Path(training.get("graphs_from") or ""), Path(training.get("ldr_from") or "")
     if training.get("graphs_from"):
@@ -359,10 +360,10 @@ def started_from(training: dict) -> dict:
         )
     if training.get("ldr_from"):
         start["ldr"] = {"path": str(given)}
-        if given.exists():
-            run = torch.load(given, map_location="cpu")
+        if given.exists() and given.resolve() not in seen:
+            run = torch.load(given, map_location="cpu", mmap=True)
             stage = {"training": run["config"], "epochs": epochs_of(run["history"])}
-            if own := started_from(run["config"]):
+            if own := started_from(run["config"], seen | {given.resolve()}):
                 stage["started_from"] = own
             start["ldr"].update(stage)
     return start

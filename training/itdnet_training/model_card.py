@@ -41,21 +41,22 @@ def held_out_section(results: Path | None) -> list[str]:
 def stage(training: dict, epochs: dict | None) -> str:
     """One training run: its mode, epochs per network and steps, and where they are known
     (`epochs_of`) its minutes and precision."""
+    mode = training.get("mode", "?")
     if epochs is None:  # an export from before manifests kept them: the config's count
         given = bool(training.get("ldr_from"))
-        kinds = [epoch_kind(training["mode"], e, given) for e in range(training["epochs"])]
+        kinds = [epoch_kind(mode, e, given) for e in range(training.get("epochs", 0))]
         epochs = {"ldr": kinds.count("ldr"), "lpr": kinds.count("lpr")}
     removal = " (a removal LDR)" if training.get("ldr_removal") else ""
     ran = (
         f"; {epochs['minutes']:.1f} minutes of epochs; precision {epochs['precision']}"
         " (chosen by measurement, `precision.py`)"
-        if "minutes" in epochs
+        if epochs.get("precision")
         else ""
     )
     count = epochs["ldr"] + epochs["lpr"]
     return (
-        f"mode `{training['mode']}`{removal}, {count} epochs ({epochs['ldr']} LDR, {epochs['lpr']} LPR)"
-        f" x {training['steps']} steps{ran}"
+        f"mode `{mode}`{removal}, {count} epochs ({epochs['ldr']} LDR, {epochs['lpr']} LPR)"
+        f" x {training.get('steps', '?')} steps{ran}"
     )
 
 

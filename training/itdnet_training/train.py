@@ -18,7 +18,8 @@ Modes (epochs count from 0):
 - union: the paper's Algorithm 1: even epochs train the LDR on L_REC + lambda L_LTD with the
   LPR frozen, odd epochs the LPR on restored queries (the frozen LDR's output) against clean
   scans. With `ldr_from`, the LDR is that run's, frozen, and every epoch trains the LPR
-  behind it (a `restore` run's removal LDR, with the LPR it serves).
+  behind it (a `restore` run's removal LDR, with a new LPR, or with `graphs_from` the
+  export's).
 - restore: every epoch trains the LDR (on L_REC + task_weight x L_LTD, or as a removal LDR,
   `ldr_removal`, on which returns are weather) for the trained LPR of an export, frozen:
   `graphs_from` reads both networks' weights from its graphs by name, which the shipped `bev`
@@ -572,8 +573,9 @@ def run(config: TrainConfig) -> list[dict]:
         ldr.load_state_dict(given["ldr"])
     if graphs:
         load_weights(lpr, graphs[1]["lpr"], f"--graphs_from={config.graphs_from}")
-        # A removal LDR where the graphs hold a restoring one starts anew.
-        if ldr is not None and "ldr" in graphs[1] and ldr_config == LDRConfig(**graphs[0]["ldr"]):
+        # A removal LDR where the graphs hold a restoring one starts anew; a given one is kept.
+        same = ldr is not None and "ldr" in graphs[1] and ldr_config == LDRConfig(**graphs[0]["ldr"])
+        if same and not ldr_given:
             load_weights(ldr, graphs[1]["ldr"], f"--graphs_from={config.graphs_from}")
     lpr_config = lpr.config
     ldr_optimiser = (

@@ -377,6 +377,18 @@ def test_restore_trains_a_removal_ldr_for_the_shipped_lpr_and_leaves_that_lpr_as
     assert start["graphs"]["training"] == json.loads((SHIPPED / "manifest.json").read_text())["training"]
     assert start["ldr"]["training"]["mode"] == "restore" and start["ldr"]["epochs"]["ldr"] == 1
     assert start["ldr"]["started_from"]["graphs"]["path"] == str(SHIPPED)
+    # A given LDR of the shipped one's architecture (a restore run without removal) is kept
+    # too, not replaced by the graphs' LDR.
+    restoring = dataclasses.replace(
+        config, ldr_removal=False, graphs_from=str(SHIPPED), out=str(tmp_path / "r")
+    )
+    run(restoring)
+    given = torch.load(tmp_path / "r" / "ckpt.pt")["ldr"]
+    behind = dataclasses.replace(restoring, mode="union", ldr_from=str(tmp_path / "r" / "ckpt.pt"))
+    run(dataclasses.replace(behind, out=str(tmp_path / "behind_restoring")))
+    kept = torch.load(tmp_path / "behind_restoring" / "ckpt.pt")["ldr"]
+    assert all(torch.equal(v, given[k]) for k, v in kept.items())
+    assert not all(torch.equal(v, weights["ldr"][k]) for k, v in given.items())
 
 
 def test_fine_tuning_the_shipped_graphs_on_another_sensor_gives_the_birds_eye_that_sensors_field(

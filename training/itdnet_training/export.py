@@ -319,9 +319,8 @@ def benchmark(ldr: LDR | None, lpr: nn.Module, out: Path, projection: Projection
     return report
 
 
-def last_validation(checkpoint: Path) -> dict:
-    """The scalar metrics of a checkpoint's last validated epoch ({} without one)."""
-    history = torch.load(checkpoint, map_location="cpu")["history"]
+def last_validation(history: list[dict]) -> dict:
+    """The scalar metrics of a run's last validated epoch ({} without one)."""
     validated = [r for r in history if "recall@1" in r]
     if not validated:
         return {}
@@ -413,8 +412,8 @@ def main() -> None:
     if args.checkpoint:
         ldr, lpr, config = load_checkpoint(args.checkpoint)
         projection, name, training = projection_of(config), config.preset, dataclasses.asdict(config)
-        validation = last_validation(args.checkpoint)
-        history = torch.load(args.checkpoint, map_location="cpu")["history"]
+        history = torch.load(args.checkpoint, map_location="cpu", mmap=True)["history"]
+        validation = last_validation(history)
         kept = {"epochs": epochs_of(history)}
         if start := started_from(training):
             kept["started_from"] = start

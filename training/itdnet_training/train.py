@@ -226,9 +226,13 @@ def cosine_lr(step: int, total: int, lr: float, min_lr: float) -> float:
     return min_lr + 0.5 * (lr - min_lr) * (1 + math.cos(math.pi * min(step / max(total, 1), 1.0)))
 
 
+# The modes that take a trained LDR (`ldr_from`) and train only the LPR behind it.
+LDR_GIVEN_MODES = ("separate", "union")
+
+
 def epoch_kind(mode: str, epoch: int, ldr_given: bool = False) -> str:
     """Which module an epoch trains: "ldr" or "lpr" (always the LPR when the LDR is given)."""
-    if mode == "direct" or (mode in ("separate", "union") and ldr_given):
+    if mode == "direct" or (mode in LDR_GIVEN_MODES and ldr_given):
         return "lpr"
     if mode == "restore":
         return "ldr"
@@ -519,7 +523,7 @@ def run(config: TrainConfig) -> list[dict]:
     if config.mode == "restore" and not (graphs or checkpoint):
         raise ConfigError("--mode=restore fine-tunes the LDR for a trained LPR: give --graphs_from=EXPORT")
     if config.ldr_from:
-        if config.mode not in ("separate", "union"):
+        if config.mode not in LDR_GIVEN_MODES:
             raise ConfigError(
                 f"--ldr_from pairs a trained LDR in separate or union mode, not in {config.mode}"
             )

@@ -9,7 +9,8 @@ info:
     places and a match decision.
 
     Scans are sent as raw bytes: KITTI `.bin` (`application/octet-stream`, float32 x y z
-    reflectance records), PCD (`application/x-pcd`: ascii, binary or binary_compressed),
+    reflectance records; a Boreas lidar `.bin`, 24-byte x y z intensity laser time
+    records, as `application/x-boreas`), PCD (`application/x-pcd`: ascii, binary or binary_compressed),
     PLY (`application/x-ply`: ascii or binary, the `vertex` element's x y z and intensity),
     or a NumPy `.npy` array of N x 4 float32 or float64 columns x y z intensity
     (`application/x-npy`, further columns dropped). Points with a NaN or infinite value
@@ -334,7 +335,10 @@ paths:
             schema: {type: string, format: binary}
           application/x-ros2-pointcloud2:
             schema: {type: string, format: binary}
-            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; intensity, reflectivity or i)."
+            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; the first of intensity, reflectivity, reflectance, scalar_intensity, i)."
+          application/x-boreas:
+            schema: {type: string, format: binary}
+            description: "A Boreas lidar .bin: float32 x y z intensity laser_id time records (24 bytes each); laser and time are dropped."
       responses:
         "200":
           description: The scan is stored (or was already).
@@ -494,7 +498,10 @@ paths:
             schema: {type: string, format: binary}
           application/x-ros2-pointcloud2:
             schema: {type: string, format: binary}
-            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; intensity, reflectivity or i)."
+            description: "A sensor_msgs/msg/PointCloud2 message serialized in CDR, as a ROS 2 bag stores it: read by its own field list (x, y, z; the first of intensity, reflectivity, reflectance, scalar_intensity, i)."
+          application/x-boreas:
+            schema: {type: string, format: binary}
+            description: "A Boreas lidar .bin: float32 x y z intensity laser_id time records (24 bytes each); laser and time are dropped."
       responses:
         "200":
           description: The places, nearest first.
@@ -644,7 +651,7 @@ components:
         timestamp: {type: number}
         sequence: {type: string, maxLength: 200}
         frame: {type: integer, minimum: 0, maximum: 4294967295}
-        format: {type: string, enum: [kitti, pcd, ply, npy, pointcloud2], default: kitti, description: "the scan part's format (pointcloud2: a CDR-serialized sensor_msgs/msg/PointCloud2)"}
+        format: {type: string, enum: [kitti, pcd, ply, npy, pointcloud2, boreas], default: kitti, description: "the scan part's format (pointcloud2: a CDR-serialized sensor_msgs/msg/PointCloud2; boreas: a Boreas lidar .bin)"}
       additionalProperties: false
     AddReport:
       type: object

@@ -374,13 +374,11 @@ fn query_refuses_a_k_or_threshold_the_service_would_refuse() {
     }
 }
 
-#[test]
-fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resumes() {
-    // 71 frames of 00 (a thousandth of a real scan each, shifted per frame), the last
-    // one damaged: the build stops there with the first 64 (one chunk) in the map.
-    let dir = tempfile::tempdir().unwrap();
-    common::tiny_kitti(dir.path());
-    let velodyne = dir.path().join("sequences/00/velodyne");
+/// 71 frames of 00 in `dir` (a thousandth of a real scan each, shifted per frame); their
+/// velodyne folder.
+fn seventy_one_frames(dir: &std::path::Path) -> std::path::PathBuf {
+    common::tiny_kitti(dir);
+    let velodyne = dir.join("sequences/00/velodyne");
     let real = std::fs::read(velodyne.join("000000.bin")).unwrap();
     let points: Vec<f32> = real
         .chunks_exact(4)
@@ -393,21 +391,34 @@ fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resume
             .collect();
         std::fs::write(velodyne.join(format!("{frame:06}.bin")), shifted).unwrap();
     }
+    velodyne
+}
+
+fn build_keeping_scans(dir: &std::path::Path, maps: &std::path::Path) -> std::process::Output {
+    common::itdnet()
+        .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
+        .args(["--keep-scans", "--dataset"])
+        .arg(dir)
+        .arg("--out")
+        .arg(maps)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resumes() {
+    // The last of 71 frames holds no return (every value NaN): the build stops there with
+    // the first 64 (one chunk) in the map.
+    let dir = tempfile::tempdir().unwrap();
+    let velodyne = seventy_one_frames(dir.path());
     let last = velodyne.join("000070.bin");
     let whole = std::fs::read(&last).unwrap();
-    std::fs::write(&last, &whole[..whole.len() - 3]).unwrap();
+    let no_return: Vec<u8> = (0..whole.len() / 4)
+        .flat_map(|_| f32::NAN.to_le_bytes())
+        .collect();
+    std::fs::write(&last, no_return).unwrap();
     let maps = dir.path().join("maps");
-    let build = || {
-        common::itdnet()
-            .args(["map", "build", "--seq", "00", "--descriptor", "scancontext"])
-            .args(["--keep-scans", "--dataset"])
-            .arg(dir.path())
-            .arg("--out")
-            .arg(&maps)
-            .output()
-            .unwrap()
-    };
-    let stopped = build();
+    let stopped = build_keeping_scans(dir.path(), &maps);
     assert!(!stopped.status.success());
     assert!(String::from_utf8_lossy(&stopped.stderr).contains("000070.bin"));
     assert_eq!(
@@ -416,7 +427,7 @@ fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resume
     );
 
     std::fs::write(&last, whole).unwrap();
-    let resumed = build();
+    let resumed = build_keeping_scans(dir.path(), &maps);
     assert!(resumed.status.success(), "{resumed:?}");
     let report: serde_json::Value = serde_json::from_slice(&resumed.stdout).unwrap();
     assert_eq!(
@@ -424,4 +435,26 @@ fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resume
         (Some(7), Some(64))
     );
     assert_eq!(report["total"].as_u64(), Some(71));
+}
+
+#[test]
+fn a_build_refuses_a_scan_file_cut_short_before_it_describes_any() {
+    let dir = tempfile::tempdir().unwrap();
+    let velodyne = seventy_one_frames(dir.path());
+    let last = velodyne.join("000070.bin");
+    let whole = std::fs::read(&last).unwrap();
+    std::fs::write(&last, &whole[..whole.len() - 3]).unwrap();
+    let maps = dir.path().join("maps");
+    let refused = build_keeping_scans(dir.path(), &maps);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("000070.bin") && stderr.contains("bytes left over"),
+        "{stderr}"
+    );
+    let store = itdnet::map::Maps::open(&maps).unwrap();
+    assert!(
+        store.len("00").is_err(),
+        "no map is made of a sequence refused"
+    );
 }

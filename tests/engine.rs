@@ -195,6 +195,26 @@ fn itdnet_descriptor_batches_equal_single_scans_and_take_the_manifest() {
 }
 
 #[test]
+fn itdnet_descriptor_refuses_a_scan_the_projection_keeps_nothing_of() {
+    let options = DescriptorOptions {
+        models: Some(exported().to_owned()),
+        session: SessionConfig::with_provider(Provider::Cpu),
+        ..DescriptorOptions::default()
+    };
+    let mut net = descriptor::by_name("itdnet", &options).unwrap();
+    let mut millimetres = real_clouds(1).remove(0);
+    for p in &mut millimetres.points {
+        (p.x, p.y, p.z) = (p.x * 1e3, p.y * 1e3, p.z * 1e3);
+    }
+    let err = net.describe(&millimetres).unwrap_err();
+    assert!(
+        matches!(err, descriptor::DescribeError::NothingInRange { .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("in metres"), "{err}");
+}
+
+#[test]
 fn fused_descriptor_needs_its_calibrated_threshold_and_ranks_by_both_parts() {
     let options = DescriptorOptions {
         models: Some(exported().to_owned()),

@@ -547,6 +547,17 @@ fn itdnet_maps_describe_on_the_inference_thread_and_restore() {
     );
     assert_eq!(answer["places"].as_array().unwrap().len(), 3);
     query("descriptor=scancontext", &scans[2]).assert_error(422, Some("descriptor"));
+    // A scan the projection keeps nothing of (here in millimetres) is refused, not described
+    // as the one empty image every such scan would be.
+    let millimetres: Vec<u8> = (scans[2].chunks_exact(4).enumerate())
+        .map(|(i, b)| f32::from_le_bytes(b.try_into().unwrap()) * if i % 4 < 3 { 1e3 } else { 1.0 })
+        .flat_map(f32::to_le_bytes)
+        .collect();
+    let refused = query("restore=never", &millimetres).assert_error(422, Some("body"));
+    assert!(
+        refused["message"].as_str().unwrap().contains("in metres"),
+        "{refused}"
+    );
 
     // Scan Context with restore=always goes through the LDR too.
     create_map(&server, &key, "sc", "scancontext");

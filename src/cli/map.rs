@@ -7,7 +7,7 @@ use clap::Subcommand;
 
 use super::models::ModelArgs;
 use super::progress::with_bar;
-use super::source::SourceArgs;
+use super::source::{FormatArg, SourceArgs, format_of};
 use itdnet::descriptor::scancontext;
 use itdnet::lidar::points::Limits;
 use itdnet::map::IndexSpec;
@@ -85,8 +85,13 @@ pub struct RedescribeArgs {
 
 #[derive(clap::Args)]
 pub struct QueryArgs {
-    /// The scan: KITTI .bin, .pcd, .ply, .npy or .cdr (a serialized ROS 2 PointCloud2).
+    /// The scan: KITTI .bin, Boreas .bin (with --format boreas), .pcd, .ply, .npy or .cdr
+    /// (a serialized ROS 2 PointCloud2).
     scan: PathBuf,
+    /// Scan format; by default guessed from the extension (.pcd, .ply, .npy, .cdr, else
+    /// KITTI .bin).
+    #[arg(long)]
+    format: Option<FormatArg>,
     /// The map directory.
     #[arg(long)]
     map: PathBuf,
@@ -216,7 +221,7 @@ pub fn run_query(args: &QueryArgs) -> anyhow::Result<()> {
     let answer = query::query_dir(
         &args.map,
         args.name.as_deref(),
-        &args.scan,
+        (&args.scan, format_of(args.format, &args.scan)),
         &args.source.stated(),
         &Asked {
             k: args.k as usize,

@@ -3,10 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::bail;
-use clap::ValueEnum;
-use itdnet::lidar::points::{self, Format, Limits};
+use itdnet::lidar::points::{self, Limits};
 use itdnet::lidar::projection::Projection;
 use itdnet::{figure, npy};
+
+use super::source::{FormatArg, format_of};
 
 #[derive(clap::Args)]
 pub struct ProjectArgs {
@@ -28,27 +29,9 @@ pub struct ProjectArgs {
     max_points: usize,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-pub enum FormatArg {
-    Kitti,
-    Boreas,
-    Pcd,
-    Ply,
-    Npy,
-    Pointcloud2,
-}
-
 pub fn project(args: &ProjectArgs) -> anyhow::Result<()> {
     let projection = Projection::preset(&args.sensor)?;
-    let format = match args.format {
-        Some(FormatArg::Kitti) => Format::KittiBin,
-        Some(FormatArg::Boreas) => Format::BoreasBin,
-        Some(FormatArg::Pcd) => Format::Pcd,
-        Some(FormatArg::Ply) => Format::Ply,
-        Some(FormatArg::Npy) => Format::Npy,
-        Some(FormatArg::Pointcloud2) => Format::PointCloud2,
-        None => Format::from_path(&args.scan),
-    };
+    let format = format_of(args.format, &args.scan);
     let limits = Limits {
         max_points: args.max_points,
     };

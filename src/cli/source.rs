@@ -1,7 +1,36 @@
 //! The flags of every command that reads scans: what their numbers mean.
 
+use std::path::Path;
+
+use clap::ValueEnum;
 use itdnet::lidar::Sensor;
+use itdnet::lidar::points::Format;
 use itdnet::lidar::source::{ScanSource, Stated};
+
+/// A scan file's format, where its extension does not say it (a Boreas `.bin`).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum FormatArg {
+    Kitti,
+    Boreas,
+    Pcd,
+    Ply,
+    Npy,
+    Pointcloud2,
+}
+
+/// The format of the scan at `path`: `arg` when given, else guessed from the extension
+/// (.pcd, .ply, .npy, .cdr, else KITTI .bin).
+pub fn format_of(arg: Option<FormatArg>, path: &Path) -> Format {
+    match arg {
+        Some(FormatArg::Kitti) => Format::KittiBin,
+        Some(FormatArg::Boreas) => Format::BoreasBin,
+        Some(FormatArg::Pcd) => Format::Pcd,
+        Some(FormatArg::Ply) => Format::Ply,
+        Some(FormatArg::Npy) => Format::Npy,
+        Some(FormatArg::Pointcloud2) => Format::PointCloud2,
+        None => Format::from_path(path),
+    }
+}
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct SourceArgs {

@@ -14,7 +14,7 @@ use super::fused::SHORTLIST;
 use super::grid::Grid;
 use super::{Comparison, Describe, DescribeError, Kind, Rank};
 use crate::lidar::points::PointCloud;
-use crate::lidar::projection::RangeImage;
+use crate::lidar::projection::{Projection, RangeImage};
 use crate::model::engine::{Engine, EngineError};
 use crate::model::manifest::Manifest;
 use crate::model::runtime::SessionConfig;
@@ -30,6 +30,21 @@ pub const BATCH: usize = 16;
 /// (`|a - b|^2 = 2 (1 - cos)`): the distance the manifest's match threshold is on.
 pub fn euclidean(index_distance: f32) -> f32 {
     (2.0 * index_distance).max(0.0).sqrt()
+}
+
+/// `image`, or why it cannot be described: the projection kept none of its scan's returns
+/// (all beyond the graphs' range, say, or a scan in millimetres), and every such scan
+/// would get one same, meaningless descriptor.
+pub fn seen(image: RangeImage, projection: &Projection) -> Result<RangeImage, DescribeError> {
+    if image.valid_share() > 0.0 {
+        return Ok(image);
+    }
+    Err(DescribeError::NothingInRange {
+        reason: format!(
+            "the graphs' projection keeps returns from {} to {} m (is the scan in metres?)",
+            projection.r_min, projection.r_max
+        ),
+    })
 }
 
 /// How ITDNet descriptors rank, apart from the graphs: the map index's order, on the
@@ -232,7 +247,10 @@ impl Describe for Itdnet {
 
     /// Projects in parallel, then runs the graphs on batches of [`BATCH`].
     fn describe_batch(&mut self, clouds: &[PointCloud]) -> Result<Vec<Vec<f32>>, DescribeError> {
-        let images = self.project_all(clouds);
+        let projection = self.engine.projection();
+        let images = (self.project_all(clouds).into_iter())
+            .map(|image| seen(image, projection))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(self.describe_images(&images, self.restore)?)
     }
 

@@ -34,6 +34,11 @@ pub const THRESHOLD: f32 = 0.13;
 /// (BENCHMARKS.md, "Scan Context queries").
 pub const RERANK_DEPTH: usize = 2000;
 
+/// Returns nearer than this (metres from the sensor) are no part of the scene: no LiDAR
+/// measures so close, and Ouster's and Livox's drivers write (0, 0, 0) for "no return",
+/// which would put one false height in the same bin of every scan.
+const NO_RETURN_M: f32 = 0.1;
+
 /// The Scan Context descriptor with its geometry and FFT plans.
 #[derive(Clone)]
 pub struct ScanContext {
@@ -75,6 +80,9 @@ impl ScanContext {
         let ring_width = self.max_range / rings as f32;
         let sector_width = 2.0 * PI / sectors as f64;
         for p in &cloud.points {
+            if p.range() < NO_RETURN_M {
+                continue;
+            }
             let r = (p.x * p.x + p.y * p.y).sqrt();
             // A return as far above or below as the matrix reaches out is no part of the
             // scene it describes (and a height of 1e30 would overflow the distances).
@@ -386,5 +394,16 @@ mod tests {
         }]);
         let err = ScanContext::default().describe(&far).unwrap_err();
         assert!(matches!(err, DescribeError::NothingInRange { .. }), "{err}");
+    }
+
+    #[test]
+    fn returns_at_the_origin_are_no_returns() {
+        let mut sc = ScanContext::default();
+        let origin = PointCloud::new(vec![Point::default(); 3]);
+        let err = sc.describe(&origin).unwrap_err();
+        assert!(matches!(err, DescribeError::NothingInRange { .. }), "{err}");
+        let mut marked = scene(0);
+        marked.points.extend(origin.points);
+        assert_eq!(sc.matrix(&marked), sc.matrix(&scene(0)));
     }
 }

@@ -22,6 +22,7 @@ use crate::figure::FigureError;
 use crate::fsutil::IoError;
 use crate::lidar::kitti::KittiError;
 use crate::lidar::pose::PoseError;
+use crate::lidar::source::Misfit;
 use crate::model::engine::EngineError;
 use crate::npy::NpyError;
 
@@ -74,6 +75,14 @@ pub enum EvalError {
     NoQueries {
         /// The sequences searched.
         seqs: String,
+    },
+    /// A scan's intensities pass the full scale taken for the dataset.
+    #[error("{path}: {cause} (--intensity-scale)")]
+    Source {
+        /// The scan.
+        path: PathBuf,
+        /// Why it cannot be read at that scale.
+        cause: Misfit,
     },
     /// The options do not make sense together.
     #[error("{0}")]

@@ -14,14 +14,13 @@
 //! (see [`weather_tree`]). Positions are the protocol's (the left camera's,
 //! [`pose::protocol_position`]), from the clean tree's poses and calibration.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
 use super::EvalError;
-use crate::lidar::kitti::KittiSequence;
+use crate::lidar::kitti::{self, KittiSequence};
 use crate::lidar::pose;
 
 /// The evaluation protocols of the paper.
@@ -274,16 +273,6 @@ fn frames(root: &Path, seq: &str, stride: usize) -> Result<Vec<Entry>, EvalError
         .collect())
 }
 
-/// The scans of a sequence in the weather tree, by frame.
-fn weather_scans(tree: &Path, seq: &str) -> Result<BTreeMap<u32, PathBuf>, EvalError> {
-    let sequence = KittiSequence::open(tree, seq)?;
-    Ok(sequence
-        .frames
-        .into_iter()
-        .map(|f| (f.index, f.path))
-        .collect())
-}
-
 /// What [`plan`] needs.
 #[derive(Clone, Debug)]
 pub struct PlanOptions<'a> {
@@ -348,7 +337,7 @@ pub fn plan(options: &PlanOptions) -> Result<Plan, EvalError> {
             frames(options.clean, seq, options.stride)?
         };
         let degraded = match options.weather {
-            Some(tree) => Some(weather_scans(tree, seq)?),
+            Some(tree) => Some(kitti::scans(tree, seq)?),
             None => None,
         };
         for entry in clean {
@@ -475,6 +464,40 @@ mod tests {
         assert!(err.contains("only the kitti protocol"), "{err}");
         let err = options(ProtocolKind::Apollo, &["01", "02", "01"], None, None);
         assert!(err.contains("names 01 twice"), "{err}");
+    }
+
+    #[test]
+    fn a_weather_tree_of_scans_alone_gives_the_queries_it_holds() {
+        let clean = tempfile::tempdir().unwrap();
+        let dir = clean.path().join("sequences/00");
+        std::fs::create_dir_all(dir.join("velodyne")).unwrap();
+        std::fs::write(dir.join("calib.txt"), "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+        let pose = |x: f64| format!("1 0 0 {x} 0 1 0 0 0 0 1 0\n");
+        std::fs::write(dir.join("poses.txt"), pose(0.0) + &pose(1.0)).unwrap();
+        std::fs::write(dir.join("times.txt"), "0.0\n0.1\n").unwrap();
+        let weather = tempfile::tempdir().unwrap();
+        let scans = weather.path().join("sequences/00/velodyne");
+        std::fs::create_dir_all(&scans).unwrap();
+        for frame in ["000000.bin", "000001.bin"] {
+            std::fs::write(dir.join("velodyne").join(frame), [0u8; 16]).unwrap();
+        }
+        std::fs::write(scans.join("000001.bin"), [0u8; 16]).unwrap();
+        let plan = plan(&PlanOptions {
+            protocol: ProtocolKind::Kitti,
+            clean: clean.path(),
+            weather: Some(weather.path()),
+            seq: "00",
+            query_seqs: &["00".to_owned()],
+            stride: 1,
+            radius: None,
+            exclude_recent: None,
+        })
+        .unwrap();
+        // The KITTI protocol keeps the same frames on both sides.
+        let database: Vec<_> = plan.database.iter().map(|e| e.frame).collect();
+        assert_eq!(database, [1]);
+        let queries: Vec<_> = plan.queries.iter().map(|q| &q.entry.path).collect();
+        assert_eq!(queries, [&scans.join("000001.bin")]);
     }
 
     #[test]

@@ -18,7 +18,7 @@ use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
-use crate::lidar::source::{ScanSource, Stated};
+use crate::lidar::source::{ScanSource, Stated, within_scale};
 use crate::place::query::answers_restored;
 use crate::progress::{Progress, Report};
 
@@ -254,13 +254,31 @@ fn auto(as_sent: Ranking, restored: Ranking, threshold: f32) -> (Ranking, f64) {
     (ranking, restores as f64 / n as f64)
 }
 
-/// Decodes scans in parallel.
-fn decode(paths: &[&Path]) -> Result<Vec<PointCloud>, EvalError> {
-    paths
-        .par_iter()
-        .map(|p| points::read(p, Format::KittiBin, Limits::default()))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(EvalError::from)
+/// Decodes the dataset's scans.
+struct Reader {
+    /// The scale the learned descriptors read intensities over, and what the options said
+    /// of it; `None` for Scan Context, which reads no intensity.
+    scale: Option<(ScanSource, Stated)>,
+}
+
+impl Reader {
+    /// Decodes scans in parallel, refusing one whose intensities pass the scale taken for
+    /// them (they would clamp in silence).
+    fn decode(&self, paths: &[&Path]) -> Result<Vec<PointCloud>, EvalError> {
+        paths
+            .par_iter()
+            .map(|path| {
+                let cloud = points::read(path, Format::KittiBin, Limits::default())?;
+                if let Some((source, stated)) = &self.scale {
+                    within_scale(source, stated, &cloud).map_err(|cause| EvalError::Source {
+                        path: path.to_path_buf(),
+                        cause,
+                    })?;
+                }
+                Ok(cloud)
+            })
+            .collect()
+    }
 }
 
 /// Adds the seconds since `start` to `acc`.
@@ -297,6 +315,7 @@ impl Clock {
 /// Describes clean scans (the database, or clean twins).
 fn describe_clean(
     describer: &mut Describer,
+    reader: &Reader,
     entries: &[&Path],
     clock: &mut Clock,
     progress: Report,
@@ -304,7 +323,7 @@ fn describe_clean(
     let mut out = Vec::with_capacity(entries.len());
     for chunk in entries.chunks(CHUNK) {
         let t = Instant::now();
-        let clouds = decode(chunk)?;
+        let clouds = reader.decode(chunk)?;
         lap(&mut clock.decode.0, t);
         clock.decode.1 += chunk.len();
         match describer {
@@ -459,7 +478,10 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
     });
     let mut clock = Clock::default();
     let db_paths: Vec<&Path> = plan.database.iter().map(|e| e.path.as_path()).collect();
-    let database = describe_clean(&mut describer, &db_paths, &mut clock, progress)?;
+    let reader = Reader {
+        scale: matches!(describer, Describer::Learned(..)).then_some((source, options.source)),
+    };
+    let database = describe_clean(&mut describer, &reader, &db_paths, &mut clock, progress)?;
     let db_index: HashMap<(&str, u32), usize> = plan
         .database
         .iter()
@@ -475,7 +497,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
     for chunk in plan.queries.chunks(CHUNK) {
         let t = Instant::now();
         let paths: Vec<&Path> = chunk.iter().map(|q| q.entry.path.as_path()).collect();
-        let clouds = decode(&paths)?;
+        let clouds = reader.decode(&paths)?;
         lap(&mut clock.decode.0, t);
         clock.decode.1 += chunk.len();
         match &mut describer {
@@ -508,7 +530,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
                 // The clean twins: their images for SSIM, their descriptors for FSS (the
                 // database's where it holds the frame, as in the KITTI protocol).
                 let twin_paths: Vec<&Path> = chunk.iter().map(|q| q.clean.as_path()).collect();
-                let twins = decode(&twin_paths)?;
+                let twins = reader.decode(&twin_paths)?;
                 let twin_images = net.project_all(&twins);
                 let sums = seen
                     .par_iter()

@@ -28,6 +28,32 @@ impl Point {
     }
 }
 
+/// The names drivers and tools give a point's intensity, in the order they are preferred
+/// where a cloud has several (an Ouster driver's has `intensity` and `reflectivity`).
+pub const INTENSITY_FIELDS: [&str; 5] = [
+    "intensity",
+    "reflectivity",
+    "reflectance",
+    "scalar_intensity",
+    "i",
+];
+
+/// The position in `names` (a format's field names, in order) of the intensity: the name
+/// that comes first in [`INTENSITY_FIELDS`], in any case; `None` when there is none.
+pub fn intensity_field<'a>(names: impl IntoIterator<Item = &'a str>) -> Option<usize> {
+    names
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, name)| {
+            let rank = INTENSITY_FIELDS
+                .iter()
+                .position(|f| f.eq_ignore_ascii_case(name))?;
+            Some((rank, i))
+        })
+        .min()
+        .map(|(_, i)| i)
+}
+
 /// A decoded, validated scan.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PointCloud {
@@ -66,7 +92,9 @@ impl Default for Limits {
 pub enum PointsError {
     /// The byte count is not a whole number of records.
     #[error(
-        "{len} bytes is not a whole number of {record_size}-byte records ({rest} bytes left over)"
+        "{len} bytes is not a whole number of {record_size}-byte records ({rest} bytes left \
+         over){}",
+        boreas_hint(*len, *record_size)
     )]
     PartialRecord {
         /// Bytes given.
@@ -249,6 +277,18 @@ pub(crate) fn header_lines(bytes: &[u8]) -> impl Iterator<Item = (usize, Option<
         offset = (end + 1).min(bytes.len());
         Some((number, line, offset))
     })
+}
+
+/// What a KITTI `.bin` of `len` bytes that is a whole number of Boreas records may be: the
+/// two formats share the extension, and only the size can tell them apart.
+fn boreas_hint(len: usize, record_size: usize) -> &'static str {
+    match record_size == 16 && len.is_multiple_of(24) {
+        true => {
+            ": it is a whole number of 24-byte Boreas records; a Boreas scan is read with \
+                 --format boreas"
+        }
+        false => "",
+    }
 }
 
 /// Checks the count against the limits before anything is allocated.

@@ -5,6 +5,7 @@
 //! sequence 00's 4541): a scan's frame index is its file name, and its pose and time are
 //! that row of `poses.txt` and `times.txt`.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
@@ -92,57 +93,74 @@ pub struct KittiSequence {
     pub frames: Vec<Frame>,
 }
 
+/// The scans of `root/sequences/seq/velodyne` by frame number, without the poses and
+/// times [`KittiSequence::open`] reads as well (a tree of weather scans has none).
+pub fn scans(root: &Path, seq: &str) -> Result<BTreeMap<u32, PathBuf>, KittiError> {
+    let dir = root.join("sequences").join(seq);
+    if !dir.is_dir() {
+        return Err(KittiError::NoSequence { path: dir });
+    }
+    let velodyne = dir.join("velodyne");
+    let mut scans = BTreeMap::new();
+    for entry in std::fs::read_dir(&velodyne).map_err(IoError::at(&velodyne))? {
+        let path = entry.map_err(IoError::at(&velodyne))?.path();
+        if path.extension().and_then(|e| e.to_str()) != Some("bin") {
+            continue;
+        }
+        let index: u32 = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| KittiError::FrameName { path: path.clone() })?;
+        if let Some(first) = scans.insert(index, path.clone()) {
+            // Reported in name order, whichever the folder listed first.
+            let (first, second) = if first < path {
+                (first, path)
+            } else {
+                (path, first)
+            };
+            return Err(KittiError::SameFrame {
+                first,
+                second,
+                frame: index,
+            });
+        }
+    }
+    if scans.is_empty() {
+        return Err(KittiError::NoScans { path: velodyne });
+    }
+    Ok(scans)
+}
+
 impl KittiSequence {
     /// Opens `root/sequences/seq`: lists its scans and reads every pose and time.
     pub fn open(root: &Path, seq: &str) -> Result<Self, KittiError> {
         let dir = root.join("sequences").join(seq);
-        if !dir.is_dir() {
-            return Err(KittiError::NoSequence { path: dir });
-        }
+        let scans = scans(root, seq)?;
         let poses = pose::read_kitti_sequence(&dir)?;
         let times = pose::read_kitti_times(&dir.join("times.txt"))?;
-        let velodyne = dir.join("velodyne");
-        let mut frames = Vec::new();
-        for entry in std::fs::read_dir(&velodyne).map_err(IoError::at(&velodyne))? {
-            let path = entry.map_err(IoError::at(&velodyne))?.path();
-            if path.extension().and_then(|e| e.to_str()) != Some("bin") {
-                continue;
-            }
-            let index: u32 = path
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .and_then(|s| s.parse().ok())
-                .ok_or_else(|| KittiError::FrameName { path: path.clone() })?;
-            let row = |table: &'static str, rows: usize| KittiError::NoRow {
-                path: path.clone(),
-                frame: index,
-                table,
-                rows,
-            };
-            let pose = *poses
-                .get(index as usize)
-                .ok_or_else(|| row("poses.txt", poses.len()))?;
-            let timestamp = *times
-                .get(index as usize)
-                .ok_or_else(|| row("times.txt", times.len()))?;
-            frames.push(Frame {
-                index,
-                path,
-                timestamp,
-                pose,
-            });
-        }
-        if frames.is_empty() {
-            return Err(KittiError::NoScans { path: velodyne });
-        }
-        frames.sort_by_key(|f| f.index);
-        if let Some(pair) = frames.windows(2).find(|w| w[0].index == w[1].index) {
-            return Err(KittiError::SameFrame {
-                first: pair[0].path.clone(),
-                second: pair[1].path.clone(),
-                frame: pair[0].index,
-            });
-        }
+        let frames = (scans.into_iter())
+            .map(|(index, path)| {
+                let row = |table: &'static str, rows: usize| KittiError::NoRow {
+                    path: path.clone(),
+                    frame: index,
+                    table,
+                    rows,
+                };
+                let pose = *poses
+                    .get(index as usize)
+                    .ok_or_else(|| row("poses.txt", poses.len()))?;
+                let timestamp = *times
+                    .get(index as usize)
+                    .ok_or_else(|| row("times.txt", times.len()))?;
+                Ok(Frame {
+                    index,
+                    path,
+                    timestamp,
+                    pose,
+                })
+            })
+            .collect::<Result<_, KittiError>>()?;
         Ok(Self {
             name: seq.to_owned(),
             frames,
@@ -152,6 +170,20 @@ impl KittiSequence {
     /// Decodes the scan of a frame.
     pub fn read(&self, frame: &Frame, limits: Limits) -> Result<PointCloud, KittiError> {
         Ok(points::read(&frame.path, Format::KittiBin, limits)?)
+    }
+
+    /// Whether a frame's file can be a scan by its size alone (a whole number of records
+    /// within `limits`), without reading it: a file cut short, by a copy or a download
+    /// that stopped, is found before a long job has described the scans before it.
+    pub fn check_size(&self, frame: &Frame, limits: Limits) -> Result<(), KittiError> {
+        let path = &frame.path;
+        let len = std::fs::metadata(path).map_err(IoError::at(path))?.len();
+        points::check_kitti_size(len, limits).map_err(|cause| {
+            KittiError::from(PointsError::InFile {
+                path: path.clone(),
+                cause: Box::new(cause),
+            })
+        })
     }
 }
 

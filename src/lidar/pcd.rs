@@ -1,11 +1,13 @@
 //! PCD (Point Cloud Data) decoding: ASCII and binary bodies.
 //!
-//! Fields `x`, `y`, `z` are required and `intensity` is read when present (0 otherwise),
-//! in any order and of any numeric type; other fields are skipped. The header must
+//! Fields `x`, `y`, `z` are required and the intensity is read when present (the first of
+//! [`INTENSITY_FIELDS`](super::cloud::INTENSITY_FIELDS) there; 0 otherwise), in any order
+//! and of any numeric type; other fields are skipped. The header must
 //! agree with the body: `WIDTH x HEIGHT = POINTS` and a body of exactly that many records.
 
 use super::cloud::{
-    Limits, Point, PointCloud, PointsError, check_count, header_lines, without_non_finite,
+    Limits, Point, PointCloud, PointsError, check_count, header_lines, intensity_field,
+    without_non_finite,
 };
 
 #[derive(Clone, Copy, Debug)]
@@ -219,13 +221,13 @@ const MAX_RECORD_BYTES: usize = 256;
 fn layout(fields: &[Field], line: usize) -> Result<Layout, PointsError> {
     let mut slots = [None; 4];
     let (mut bytes, mut values) = (0usize, 0usize);
+    let intensity = intensity_field(fields.iter().map(|f| f.name.as_str()));
     for (i, field) in fields.iter().enumerate() {
         let slot = match field.name.as_str() {
             "x" => Some(0),
             "y" => Some(1),
             "z" => Some(2),
-            "intensity" => Some(3),
-            _ => None,
+            _ => (Some(i) == intensity).then_some(3),
         };
         if let Some(s) = slot {
             slots[s] = Some((i, bytes, values));
@@ -516,6 +518,22 @@ mod tests {
                 }
             ]
         );
+    }
+
+    #[test]
+    fn an_ouster_cloud_reads_intensity_over_reflectivity_and_reflectivity_alone() {
+        let both = header(
+            "x y z reflectivity intensity",
+            "4 4 4 4 4",
+            "F F F F F",
+            1,
+            "ascii",
+        ) + "1 2 3 40 700\n";
+        let cloud = decode_pcd(both.as_bytes(), Limits::default()).unwrap();
+        assert_eq!(cloud.points[0].intensity, 700.0);
+        let alone = header("x y z reflectivity", "4 4 4 4", "F F F F", 1, "ascii") + "1 2 3 40\n";
+        let cloud = decode_pcd(alone.as_bytes(), Limits::default()).unwrap();
+        assert_eq!(cloud.points[0].intensity, 40.0);
     }
 
     #[test]

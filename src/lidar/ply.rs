@@ -1,14 +1,16 @@
 //! PLY (the Stanford polygon format) decoding: ASCII, binary little- and big-endian.
 //!
 //! The `vertex` element is the cloud: properties `x`, `y`, `z` are required and the
-//! intensity is read when present (`intensity`, `scalar_intensity` as CloudCompare writes
-//! it, `reflectance` or `reflectivity`, any case; 0 otherwise), of any PLY scalar type.
+//! intensity is read when present (the first of
+//! [`INTENSITY_FIELDS`](super::cloud::INTENSITY_FIELDS) there, any case: CloudCompare
+//! writes `scalar_intensity`; 0 otherwise), of any PLY scalar type.
 //! Other properties are skipped, and so are the elements before and after the vertices
 //! (faces of a mesh, say). The header must agree with the body: a body shorter than the
 //! elements it declares is refused.
 
 use super::cloud::{
-    Limits, Point, PointCloud, PointsError, Scalar, check_count, header_lines, without_non_finite,
+    Limits, Point, PointCloud, PointsError, Scalar, check_count, header_lines, intensity_field,
+    without_non_finite,
 };
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -152,6 +154,7 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PointsError> {
 /// The vertex properties' slots: for x, y, z, intensity, the index of the property.
 fn slots(vertex: &Element) -> Result<[Option<usize>; 4], PointsError> {
     let mut slots = [None; 4];
+    let mut names = Vec::with_capacity(vertex.properties.len());
     for (i, property) in vertex.properties.iter().enumerate() {
         let name = match property {
             Property::Scalar(name, _) => name.to_ascii_lowercase(),
@@ -163,14 +166,17 @@ fn slots(vertex: &Element) -> Result<[Option<usize>; 4], PointsError> {
             }
         };
         let slot = match name.as_str() {
-            "x" => 0,
-            "y" => 1,
-            "z" => 2,
-            "intensity" | "scalar_intensity" | "reflectance" | "reflectivity" => 3,
-            _ => continue,
+            "x" => Some(0),
+            "y" => Some(1),
+            "z" => Some(2),
+            _ => None,
         };
-        slots[slot].get_or_insert(i);
+        if let Some(slot) = slot {
+            slots[slot].get_or_insert(i);
+        }
+        names.push(name);
     }
+    slots[3] = intensity_field(names.iter().map(String::as_str));
     for (slot, name) in slots.iter().zip(["x", "y", "z"]) {
         if slot.is_none() {
             return Err(header_error(

@@ -2,16 +2,14 @@
 //! serialized in CDR (a 4-byte encapsulation header, `00 01 00 00` for little-endian, then
 //! each field aligned to its size from the header's end), its points in the layout its own
 //! field list gives: any offsets, PointField datatypes and byte order, row padding. The
-//! coordinates are the fields `x`, `y`, `z`; the intensity is `intensity`, `reflectivity`
-//! or `i`, whichever comes first in that order (0 when none is there). NaN points (an
-//! organized cloud's missing returns) are dropped and counted.
+//! coordinates are the fields `x`, `y`, `z`; the intensity is the first of
+//! [`INTENSITY_FIELDS`](super::cloud::INTENSITY_FIELDS) the cloud has (0 when none is
+//! there). NaN points (an organized cloud's missing returns) are dropped and counted.
 
 use super::cloud::{
-    Limits, Point, PointCloud, PointsError, Scalar, check_count, without_non_finite,
+    Limits, Point, PointCloud, PointsError, Scalar, check_count, intensity_field,
+    without_non_finite,
 };
-
-/// The names a driver gives the intensity field, in the order they are looked for.
-const INTENSITY: [&str; 3] = ["intensity", "reflectivity", "i"];
 
 /// CDR's encapsulation headers: big- and little-endian plain CDR.
 const CDR_BE: [u8; 2] = [0, 0];
@@ -162,13 +160,10 @@ pub fn decode_pointcloud2(bytes: &[u8], limits: Limits) -> Result<PointCloud, Po
         })
     };
     let xyz = [coordinate("x")?, coordinate("y")?, coordinate("z")?];
-    let mut intensity = None;
-    for name in INTENSITY {
-        if let Some(found) = find(name)? {
-            intensity = Some(found);
-            break;
-        }
-    }
+    let intensity = match intensity_field(fields.iter().map(|f| f.name.as_str())) {
+        Some(i) => find(&fields[i].name)?,
+        None => None,
+    };
     if width > 0 && row_step < width * point_step {
         return Err(error(format!(
             "row_step {row_step} is shorter than width {width} x point_step {point_step}"

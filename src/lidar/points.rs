@@ -179,6 +179,29 @@ pub fn write_kitti(path: &Path, cloud: &PointCloud) -> Result<(), PointsError> {
     Ok(std::fs::write(path, encode_kitti(cloud)).map_err(IoError::at(path))?)
 }
 
+/// Whether a KITTI `.bin` file of `len` bytes can be a scan within `limits`: a whole number
+/// of records, at least one, at most the limit. Known from the file's size alone, so that
+/// a sequence's files can be checked before any is read.
+pub fn check_kitti_size(len: u64, limits: Limits) -> Result<(), PointsError> {
+    check_records(usize::try_from(len).unwrap_or(usize::MAX), 4, limits).map(|_| ())
+}
+
+/// The number of records of `fields` f32 values in `len` bytes, checked against `limits`.
+fn check_records(len: usize, fields: usize, limits: Limits) -> Result<usize, PointsError> {
+    let record_size = fields * 4;
+    let rest = len % record_size;
+    if rest != 0 {
+        return Err(PointsError::PartialRecord {
+            len,
+            record_size,
+            rest,
+        });
+    }
+    let count = len / record_size;
+    check_count(count, limits)?;
+    Ok(count)
+}
+
 /// Records of `fields` little-endian f32 values whose first four are x, y, z, intensity.
 fn decode_f32_records(
     bytes: &[u8],
@@ -186,16 +209,7 @@ fn decode_f32_records(
     limits: Limits,
 ) -> Result<PointCloud, PointsError> {
     let record_size = fields * 4;
-    let rest = bytes.len() % record_size;
-    if rest != 0 {
-        return Err(PointsError::PartialRecord {
-            len: bytes.len(),
-            record_size,
-            rest,
-        });
-    }
-    let count = bytes.len() / record_size;
-    check_count(count, limits)?;
+    check_records(bytes.len(), fields, limits)?;
     let f = |r: &[u8], k: usize| {
         f32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]])
     };
@@ -300,6 +314,10 @@ mod tests {
                 rest: 1
             }
         ));
+        assert!(!err.to_string().contains("Boreas"), "{err}");
+        // Three Boreas points (72 bytes) are four and a half KITTI records.
+        let boreas = decode_kitti(&[0u8; 72], Limits::default()).unwrap_err();
+        assert!(boreas.to_string().contains("--format boreas"), "{boreas}");
     }
 
     #[test]

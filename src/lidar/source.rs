@@ -4,8 +4,8 @@
 //! A map records the source of its scans ([`ScanSource`]); a query or an upload states its
 //! own, or nothing, and [`fit`] decides whether it can be compared with the map's scans:
 //! another sensor cannot (another beam layout and field of view), another intensity scale
-//! is rescaled to the map's, and intensities above the map's full scale on a scan that
-//! stated nothing are refused rather than clamped in silence.
+//! is rescaled to the map's, and intensities above the full scale taken for a scan that
+//! stated no scale are refused rather than clamped in silence ([`within_scale`]).
 //!
 //! ```
 //! use itdnet::lidar::cloud::{Point, PointCloud};
@@ -82,17 +82,18 @@ pub enum Misfit {
         /// The scan's.
         scan: Sensor,
     },
-    /// A scan that stated nothing has intensities above the map's full scale.
+    /// A scan that stated no intensity scale has intensities above the one taken for it.
     #[error(
-        "the scan's intensities reach {max}, above the map's full scale {scale} ({sensor}): \
-         say what the scan's are (intensity_scale = 255 for 8-bit intensities, or its sensor)"
+        "the scan's intensities reach {max}, above the full scale {scale} taken for its \
+         sensor ({sensor}): say what the scan's scale is (intensity_scale = 255 for 8-bit \
+         intensities, 65535 for 16-bit)"
     )]
     AboveScale {
         /// The highest intensity in the scan.
         max: f32,
-        /// The map's full scale.
+        /// The full scale taken for the scan.
         scale: f64,
-        /// The map's sensor.
+        /// The sensor taken for it.
         sensor: Sensor,
     },
     /// The stated intensity scale is not a positive number within [`SCALE_RANGE`].
@@ -156,6 +157,31 @@ impl ScanSource {
     }
 }
 
+/// Refuses a scan whose intensities pass `source`'s full scale, unless the client stated
+/// the scale: a scale taken by default (the map's, or that of the sensor the client named)
+/// is a guess that such a scan proves wrong, and its intensities would clamp in silence.
+pub fn within_scale(
+    source: &ScanSource,
+    stated: &Stated,
+    cloud: &PointCloud,
+) -> Result<(), Misfit> {
+    if stated.intensity_scale.is_some() {
+        return Ok(());
+    }
+    let max = (cloud.points.iter())
+        .map(|p| p.intensity)
+        .fold(0.0f32, f32::max);
+    // Half a count of slack: a scale is a full scale, and files round.
+    if f64::from(max) > source.intensity_scale * 1.002 {
+        return Err(Misfit::AboveScale {
+            max,
+            scale: source.intensity_scale,
+            sensor: source.sensor,
+        });
+    }
+    Ok(())
+}
+
 /// Whether a scan of which the client said `stated` can be compared with the scans of a
 /// map of `map`'s source; its intensities rescaled to the map's scale where they differ.
 pub fn fit(map: &ScanSource, stated: &Stated, cloud: &mut PointCloud) -> Result<Fitted, Misfit> {
@@ -166,21 +192,7 @@ pub fn fit(map: &ScanSource, stated: &Stated, cloud: &mut PointCloud) -> Result<
             scan: source.sensor,
         });
     }
-    if *stated == Stated::default() {
-        let max = cloud
-            .points
-            .iter()
-            .map(|p| p.intensity)
-            .fold(0.0f32, f32::max);
-        // Half a count of slack: a scale is a full scale, and files round.
-        if f64::from(max) > map.intensity_scale * 1.002 {
-            return Err(Misfit::AboveScale {
-                max,
-                scale: map.intensity_scale,
-                sensor: map.sensor,
-            });
-        }
-    }
+    within_scale(&source, stated, cloud)?;
     let rescaled = source.intensity_scale != map.intensity_scale;
     if rescaled {
         let factor = (map.intensity_scale / source.intensity_scale) as f32;
@@ -283,6 +295,30 @@ mod tests {
         assert_eq!(fitted.source.intensity_scale, 255.0);
         assert_eq!(scan.points[2].intensity, 1.0);
         assert!((scan.points[1].intensity - 17.0 / 255.0).abs() < 1e-7);
+    }
+
+    #[test]
+    fn naming_the_sensor_without_a_scale_still_refuses_intensities_above_its_scale() {
+        let os1_map = ScanSource::of(Sensor::Os1_64);
+        let mut sixteen_bit = cloud(&[0.0, 4000.0]);
+        let named = Stated {
+            sensor: Some(Sensor::Os1_64),
+            intensity_scale: None,
+        };
+        let err = fit(&os1_map, &named, &mut sixteen_bit).unwrap_err();
+        assert!(
+            matches!(err, Misfit::AboveScale { scale: 255.0, .. }),
+            "{err}"
+        );
+        let with_scale = Stated {
+            intensity_scale: Some(65535.0),
+            ..named
+        };
+        assert!(
+            fit(&os1_map, &with_scale, &mut sixteen_bit)
+                .unwrap()
+                .rescaled
+        );
     }
 
     #[test]

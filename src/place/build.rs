@@ -86,12 +86,13 @@ pub fn build_from_kitti(
         source: options.source,
         calibration: None,
     };
-    maps.ensure_map(&options.name, &spec)?;
     let frames: Vec<_> = sequence
         .frames
         .iter()
         .step_by(options.stride.max(1))
         .collect();
+    (frames.par_iter()).try_for_each(|frame| sequence.check_size(frame, options.limits))?;
+    maps.ensure_map(&options.name, &spec)?;
     let mut scans = Vec::with_capacity(frames.len());
     let mut report = AddReport::default();
     progress(Progress::Begin {
@@ -113,18 +114,23 @@ pub fn build_from_kitti(
                 Ok(cloud)
             })
             .collect::<Result<Vec<_>, PlaceError>>()?;
-        let descriptors =
-            describer
-                .describe_batch(&clouds)
-                .map_err(|cause| PlaceError::Describe {
-                    scan: format!(
+        let descriptors = match describer.describe_batch(&clouds) {
+            Ok(descriptors) => descriptors,
+            Err(cause) => {
+                // Named exactly: the first scan of the chunk that cannot be described alone.
+                let culprit = (0..clouds.len()).find(|&i| describer.describe(&clouds[i]).is_err());
+                let scan = match culprit {
+                    Some(i) => format!("{} (remove or replace it)", chunk[i].path.display()),
+                    None => format!(
                         "{} (frames {} to {})",
                         sequence.name,
                         chunk[0].index,
                         chunk[chunk.len() - 1].index
                     ),
-                    cause,
-                })?;
+                };
+                return Err(PlaceError::Describe { scan, cause });
+            }
+        };
         for ((frame, descriptor), cloud) in chunk.iter().zip(descriptors).zip(clouds) {
             let place = Place {
                 frame_id: format!("{}/{:06}", sequence.name, frame.index),

@@ -276,13 +276,13 @@ pub struct Answered {
 }
 
 /// [`query`] from files: opens the map directory, picks the map (`name`, or the only
-/// one), reads the scan (by its magic bytes and extension), fits it to the map's sensor
+/// one), reads the scan in its format, fits it to the map's sensor
 /// and intensity scale from what `stated` says of it, and describes it with the map's
 /// descriptor (its graphs, for "itdnet", from `models`).
 pub fn query_dir(
     dir: &Path,
     name: Option<&str>,
-    scan: &Path,
+    (scan, format): (&Path, Format),
     stated: &Stated,
     asked: &Asked,
     models: &DescriptorOptions,
@@ -299,7 +299,7 @@ pub fn query_dir(
         }
     };
     let spec = maps.spec(&map)?.clone();
-    let mut cloud = points::read(scan, Format::from_path(scan), Limits::default())?;
+    let mut cloud = points::read(scan, format, Limits::default())?;
     if cloud.dropped > 0 {
         tracing::warn!(
             scan = %scan.display(),

@@ -14,6 +14,7 @@ use super::infer::{Graphs, Work};
 use super::metrics::{Metrics, Stage};
 use super::state::{AppState, Core};
 use crate::descriptor::fused::Fusion;
+use crate::descriptor::itdnet;
 use crate::descriptor::scancontext::ScanContext;
 use crate::descriptor::{Describe, DescribeError, Kind, Rank};
 use crate::lidar::points::{self, Format, Limits, Point, PointCloud, PointsError};
@@ -270,9 +271,16 @@ async fn prepare(
                 let matrix = (kind.has_scan_context() && !restores_cloud)
                     .then(|| scan_context_matrix(&cloud, &raw.field, &mut timings, &metrics))
                     .transpose()?;
-                let image = projection.as_ref().map(|projection| {
-                    timings.time(&metrics, Stage::Project, || projection.project(&cloud))
-                });
+                let image = (projection.as_ref())
+                    .map(|projection| {
+                        let image =
+                            timings.time(&metrics, Stage::Project, || projection.project(&cloud));
+                        itdnet::seen(image, projection).map_err(|e| {
+                            ApiError::unprocessable(format!("{}: {e}", raw.field))
+                                .with_field(&raw.field)
+                        })
+                    })
+                    .transpose()?;
                 Ok(Prepared {
                     field: raw.field.clone(),
                     fitted,

@@ -641,12 +641,13 @@ pub async fn query(
 }
 
 /// The scan bodies a query or an upload takes.
-const SCAN_KINDS: [BodyKind; 5] = [
+const SCAN_KINDS: [BodyKind; 6] = [
     BodyKind::Scan(Format::KittiBin),
     BodyKind::Scan(Format::Pcd),
     BodyKind::Scan(Format::Ply),
     BodyKind::Scan(Format::Npy),
     BodyKind::Scan(Format::PointCloud2),
+    BodyKind::Scan(Format::BoreasBin),
 ];
 
 /// The scan format of a body kind (a multipart batch names its parts' own).
@@ -682,6 +683,7 @@ enum ScanFormat {
     Ply,
     Npy,
     Pointcloud2,
+    Boreas,
 }
 
 /// A place from a client's metadata; `field` prefixes the names in errors.
@@ -891,6 +893,7 @@ async fn batch(request: Request, max_scans: usize) -> Result<(Vec<Place>, Vec<Ra
             ScanFormat::Ply => Format::Ply,
             ScanFormat::Npy => Format::Npy,
             ScanFormat::Pointcloud2 => Format::PointCloud2,
+            ScanFormat::Boreas => Format::BoreasBin,
         };
         places.push(place(meta, &format!("manifest[{i}]."))?);
         raws.push(RawScan {

@@ -114,7 +114,7 @@ fn exported_graphs_load_and_describe_real_scans_batch_independently() {
 }
 
 #[test]
-fn openvino_bf16_descriptors_match_cpu_fp32() {
+fn openvino_describes_as_the_cpu_provider_and_restores_within_bf16_rounding() {
     let mut cpu = Engine::load(exported(), &SessionConfig::with_provider(Provider::Cpu)).unwrap();
     let mut openvino = Engine::load(
         exported(),
@@ -144,10 +144,13 @@ fn openvino_bf16_descriptors_match_cpu_fp32() {
         cpu.describe(&cpu_restored).unwrap(),
         openvino.describe(&openvino_restored).unwrap(),
     );
-    for (fp32, bf16) in [direct, restored] {
-        for (a, b) in fp32.iter().zip(&bf16) {
+    // The LPR runs in f32 on either provider: a map's descriptors are the same wherever
+    // they were made. The LDR may run in bf16 (where the CPU has it), which its
+    // descriptors show.
+    for ((cpu, openvino), bound) in [(direct, 1e-6), (restored, 1e-3)] {
+        for (a, b) in cpu.iter().zip(&openvino) {
             let c = cosine(a, b);
-            assert!(c >= 0.999, "OpenVINO bf16 vs CPU fp32 cosine {c}");
+            assert!(1.0 - c <= bound, "OpenVINO vs CPU provider cosine {c}");
         }
     }
 }

@@ -4,7 +4,7 @@
 
 mod common;
 
-use itdnet::model::runtime::{Graph, Provider, SessionConfig};
+use itdnet::model::runtime::{Graph, Precision, Provider, SessionConfig};
 use itdnet::npy;
 
 #[test]
@@ -22,7 +22,7 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
     let expected = npy::read(&dir.path().join("expected.npy")).unwrap();
     // fp32 parity: the CPU provider (the default, OpenVINO in bf16, is ~1e-3 off).
     let cpu = SessionConfig::with_provider(Provider::Cpu);
-    let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &cpu).unwrap();
+    let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &cpu, Precision::F32).unwrap();
     assert_eq!(graph.input().name, "range_image");
     assert_eq!(graph.output().name, "descriptor");
     assert!(graph.second_input().is_none());

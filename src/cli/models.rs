@@ -11,8 +11,9 @@ pub struct ModelArgs {
     /// The export folder (manifest.json, ldr.onnx, lpr.onnx) of the "itdnet" descriptor.
     #[arg(long, env = "ITDNET_MODELS", default_value = "onnx")]
     pub models: PathBuf,
-    /// ONNX Runtime execution provider: openvino (bf16 where the CPU has bf16 instructions,
-    /// else f32; falls back to cpu with a warning when it does not register) or cpu (fp32).
+    /// ONNX Runtime execution provider: openvino (the LDR in bf16 where the CPU has bf16
+    /// instructions, else f32; the LPR in f32; falls back to cpu with a warning when it does
+    /// not register) or cpu (fp32).
     #[arg(long, env = "ITDNET_PROVIDER", default_value = "openvino")]
     pub provider: Provider,
     /// ONNX Runtime threads per graph.

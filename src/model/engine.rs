@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use super::manifest::{GraphSpec, Manifest, ManifestError, TensorSpec};
-use super::runtime::{Graph, Inlet, Provider, RuntimeError, SessionConfig};
+use super::runtime::{Graph, Inlet, Precision, Provider, RuntimeError, SessionConfig};
 use crate::lidar::projection::{Projection, RangeImage};
 use crate::lidar::source::ScanSource;
 
@@ -146,12 +146,13 @@ fn load_graph(
     spec: &GraphSpec,
     output_dims: &[usize],
     config: &SessionConfig,
+    precision: Precision,
     height: usize,
     width: usize,
 ) -> Result<Graph, EngineError> {
     let path = dir.join(&spec.file);
     Manifest::verify_graph_file(spec, &path)?;
-    let graph = Graph::load(&path, config)?;
+    let graph = Graph::load(&path, config, precision)?;
     let contract = |reason: String| EngineError::Contract {
         path: path.clone(),
         reason,
@@ -213,7 +214,15 @@ impl Engine {
         let projection = manifest.projection();
         let (h, w) = (projection.height, projection.width);
         let ldr = match &manifest.graphs.ldr {
-            Some(spec) => Some(load_graph(dir, spec, &[2, h, w], config, h, w)?),
+            Some(spec) => Some(load_graph(
+                dir,
+                spec,
+                &[2, h, w],
+                config,
+                Precision::Fastest,
+                h,
+                w,
+            )?),
             None => None,
         };
         let lpr = load_graph(
@@ -221,6 +230,7 @@ impl Engine {
             &manifest.graphs.lpr,
             &[manifest.descriptor_size],
             config,
+            Precision::F32,
             h,
             w,
         )?;

@@ -123,10 +123,10 @@ pub fn environment() -> Result<&'static Environment, RuntimeError> {
 pub enum Provider {
     /// ONNX Runtime's own CPU kernels, in fp32: exact, and available in every build.
     Cpu,
-    /// The OpenVINO provider on the CPU, with the bf16 inference precision hint where the
-    /// CPU has bf16 instructions: ~4x faster on AMX-BF16 cores (DESIGN.md, 8.8 vs 34.4 ms for
-    /// LDR + LPR at 64 x 1024), descriptors within cosine 0.999 of fp32; f32 elsewhere. Falls
-    /// back to [`Provider::Cpu`], with a warning, where the library has no OpenVINO provider.
+    /// The OpenVINO provider on the CPU, in the [`Precision`] each graph asks for: the LDR
+    /// in bf16 where the CPU has bf16 instructions (~4x faster on AMX-BF16 cores, DESIGN.md),
+    /// the LPR in f32. Falls back to [`Provider::Cpu`], with a warning, where the library
+    /// has no OpenVINO provider.
     #[default]
     OpenVino,
 }
@@ -155,6 +155,33 @@ impl std::str::FromStr for Provider {
             "cpu" => Ok(Provider::Cpu),
             "openvino" => Ok(Provider::OpenVino),
             _ => Err(format!("unknown provider '{s}' (known: cpu, openvino)")),
+        }
+    }
+}
+
+/// The precision a graph may run in on OpenVINO.
+///
+/// Measured on an AMD EPYC (Zen 5) with AVX512-BF16 (docs/models.md, "bf16 and the
+/// descriptor"): in bf16 the shipped LPR's descriptors lay 0.10-0.19 (grid distance) from
+/// their f32 selves, a fifth of the distance between real scans 3.55 m apart, and the LPR
+/// ran slower (1.9 against 0.7 ms); the LDR ran 1.6x faster, and behind it an f32 LPR's
+/// descriptors stayed within 0.06.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Precision {
+    /// bf16 where the CPU has bf16 instructions, else f32: the restoration, an image the
+    /// LPR reads again.
+    Fastest,
+    /// f32 everywhere: descriptors, which a map keeps and compares with those described on
+    /// other machines, against a threshold calibrated in f32.
+    F32,
+}
+
+impl Precision {
+    /// The OpenVINO precision hint on this CPU.
+    fn openvino_hint(self) -> &'static str {
+        match self {
+            Precision::Fastest if cpu_has_bf16() => "bf16",
+            _ => "f32",
         }
     }
 }
@@ -215,18 +242,13 @@ fn lists_bf16(cpuinfo: &str) -> bool {
         .any(|flag| flag == "amx_bf16" || flag == "avx512_bf16")
 }
 
-/// The precision OpenVINO infers in: bf16 where the CPU has it, else f32.
-fn openvino_precision() -> &'static str {
-    if cpu_has_bf16() { "bf16" } else { "f32" }
-}
-
-/// The OpenVINO provider as DESIGN.md verified it: device CPU, the precision hint of
-/// [`openvino_precision`], `threads` inference threads, unpinned. An unknown key here makes
-/// registration fail (caught).
-fn openvino(threads: usize) -> ort::ep::ExecutionProviderDispatch {
+/// The OpenVINO provider as DESIGN.md verified it: device CPU, the precision hint `hint`,
+/// `threads` inference threads, unpinned. An unknown key here makes registration fail
+/// (caught).
+fn openvino(threads: usize, hint: &str) -> ort::ep::ExecutionProviderDispatch {
     let load_config = serde_json::json!({
         "CPU": {
-            "INFERENCE_PRECISION_HINT": openvino_precision(),
+            "INFERENCE_PRECISION_HINT": hint,
             "INFERENCE_NUM_THREADS": threads.to_string(),
             // Pinned, the engines of two inference workers share the first core (measured:
             // 85 answered/s at 100 q/s against 99.5 unpinned); the cores are shared with the
@@ -284,7 +306,11 @@ impl Graph {
     /// With [`Provider::OpenVino`] asked for, a provider that does not register, or a
     /// session it cannot build, is logged and the graph loads on the CPU provider instead:
     /// a slower engine is better than none, and the log line says which one runs.
-    pub fn load(path: &Path, config: &SessionConfig) -> Result<Self, RuntimeError> {
+    pub fn load(
+        path: &Path,
+        config: &SessionConfig,
+        precision: Precision,
+    ) -> Result<Self, RuntimeError> {
         let env = environment()?;
         let fail = |reason: String| RuntimeError::GraphLoad {
             path: path.to_owned(),
@@ -306,7 +332,8 @@ impl Graph {
         let file = path.display();
         let mut openvino_session = None;
         if config.provider == Provider::OpenVino {
-            match builder()?.with_execution_providers([openvino(config.intra_threads)]) {
+            let provider = openvino(config.intra_threads, precision.openvino_hint());
+            match builder()?.with_execution_providers([provider]) {
                 Err(e) => tracing::warn!(
                     graph = %file,
                     "the OpenVINO provider did not register ({e}); running on the CPU provider"
@@ -332,7 +359,7 @@ impl Graph {
         tracing::info!(
             graph = %file,
             provider = provider.name(),
-            precision = if provider == Provider::OpenVino { openvino_precision() } else { "fp32" },
+            precision = if provider == Provider::OpenVino { precision.openvino_hint() } else { "fp32" },
             threads = config.intra_threads,
             "graph loaded"
         );

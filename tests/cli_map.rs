@@ -407,20 +407,21 @@ fn build_keeping_scans(dir: &std::path::Path, maps: &std::path::Path) -> std::pr
 
 #[test]
 fn a_build_that_keeps_scans_adds_them_a_chunk_at_a_time_and_a_stopped_one_resumes() {
-    // The last of 71 frames holds no return (every value NaN): the build stops there with
-    // the first 64 (one chunk) in the map.
+    // The last of 71 frames holds no return (every point at the origin, as drivers write
+    // "no return"): the build stops there, naming it, with the first 64 (one chunk) in the map.
     let dir = tempfile::tempdir().unwrap();
     let velodyne = seventy_one_frames(dir.path());
     let last = velodyne.join("000070.bin");
     let whole = std::fs::read(&last).unwrap();
-    let no_return: Vec<u8> = (0..whole.len() / 4)
-        .flat_map(|_| f32::NAN.to_le_bytes())
-        .collect();
-    std::fs::write(&last, no_return).unwrap();
+    std::fs::write(&last, vec![0u8; whole.len()]).unwrap();
     let maps = dir.path().join("maps");
     let stopped = build_keeping_scans(dir.path(), &maps);
     assert!(!stopped.status.success());
-    assert!(String::from_utf8_lossy(&stopped.stderr).contains("000070.bin"));
+    let stderr = String::from_utf8_lossy(&stopped.stderr);
+    assert!(
+        stderr.contains("000070.bin (remove or replace it)"),
+        "{stderr}"
+    );
     assert_eq!(
         itdnet::map::Maps::open(&maps).unwrap().len("00").unwrap(),
         64

@@ -392,3 +392,40 @@ fn clean_queries_with_a_weather_root_are_refused_before_anything_is_read() {
         "{stderr}"
     );
 }
+
+#[test]
+fn eval_refuses_a_scan_in_millimetres_or_above_the_graphs_intensity_scale_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_kitti(dir.path());
+    let scan = dir.path().join("sequences/00/velodyne/000005.bin");
+    let real = std::fs::read(&scan).unwrap();
+    let eval = |change: &dyn Fn(usize, f32) -> f32| {
+        let changed: Vec<u8> = (real.chunks_exact(4).enumerate())
+            .map(|(i, b)| change(i % 4, f32::from_le_bytes(b.try_into().unwrap())))
+            .flat_map(f32::to_le_bytes)
+            .collect();
+        std::fs::write(&scan, changed).unwrap();
+        let output = common::itdnet()
+            .args(["eval", "--descriptor", "itdnet", "--weather", "clean"])
+            .args(["--protocol", "kitti", "--seq", "00", "--models"])
+            .arg(common::root().join("onnx"))
+            .arg("--dataset")
+            .arg(dir.path())
+            .arg("--out")
+            .arg(dir.path().join("out"))
+            .output()
+            .unwrap();
+        assert!(!output.status.success());
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+    let millimetres = eval(&|field, v| if field < 3 { v * 1e3 } else { v });
+    assert!(
+        millimetres.contains("000005.bin") && millimetres.contains("in metres"),
+        "{millimetres}"
+    );
+    let eight_bit = eval(&|field, v| if field == 3 { v * 255.0 } else { v });
+    assert!(
+        eight_bit.contains("000005.bin") && eight_bit.contains("--intensity-scale"),
+        "{eight_bit}"
+    );
+}

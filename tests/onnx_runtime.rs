@@ -20,7 +20,7 @@ fn torch_exported_graph_gives_torch_output_through_ort() {
 
     let input = npy::read(&dir.path().join("input.npy")).unwrap();
     let expected = npy::read(&dir.path().join("expected.npy")).unwrap();
-    // fp32 parity: the CPU provider (the default, OpenVINO in bf16, is ~1e-3 off).
+    // fp32 parity: the CPU provider (OpenVINO may run a graph in bf16, ~1e-3 off).
     let cpu = SessionConfig::with_provider(Provider::Cpu);
     let mut graph = Graph::load(&dir.path().join("tiny.onnx"), &cpu, Precision::F32).unwrap();
     assert_eq!(graph.input().name, "range_image");

@@ -77,12 +77,20 @@ pub enum EvalError {
         seqs: String,
     },
     /// A scan's intensities pass the full scale taken for the dataset.
-    #[error("{path}: {cause} (--intensity-scale)")]
+    #[error("{path}: {cause} (for eval: --intensity-scale)")]
     Source {
         /// The scan.
         path: PathBuf,
         /// Why it cannot be read at that scale.
         cause: Misfit,
+    },
+    /// A scan cannot be described (the projection keeps none of its returns, say).
+    #[error("{path}: {cause}")]
+    Undescribable {
+        /// The scan.
+        path: PathBuf,
+        /// Why.
+        cause: DescribeError,
     },
     /// The options do not make sense together.
     #[error("{0}")]

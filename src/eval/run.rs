@@ -18,6 +18,7 @@ use crate::descriptor::itdnet::{self, Itdnet};
 use crate::descriptor::scancontext::{self, ScanContext};
 use crate::descriptor::{Describe, DescribeError, DescriptorOptions, Rank};
 use crate::lidar::points::{self, Format, Limits, PointCloud};
+use crate::lidar::projection::RangeImage;
 use crate::lidar::source::{ScanSource, Stated, within_scale};
 use crate::place::query::answers_restored;
 use crate::progress::{Progress, Report};
@@ -281,6 +282,24 @@ impl Reader {
     }
 }
 
+/// The clouds' range images, refusing a scan (by its path) that the projection keeps
+/// nothing of: it would be described as the one empty image every such scan is.
+fn project_seen(
+    net: &Itdnet,
+    clouds: &[PointCloud],
+    paths: &[&Path],
+) -> Result<Vec<RangeImage>, EvalError> {
+    let projection = net.engine().projection();
+    (net.project_all(clouds).into_iter().zip(paths))
+        .map(|(image, path)| {
+            itdnet::seen(image, projection).map_err(|cause| EvalError::Undescribable {
+                path: path.to_path_buf(),
+                cause,
+            })
+        })
+        .collect()
+}
+
 /// Adds the seconds since `start` to `acc`.
 fn lap(acc: &mut f64, start: Instant) {
     *acc += start.elapsed().as_secs_f64();
@@ -329,7 +348,7 @@ fn describe_clean(
         match describer {
             Describer::Learned(net, fusion) => {
                 let t = Instant::now();
-                let images = net.project_all(&clouds);
+                let images = project_seen(net, &clouds, chunk)?;
                 lap(&mut clock.project.0, t);
                 clock.project.1 += chunk.len();
                 let t = Instant::now();
@@ -504,7 +523,7 @@ pub fn evaluate(options: &EvalOptions, progress: Report) -> Result<Evaluation, E
             Describer::Learned(net, fusion) => {
                 let learned_dim = net.engine().manifest().descriptor_size;
                 let t = Instant::now();
-                let images = net.project_all(&clouds);
+                let images = project_seen(net, &clouds, &paths)?;
                 lap(&mut clock.project.0, t);
                 clock.project.1 += chunk.len();
                 let restored = if options.mode.restores() {

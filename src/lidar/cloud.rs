@@ -284,8 +284,8 @@ pub(crate) fn header_lines(bytes: &[u8]) -> impl Iterator<Item = (usize, Option<
 fn boreas_hint(len: usize, record_size: usize) -> &'static str {
     match record_size == 16 && len.is_multiple_of(24) {
         true => {
-            ": it is a whole number of 24-byte Boreas records; a Boreas scan is read with \
-                 --format boreas"
+            ": it is a whole number of 24-byte Boreas records; a Boreas scan is read as one \
+                 (itdnet query --format boreas, Content-Type application/x-boreas)"
         }
         false => "",
     }

@@ -13,9 +13,9 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::PlaceError;
-use crate::descriptor::{self, Describe, DescriptorOptions};
+use crate::descriptor::{self, Describe, DescribeError, DescriptorOptions};
 use crate::lidar::cloud::PointCloud;
-use crate::lidar::kitti::KittiSequence;
+use crate::lidar::kitti::{Frame, KittiSequence};
 use crate::lidar::points::Limits;
 use crate::lidar::source::{ScanSource, Stated, fit};
 use crate::map::{AddReport, IndexSpec, MapSpec, Maps, Place};
@@ -116,18 +116,24 @@ pub fn build_from_kitti(
             .collect::<Result<Vec<_>, PlaceError>>()?;
         let descriptors = match describer.describe_batch(&clouds) {
             Ok(descriptors) => descriptors,
+            // A scan that cannot be described is named exactly: the first of the chunk that
+            // fails alone, with its own error. Other failures (the graphs') are no scan's.
+            Err(cause @ (DescribeError::NothingInRange { .. } | DescribeError::Source(_))) => {
+                let culprit = (chunk.iter().zip(&clouds))
+                    .find_map(|(frame, cloud)| Some((frame, describer.describe(cloud).err()?)));
+                return Err(match culprit {
+                    Some((frame, cause)) => PlaceError::Describe {
+                        scan: format!("{} (remove or replace it)", frame.path.display()),
+                        cause,
+                    },
+                    None => PlaceError::Describe {
+                        scan: frames_of(&sequence.name, chunk),
+                        cause,
+                    },
+                });
+            }
             Err(cause) => {
-                // Named exactly: the first scan of the chunk that cannot be described alone.
-                let culprit = (0..clouds.len()).find(|&i| describer.describe(&clouds[i]).is_err());
-                let scan = match culprit {
-                    Some(i) => format!("{} (remove or replace it)", chunk[i].path.display()),
-                    None => format!(
-                        "{} (frames {} to {})",
-                        sequence.name,
-                        chunk[0].index,
-                        chunk[chunk.len() - 1].index
-                    ),
-                };
+                let scan = frames_of(&sequence.name, chunk);
                 return Err(PlaceError::Describe { scan, cause });
             }
         };
@@ -259,4 +265,13 @@ pub fn redescribe_dir(
         described,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// A chunk of a sequence's frames, as an error names them.
+fn frames_of(sequence: &str, chunk: &[&Frame]) -> String {
+    format!(
+        "{sequence} (frames {} to {})",
+        chunk[0].index,
+        chunk[chunk.len() - 1].index
+    )
 }

@@ -12,13 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+import torch
 
 sys.path.insert(0, "training")
+from itdnet_training.models.bev import shift_similarity
 from itdnet_training.projection import Projection
 
 MODELS = Path(sys.argv[1] if len(sys.argv) > 1 else "onnx")
 MANIFEST = json.loads((MODELS / "manifest.json").read_text())
-PROJECTION = Projection(**{k: v for k, v in MANIFEST["projection"].items()})
+PROJECTION = Projection(**MANIFEST["projection"])
 ELEVATION = PROJECTION.row_elevations().astype(np.float32)
 FEATURES, SECTORS = MANIFEST["grid"]["features"], MANIFEST["grid"]["sectors"]
 KEY = MANIFEST["descriptor_size"] - FEATURES * SECTORS
@@ -45,12 +47,11 @@ def session(graph: str, precision: str) -> ort.InferenceSession:
 
 def grid_distance(a: np.ndarray, b: np.ndarray) -> float:
     """The service's re-ranking distance: the grids' at their best circular shift."""
-    ga = a[KEY:].reshape(FEATURES, SECTORS).astype(np.float64)
-    gb = b[KEY:].reshape(FEATURES, SECTORS).astype(np.float64)
-    best = max((np.roll(gb, k, axis=1) * ga).sum() for k in range(SECTORS))
-    return float(
-        np.sqrt(max(0.0, 2 - 2 * best / np.sqrt((ga**2).sum() * (gb**2).sum())))
+    ga, gb = (
+        torch.from_numpy(np.ascontiguousarray(x[KEY:].reshape(1, FEATURES, SECTORS)))
+        for x in (a, b)
     )
+    return float(np.sqrt(max(0.0, 2.0 - 2.0 * float(shift_similarity(ga, gb)[0, 0]))))
 
 
 def median_ms(run, image: np.ndarray, runs: int = 40) -> float:

@@ -293,21 +293,8 @@ async fn maps_crud_uploads_and_scancontext_queries() {
         )
         .await;
     assert_eq!(r.json()["places"][0]["frame_id"], "f2", "{}", r.json());
-    // And a Boreas .bin of it: x y z intensity, then the laser and the time of each return.
-    let boreas: Vec<u8> = (common::service::cloud(1).points.iter())
-        .enumerate()
-        .flat_map(|(i, p)| {
-            [
-                p.x,
-                p.y,
-                p.z,
-                p.intensity,
-                (i % 128) as f32,
-                1e-5 * i as f32,
-            ]
-        })
-        .flat_map(f32::to_le_bytes)
-        .collect();
+    // And a Boreas .bin of it.
+    let boreas = common::boreas(&common::service::cloud(1));
     let r = app
         .post("/v1/maps/town/query?k=1", "application/x-boreas", boreas)
         .await;

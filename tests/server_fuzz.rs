@@ -266,15 +266,10 @@ fn body(spec: &Value, content_type: &str, schema: &Value, c: &mut Choices) -> (S
             (content_type.into(), ply)
         }
         "application/x-ros2-pointcloud2" if !c.flawed => (content_type.into(), POINTCLOUD2.clone()),
-        "application/x-boreas" if !c.flawed => {
-            let cloud = service::cloud(c.below(50) as u64);
-            let records =
-                (cloud.points.iter()).flat_map(|p| [p.x, p.y, p.z, p.intensity, 0.0, 0.0]);
-            (
-                content_type.into(),
-                records.flat_map(f32::to_le_bytes).collect(),
-            )
-        }
+        "application/x-boreas" if !c.flawed => (
+            content_type.into(),
+            common::boreas(&service::cloud(c.below(50) as u64)),
+        ),
         "multipart/form-data" => {
             let mut manifest = value(spec, &schema["properties"]["manifest"], c, 0);
             // A valid batch has a part per manifest entry, each in the format its entry

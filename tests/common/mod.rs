@@ -118,6 +118,18 @@ pub fn xyzi(cloud: &itdnet::lidar::points::PointCloud) -> Vec<f32> {
         .collect()
 }
 
+/// A cloud as a Boreas lidar .bin: x y z intensity, then the laser and the time of each
+/// return (made up: the reader drops them).
+pub fn boreas(cloud: &itdnet::lidar::points::PointCloud) -> Vec<u8> {
+    (cloud.points.iter().enumerate())
+        .flat_map(|(i, p)| {
+            let (laser, time) = ((i % 128) as f32, 1e-5 * i as f32);
+            [p.x, p.y, p.z, p.intensity, laser, time]
+        })
+        .flat_map(f32::to_le_bytes)
+        .collect()
+}
+
 /// A command's standard output; its standard error when it fails.
 pub fn run_ok(command: &mut std::process::Command) -> String {
     let output = command.output().unwrap();
